@@ -1,0 +1,1 @@
+"""Benchmarks run by `hawkeye bench NAME`: each module has run(quick: bool)."""

@@ -1,0 +1,102 @@
+"""Columnar records passed between stages: frozen dataclasses of equal-length arrays.
+
+Every array's first axis is the row. Pixels are raw (distorted) image pixels unless a
+name says otherwise; 3D is the court frame in metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+
+class _Columnar:
+    """Shared helpers: length, boolean/index selection, concatenation."""
+
+    def __len__(self) -> int:
+        return len(getattr(self, fields(self)[0].name))
+
+    def select(self, index: np.ndarray):
+        return type(self)(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+
+    @classmethod
+    def concat(cls, parts: list):
+        if not parts:
+            return cls.empty()
+        return cls(**{f.name: np.concatenate([getattr(p, f.name) for p in parts])
+                      for f in fields(cls)})
+
+
+@dataclass(frozen=True)
+class Detections(_Columnar):
+    """Shuttle candidates in one camera's frames.
+
+    frame : (N,) int frame index in that camera's stream.
+    uv_px : (N, 2) sub-pixel centroid (weighted by the difference image), raw pixels.
+    area_px : (N,) blob area.   elongation : (N,) major/minor axis ratio (>= 1).
+    angle_rad : (N,) direction of the major axis (blur / flight direction) in the image.
+    brightness : (N,) mean absolute difference from the background inside the blob.
+    """
+
+    frame: np.ndarray
+    uv_px: np.ndarray
+    area_px: np.ndarray
+    elongation: np.ndarray
+    angle_rad: np.ndarray
+    brightness: np.ndarray
+
+    @classmethod
+    def empty(cls) -> Detections:
+        z = np.zeros(0)
+        return cls(np.zeros(0, int), np.zeros((0, 2)), z, z, z, z)
+
+
+@dataclass(frozen=True)
+class Points3D(_Columnar):
+    """Triangulated shuttle points (blob centroids, not yet the cork).
+
+    frame : (N,) int left-stream frame.   xyz_m : (N, 3) court frame, metres.
+    cov_m2 : (N, 3, 3) covariance of xyz_m.   uv_left, uv_right : (N, 2) raw pixels used.
+    reproj_px : (N,) RMS reprojection error over both cameras.
+    """
+
+    frame: np.ndarray
+    xyz_m: np.ndarray
+    cov_m2: np.ndarray
+    uv_left: np.ndarray
+    uv_right: np.ndarray
+    reproj_px: np.ndarray
+
+    @classmethod
+    def empty(cls) -> Points3D:
+        return cls(np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3)),
+                   np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
+
+
+@dataclass(frozen=True)
+class Track(_Columnar):
+    """The filtered shuttle trajectory, one row per tracked left-stream frame.
+
+    frame : (N,) int.   time_s : (N,).   xyz_m : (N, 3) blob centroid after filtering.
+    vel_mps : (N, 3).   measured : (N,) bool, a 3D point was used in this frame.
+    uv_left, uv_right : (N, 2) raw pixels used (NaN where none).
+    rally, shot : (N,) int, 1-based.
+    """
+
+    frame: np.ndarray
+    time_s: np.ndarray
+    xyz_m: np.ndarray
+    vel_mps: np.ndarray
+    measured: np.ndarray
+    uv_left: np.ndarray
+    uv_right: np.ndarray
+    rally: np.ndarray
+    shot: np.ndarray
+
+    @classmethod
+    def empty(cls) -> Track:
+        z = np.zeros(0)
+        return cls(np.zeros(0, int), z, np.zeros((0, 3)), np.zeros((0, 3)),
+                   np.zeros(0, bool), np.zeros((0, 2)), np.zeros((0, 2)),
+                   np.zeros(0, int), np.zeros(0, int))
