@@ -195,3 +195,31 @@ def look_at(centre_m: np.ndarray, target_m: np.ndarray, roll_rad: float = 0.0) -
         cr, sr = np.cos(roll_rad), np.sin(roll_rad)
         R = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]]) @ R
     return R
+
+
+def fundamental_matrix(left: CameraModel, right: CameraModel) -> np.ndarray:
+    """(3, 3) F with x_r^T F x_l = 0 for *undistorted* pixels (Hartley-Zisserman 9.2.2).
+
+    Built from the two calibrated cameras: F = K_r^-T [t]_x R K_l^-1, with (R, t) the pose
+    of the right camera relative to the left.
+    """
+    R_rel = right.R @ left.R.T
+    t_rel = right.T - R_rel @ left.T
+    tx = np.array([[0.0, -t_rel[2], t_rel[1]], [t_rel[2], 0.0, -t_rel[0]], [-t_rel[1], t_rel[0], 0.0]])
+    F = np.linalg.inv(right.K).T @ tx @ R_rel @ np.linalg.inv(left.K)
+    return F / np.linalg.norm(F)
+
+
+def epipolar_distance_px(F: np.ndarray, uv_left_u: np.ndarray, uv_right_u: np.ndarray) -> np.ndarray:
+    """(N,) symmetric epipolar distance, pixels, of undistorted pixel pairs (N, 2) and (N, 2).
+
+    The mean of each point's distance to the other's epipolar line (Hartley-Zisserman 11.4.3).
+    """
+    xl = np.column_stack([np.asarray(uv_left_u, float).reshape(-1, 2), np.ones(len(uv_left_u))])
+    xr = np.column_stack([np.asarray(uv_right_u, float).reshape(-1, 2), np.ones(len(uv_right_u))])
+    lr = xl @ F.T  # epipolar lines in the right image
+    ll = xr @ F  # epipolar lines in the left image
+    num = np.abs(np.sum(xr * lr, axis=1))
+    d_r = num / np.hypot(lr[:, 0], lr[:, 1])
+    d_l = num / np.hypot(ll[:, 0], ll[:, 1])
+    return 0.5 * (d_r + d_l)

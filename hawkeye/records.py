@@ -81,6 +81,8 @@ class Track(_Columnar):
     frame : (N,) int.   time_s : (N,).   xyz_m : (N, 3) blob centroid after filtering.
     vel_mps : (N, 3).   measured : (N,) bool, a 3D point was used in this frame.
     uv_left, uv_right : (N, 2) raw pixels used (NaN where none).
+    xyz_meas_m : (N, 3) the triangulated point used (NaN where none).
+    cov_meas_m2 : (N, 3, 3) its covariance (NaN where none).
     rally, shot : (N,) int, 1-based.
     """
 
@@ -91,6 +93,8 @@ class Track(_Columnar):
     measured: np.ndarray
     uv_left: np.ndarray
     uv_right: np.ndarray
+    xyz_meas_m: np.ndarray
+    cov_meas_m2: np.ndarray
     rally: np.ndarray
     shot: np.ndarray
 
@@ -99,4 +103,30 @@ class Track(_Columnar):
         z = np.zeros(0)
         return cls(np.zeros(0, int), z, np.zeros((0, 3)), np.zeros((0, 3)),
                    np.zeros(0, bool), np.zeros((0, 2)), np.zeros((0, 2)),
+                   np.zeros((0, 3)), np.zeros((0, 3, 3)),
                    np.zeros(0, int), np.zeros(0, int))
+
+
+@dataclass(frozen=True)
+class Shots(_Columnar):
+    """Shots found by the tracker, one row per shot (a flight between two hits).
+
+    rally, shot : (N,) int, 1-based.   first_frame, last_frame : (N,) int left-stream frames.
+    hit_frame : (N,) float, fractional frame of the hit that starts the shot.
+    hit_xyz_m : (N, 3) where it was hit (court frame, metres; NaN if unknown).
+    end : (N,) str, how the tracked flight ended: ``hit`` (another hit follows),
+    ``still`` (the shuttle came to rest), ``lost`` (the track ended otherwise).
+    """
+
+    rally: np.ndarray
+    shot: np.ndarray
+    first_frame: np.ndarray
+    last_frame: np.ndarray
+    hit_frame: np.ndarray
+    hit_xyz_m: np.ndarray
+    end: np.ndarray
+
+    @classmethod
+    def empty(cls) -> Shots:
+        i = np.zeros(0, int)
+        return cls(i, i, i, i, np.zeros(0), np.zeros((0, 3)), np.zeros(0, dtype=object))
