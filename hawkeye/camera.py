@@ -205,12 +205,15 @@ def fundamental_matrix(left: CameraModel, right: CameraModel) -> np.ndarray:
     """
     R_rel = right.R @ left.R.T
     t_rel = right.T - R_rel @ left.T
-    tx = np.array([[0.0, -t_rel[2], t_rel[1]], [t_rel[2], 0.0, -t_rel[0]], [-t_rel[1], t_rel[0], 0.0]])
+    t0, t1, t2 = t_rel
+    tx = np.array([[0.0, -t2, t1], [t2, 0.0, -t0], [-t1, t0, 0.0]])
     F = np.linalg.inv(right.K).T @ tx @ R_rel @ np.linalg.inv(left.K)
     return F / np.linalg.norm(F)
 
 
-def epipolar_distance_px(F: np.ndarray, uv_left_u: np.ndarray, uv_right_u: np.ndarray) -> np.ndarray:
+def epipolar_distance_px(
+    F: np.ndarray, uv_left_u: np.ndarray, uv_right_u: np.ndarray
+) -> np.ndarray:
     """(N,) symmetric epipolar distance, pixels, of undistorted pixel pairs (N, 2) and (N, 2).
 
     The mean of each point's distance to the other's epipolar line (Hartley-Zisserman 11.4.3).
