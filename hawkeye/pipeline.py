@@ -1,0 +1,208 @@
+"""The whole run for one match: videos -> detections -> 3D points -> track -> calls -> report.
+
+``process_match(path)`` does what ``hawkeye process`` does. It streams the two videos
+frame by frame (memory stays flat in the length of the match); only the small per-frame
+candidate lists are kept. Every file is read and written through
+:class:`hawkeye.workspace.Match`, and the report folder is written under a temporary name
+and renamed when complete.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+import hawkeye
+from hawkeye.camera import CameraModel
+from hawkeye.errors import InputError
+from hawkeye.records import Detections, Points3D, Track
+from hawkeye.workspace import Match, atomic_dir, write_csv
+
+TRAJECTORY_COLUMNS = [
+    "frame", "time_s", "x", "y", "z", "measured",
+    "u_left", "v_left", "u_right", "v_right", "rally", "shot",
+]
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Configuration of every stage; each stage's own config dataclass is used as is."""
+
+    detection: object | None = None  # hawkeye.detection.DetectorConfig
+    stereo: object | None = None  # hawkeye.stereo.StereoConfig
+    tracking: object | None = None  # hawkeye.tracking.TrackerConfig
+    calls: object | None = None  # hawkeye.line_calls config
+    write_report: bool = True
+    replay_video: bool = True
+    max_frames: int | None = None
+
+
+@dataclass(frozen=True)
+class MatchResult:
+    """What ``process_match`` produced (the tables are also written as CSV)."""
+
+    report_dir: Path
+    trajectory: pd.DataFrame
+    landings: pd.DataFrame
+    shots: pd.DataFrame
+    frames_processed: int
+    frames_with_point: int
+    stopped_early_at: int | None
+    seconds: float
+    stage_seconds: dict = field(default_factory=dict)
+
+
+def _check_cameras(match: Match, cams: dict[str, CameraModel], sizes: dict[str, tuple]) -> None:
+    for name, cam in cams.items():
+        if tuple(cam.image_size) != tuple(sizes[name]):
+            raise InputError(
+                match.read_info().rig_cameras_path,
+                f"camera '{name}' is calibrated for {cam.image_size[0]}x{cam.image_size[1]}"
+                f" but {match.video_path(name).name} is {sizes[name][0]}x{sizes[name][1]}",
+            )
+
+
+def _stage(timings: dict, name: str, t0: float) -> float:
+    now = time.perf_counter()
+    timings[name] = timings.get(name, 0.0) + now - t0
+    return now
+
+
+def detect_and_triangulate(
+    match: Match,
+    cams: dict[str, CameraModel],
+    config: PipelineConfig,
+    progress: Callable[[int, int], None] | None = None,
+    timings: dict | None = None,
+) -> tuple[Points3D, int, float, int | None]:
+    """Stream both videos; return all 3D candidates, frames read, fps, and where reading
+    stopped early (None if the videos were read to the end)."""
+    from hawkeye import detection, stereo, video
+
+    info = match.read_info()
+    offset = int(round(info.right_offset_frames))
+    timings = {} if timings is None else timings
+    reader = video.StereoReader(match.video_path("left"), match.video_path("right"), offset)
+    with reader:
+        _check_cameras(match, cams, {"left": reader.size, "right": reader.size})
+        fps = reader.fps
+        det_cfg = config.detection or detection.DetectorConfig()
+        st_cfg = config.stereo or stereo.StereoConfig()
+        detectors = {k: detection.ShuttleDetector(cams[k], fps, det_cfg) for k in cams}
+        parts: list[Points3D] = []
+        n = 0
+        total = reader.frame_count
+        t0 = time.perf_counter()
+        for i, left_frame, right_frame in reader:
+            t0 = _stage(timings, "decode", t0)
+            det_l = detectors["left"].detect(left_frame, i)
+            det_r = detectors["right"].detect(right_frame, i)
+            t0 = _stage(timings, "detect", t0)
+            pts = stereo.match_frame(cams, det_l, det_r, st_cfg)
+            if len(pts):
+                parts.append(pts)
+            t0 = _stage(timings, "stereo", t0)
+            n += 1
+            if progress is not None and n % 30 == 0:
+                progress(n, total)
+            if config.max_frames is not None and n >= config.max_frames:
+                break
+        stopped = reader.stopped_early_at
+    return Points3D.concat(parts), n, fps, stopped
+
+
+def trajectory_table(track: Track, cork_xyz_m: np.ndarray) -> pd.DataFrame:
+    """The contract's ``trajectory.csv`` rows: the cork centre plus the pixels used."""
+    return pd.DataFrame(
+        {
+            "frame": track.frame.astype(int),
+            "time_s": track.time_s,
+            "x": cork_xyz_m[:, 0],
+            "y": cork_xyz_m[:, 1],
+            "z": cork_xyz_m[:, 2],
+            "measured": track.measured.astype(int),
+            "u_left": track.uv_left[:, 0],
+            "v_left": track.uv_left[:, 1],
+            "u_right": track.uv_right[:, 0],
+            "v_right": track.uv_right[:, 1],
+            "rally": track.rally.astype(int),
+            "shot": track.shot.astype(int),
+        },
+        columns=TRAJECTORY_COLUMNS,
+    )
+
+
+def process_match(
+    path: str | Path,
+    out: str | Path | None = None,
+    config: PipelineConfig = PipelineConfig(),
+    progress: Callable[[int, int], None] | None = None,
+) -> MatchResult:
+    """Process one match folder and write its report folder; see the module docstring."""
+    from hawkeye import fitting, line_calls, tracking
+    from hawkeye.flight import blob_offset_m
+
+    start = time.perf_counter()
+    match = Match(path, report_dir=out)
+    if not match.path.is_dir():
+        raise InputError(match.path, "match folder not found")
+    info = match.read_info()
+    cams = match.read_cameras()
+    timings: dict = {}
+    points, n_frames, fps, stopped = detect_and_triangulate(match, cams, config, progress, timings)
+
+    t0 = time.perf_counter()
+    result = tracking.track_points(points, fps, n_frames, config.tracking or tracking.TrackerConfig())
+    t0 = _stage(timings, "filter", t0)
+    calls = line_calls.judge_match(result.track, result.shots, info.discipline, fps)
+    t0 = _stage(timings, "fit", t0)
+    track = result.track
+    cork = fitting.cork_from_centroid(track.xyz_m, track.vel_mps, blob_offset_m())
+    trajectory = trajectory_table(track, cork)
+    frames_with_point = int(np.count_nonzero(track.measured))
+
+    with atomic_dir(match.report_dir) as tmp:
+        write_csv(tmp / "trajectory.csv", trajectory)
+        write_csv(tmp / "landings.csv", calls.landings)
+        write_csv(tmp / "shots.csv", calls.shots)
+        if config.write_report:
+            from hawkeye import report
+
+            report.write_report(
+                tmp,
+                match_name=match.name,
+                landings=calls.landings,
+                trajectory=trajectory,
+                shots=calls.shots,
+                cameras=cams,
+                info={
+                    "version": hawkeye.__version__,
+                    "discipline": info.discipline,
+                    "fps": fps,
+                    "calibration_rms_px": {k: c.rms_px for k, c in cams.items()},
+                    "frames_processed": n_frames,
+                    "frames_with_point": frames_with_point,
+                    "stopped_early_at": stopped,
+                },
+                video_paths={k: match.video_path(k) for k in cams} if config.replay_video else None,
+            )
+        _stage(timings, "report", t0)
+    return MatchResult(
+        report_dir=match.report_dir,
+        trajectory=trajectory,
+        landings=calls.landings,
+        shots=calls.shots,
+        frames_processed=n_frames,
+        frames_with_point=frames_with_point,
+        stopped_early_at=stopped,
+        seconds=time.perf_counter() - start,
+        stage_seconds=timings,
+    )
+
+
+_ = Detections  # re-exported type for notebooks
