@@ -46,8 +46,31 @@ def bench(
     module.run(quick=quick)
 
 
+@app.command()
+@reports_input_errors
+def process(
+    match: Annotated[Path, typer.Argument(help="the match folder, WS/matches/<match>")],
+    out: Annotated[Path | None, typer.Option(help="report folder [WS/reports/<match>]")] = None,
+    replay: Annotated[bool, typer.Option(help="also write the replay video")] = True,
+) -> None:
+    """Process a match: track the shuttle, call the landings, write the report."""
+    from hawkeye.pipeline import PipelineConfig, print_summary, process_match_with_progress
+
+    result = process_match_with_progress(match, out, PipelineConfig(replay_video=replay))
+    print_summary(result)
+
+
+@app.command()
+@reports_input_errors
+def demo(
+    workspace: Annotated[Path, typer.Argument(help="workspace to write the demo into")] = Path("."),
+    rallies: Annotated[int, typer.Option(help="rallies to simulate")] = 4,
+) -> None:
+    """Simulate a demo match, calibrate its rig, process it and print the report's path."""
+    from hawkeye.pipeline import run_demo
+
+    run_demo(workspace, rallies=rallies)
+
+
 def main() -> None:  # pragma: no cover
     sys.exit(app())
-
-
-_ = Path  # keep the import for commands that take paths

@@ -20,7 +20,7 @@ import pandas as pd
 import hawkeye
 from hawkeye.camera import CameraModel
 from hawkeye.errors import InputError
-from hawkeye.records import Detections, Points3D, Track
+from hawkeye.records import Points3D, Track
 from hawkeye.workspace import Match, atomic_dir, write_csv
 
 TRAJECTORY_COLUMNS = [
@@ -157,7 +157,8 @@ def process_match(
     points, n_frames, fps, stopped = detect_and_triangulate(match, cams, config, progress, timings)
 
     t0 = time.perf_counter()
-    result = tracking.track_points(points, fps, n_frames, config.tracking or tracking.TrackerConfig())
+    tracker_config = config.tracking or tracking.TrackerConfig()
+    result = tracking.track_points(points, fps, n_frames, tracker_config)
     t0 = _stage(timings, "filter", t0)
     calls = line_calls.judge_match(result.track, result.shots, info.discipline, fps)
     t0 = _stage(timings, "fit", t0)
@@ -205,4 +206,62 @@ def process_match(
     )
 
 
-_ = Detections  # re-exported type for notebooks
+def process_match_with_progress(
+    path: str | Path, out: str | Path | None = None, config: PipelineConfig = PipelineConfig()
+) -> MatchResult:
+    """``process_match`` with a Rich progress bar over the frames (for the CLI)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, transient=True) as bar:
+        task = bar.add_task(f"processing {Path(path).name}", total=None)
+
+        def advance(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total or None)
+
+        return process_match(path, out, config, progress=advance)
+
+
+def print_summary(result: MatchResult) -> None:
+    """One block of text: where the report is, frames, calls."""
+    lines = [f"report: {result.report_dir}"]
+    share = result.frames_with_point / max(result.frames_processed, 1)
+    lines.append(
+        f"frames: {result.frames_processed} processed, {result.frames_with_point} with a 3D point"
+        f" ({100 * share:.1f} %), {result.seconds:.1f} s"
+    )
+    if result.stopped_early_at is not None:
+        lines.append(f"warning: a video could not be read past frame {result.stopped_early_at}")
+    for row in result.landings.itertuples():
+        if isinstance(row.call, str) and row.call in ("IN", "OUT"):
+            lines.append(
+                f"rally {row.rally}: {row.call} at ({row.x_m:+.3f}, {row.y_m:+.3f}) m, margin"
+                f" {1000 * row.margin_m:+.0f} mm, sigma {1000 * row.sigma_m:.0f} mm,"
+                f" confidence {row.confidence:.3f}"
+            )
+        else:
+            lines.append(f"rally {row.rally}: no call ({getattr(row, 'status', 'no contact')})")
+    print("\n".join(lines))
+
+
+def run_demo(workspace: str | Path, rallies: int = 4, seed: int = 2026) -> Path:
+    """Simulate a match and its rig into ``workspace``, calibrate the rig from its landmarks,
+    process the match, and print the report's path. Returns that path."""
+    from hawkeye import calibration, simulate
+
+    ws = Path(workspace)
+    config = simulate.SimConfig(rallies=rallies, seed=seed, image_size=(1280, 720), fps=120.0)
+    t0 = time.perf_counter()
+    simulate.simulate_workspace(ws, config, rig_name="demo", match_name="demo", force=True)
+    print(f"simulated {rallies} rallies in {time.perf_counter() - t0:.1f} s")
+    calibration.run_calibration(ws / "calibration" / "demo")
+    result = process_match_with_progress(ws / "matches" / "demo")
+    print_summary(result)
+    report = result.report_dir / "report.html"
+    print(f"demo report: {report.resolve()}")
+    return report
