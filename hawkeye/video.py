@@ -1,0 +1,273 @@
+"""Reading the camera videos: one stream, or the two of a match in step.
+
+Frames are decoded with OpenCV (FFmpeg underneath). Nothing ever holds more than a few
+frames: memory stays flat however long the video is. A truncated or corrupt file is read
+as far as it decodes; the stream records where it stopped so the pipeline can say so.
+
+``StereoReader`` decodes each camera in its own thread (OpenCV releases the GIL while
+decoding) into a small bounded queue, so the two decoders overlap with each other and with
+the detector running on the previous frames.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from hawkeye.errors import InputError
+
+FPS_TOLERANCE = 1e-3  # relative: two streams of one match must agree on fps within 0.1 %
+QUEUE_FRAMES = 4  # frames buffered per decoding thread
+
+
+class VideoStream:
+    """One video file, read frame by frame.
+
+    fps : frames per second the container claims.   size : (w, h) pixels.
+    frame_count : the number of frames the container claims (may be wrong for broken files).
+    After iterating: ``frames_read``, ``stopped_early`` (fewer frames decoded than claimed)
+    and ``stopped_at`` (the first index that could not be read, or None).
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise InputError(self.path, "video file not found")
+        cap = cv2.VideoCapture(str(self.path))
+        if not cap.isOpened():
+            cap.release()
+            raise InputError(self.path, "not a readable video (FFmpeg cannot open it)")
+        ok, first = cap.read()
+        if not ok or first is None:
+            cap.release()
+            raise InputError(self.path, "video has no readable frames")
+        self._cap: cv2.VideoCapture | None = cap
+        self._first: np.ndarray | None = first
+        self.size: tuple[int, int] = (int(first.shape[1]), int(first.shape[0]))
+        fps = float(cap.get(cv2.CAP_PROP_FPS))
+        if not np.isfinite(fps) or fps <= 0:
+            cap.release()
+            raise InputError(self.path, "video does not state a frame rate")
+        self.fps = fps
+        self.frame_count = max(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 0)
+        self.frames_read = 0
+        self.stopped_early = False
+        self.stopped_at: int | None = None
+        self._started = False
+
+    def __enter__(self) -> VideoStream:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
+        self._first = None
+
+    def __iter__(self) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield (index, frame) with frame an (h, w, 3) BGR uint8 array, from frame 0."""
+        if self._started:
+            raise RuntimeError(f"{self.path}: a VideoStream can be iterated only once")
+        self._started = True
+        return self._frames()
+
+    def _frames(self) -> Iterator[tuple[int, np.ndarray]]:
+        index = 0
+        frame = self._first
+        self._first = None
+        while frame is not None:
+            self.frames_read = index + 1
+            yield index, frame
+            index += 1
+            frame = self._read_next()
+        self._finish(index)
+
+    def _read_next(self) -> np.ndarray | None:
+        if self._cap is None:
+            return None
+        ok, frame = self._cap.read()
+        if not ok or frame is None or frame.shape[1::-1] != self.size:
+            return None
+        return frame
+
+    def _finish(self, index: int) -> None:
+        # Containers round their frame count; one frame short of the claim is not an error.
+        if self.frame_count and index < self.frame_count - 1:
+            self.stopped_early = True
+            self.stopped_at = index
+        self.close()
+
+
+def open_video(path: str | Path) -> VideoStream:
+    """Open a video for reading; InputError(path, ...) if missing, not a video or empty."""
+    return VideoStream(path)
+
+
+class _Decoder(threading.Thread):
+    """Decode one stream into a bounded queue; ``None`` marks the end."""
+
+    def __init__(self, stream: VideoStream, skip: int,
+                 transform: Callable[[np.ndarray], np.ndarray] | None) -> None:
+        super().__init__(daemon=True, name=f"decode-{stream.path.name}")
+        self.stream = stream
+        self.skip = skip
+        self.transform = transform
+        self.queue: queue.Queue = queue.Queue(maxsize=QUEUE_FRAMES)
+        self.stop_event = threading.Event()
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        try:
+            for index, frame in self.stream:
+                if self.stop_event.is_set():
+                    break
+                if index < self.skip:
+                    continue
+                item = self.transform(frame) if self.transform is not None else frame
+                if not self._put((index, item)):
+                    break
+        except BaseException as e:  # surfaced in the consumer's thread
+            self.error = e
+        finally:
+            self._put(None)
+
+    def _put(self, item) -> bool:
+        while not self.stop_event.is_set():
+            try:
+                self.queue.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def get(self):
+        item = self.queue.get()
+        if self.error is not None:
+            raise self.error
+        return item
+
+    def stop(self) -> None:
+        self.stop_event.set()
+        # drain so a blocked put() can see the event
+        while True:
+            try:
+                self.queue.get_nowait()
+            except queue.Empty:
+                break
+        self.join(timeout=5.0)
+        self.stream.close()
+
+
+class StereoReader:
+    """The two streams of a match in step: yields (left_index, left_frame, right_frame).
+
+    The right frame shown with left frame i is right frame i + ``right_offset_frames``
+    (formats.md, match.json); a negative offset skips left frames instead. Iteration stops
+    when either stream ends. ``stopped_early_at`` is the left index where reading stopped
+    because a stream was truncated or corrupt (None if both were read to their end).
+    ``transform`` (optional) is applied to every frame inside the decoding thread
+    (e.g. a grayscale conversion), so that work overlaps too.
+    """
+
+    def __init__(self, left_path: str | Path, right_path: str | Path,
+                 right_offset_frames: int = 0,
+                 transform: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+        self.left = open_video(left_path)
+        try:
+            self.right = open_video(right_path)
+        except InputError:
+            self.left.close()
+            raise
+        self.offset = int(right_offset_frames)
+        self.transform = transform
+        self._decoders: list[_Decoder] = []
+        try:
+            self._check()
+        except InputError:
+            self.close()
+            raise
+        self.fps = self.left.fps
+        self.size = self.left.size
+        self.stopped_early_at: int | None = None
+        self.frames_yielded = 0
+
+    def _check(self) -> None:
+        left, right = self.left, self.right
+        if left.size != right.size:
+            raise InputError(right.path, f"frame size {right.size[0]}x{right.size[1]} differs"
+                             f" from {left.path.name} ({left.size[0]}x{left.size[1]})")
+        if abs(left.fps - right.fps) > FPS_TOLERANCE * left.fps:
+            raise InputError(right.path, f"frame rate {right.fps:.3f} fps differs from"
+                             f" {left.path.name} ({left.fps:.3f} fps)")
+        shorter = right if self.offset >= 0 else left
+        if shorter.frame_count and abs(self.offset) >= shorter.frame_count:
+            raise InputError(shorter.path, f"right_offset_frames {self.offset} is longer than"
+                             f" the video ({shorter.frame_count} frames)")
+
+    @property
+    def frame_count(self) -> int:
+        """Left frames that can be paired, by the containers' claims."""
+        n_left = self.left.frame_count - max(-self.offset, 0)
+        n_right = self.right.frame_count - max(self.offset, 0)
+        return max(min(n_left, n_right), 0)
+
+    def __enter__(self) -> StereoReader:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for d in self._decoders:
+            d.stop()
+        self._decoders = []
+        self.left.close()
+        self.right.close()
+
+    def __iter__(self) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+        left = _Decoder(self.left, max(-self.offset, 0), self.transform)
+        right = _Decoder(self.right, max(self.offset, 0), self.transform)
+        self._decoders = [left, right]
+        left.start()
+        right.start()
+        last_left = -1
+        try:
+            while True:
+                a, b = left.get(), right.get()
+                if a is None or b is None:
+                    break
+                self.frames_yielded += 1
+                yield a[0], a[1], b[1]
+                last_left = a[0]
+        finally:
+            for d in self._decoders:
+                d.stop()
+            self._decoders = []
+        self._note_stop(last_left + 1 if last_left >= 0 else max(-self.offset, 0))
+
+    def _note_stop(self, next_left: int) -> None:
+        if self.left.stopped_early or self.right.stopped_early:
+            self.stopped_early_at = next_left
+
+
+def decode_only_rate(left: str | Path, right: str | Path, max_frames: int = 600,
+                     transform: Callable[[np.ndarray], np.ndarray] | None = None) -> float:
+    """Frames per second (stereo pairs/s) of reading both videos and doing nothing else."""
+    with StereoReader(left, right, transform=transform) as reader:
+        start = time.perf_counter()
+        n = 0
+        for _ in reader:
+            n += 1
+            if n >= max_frames:
+                break
+        elapsed = time.perf_counter() - start
+    return n / elapsed if elapsed > 0 else float("nan")

@@ -1,0 +1,126 @@
+"""Video reading: single streams, truncated files, stereo pairing with an offset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from hawkeye.errors import InputError
+from hawkeye.video import StereoReader, decode_only_rate, open_video
+
+W, H, FPS = 160, 96, 30.0
+
+
+def frame_with_number(i: int) -> np.ndarray:
+    """A frame whose mean grey level encodes its index (robust to MJPEG compression)."""
+    return np.full((H, W, 3), 20 + 3 * i, np.uint8)
+
+
+def decoded_index(frame: np.ndarray) -> int:
+    return int(round((float(frame.mean()) - 20) / 3))
+
+
+def write_video(path: Path, n: int, fps: float = FPS, size: tuple[int, int] = (W, H),
+                first: int = 0) -> Path:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, size)
+    assert writer.isOpened()
+    for i in range(first, first + n):
+        writer.write(cv2.resize(frame_with_number(i), size))
+    writer.release()
+    return path
+
+
+def test_stream_reads_every_frame(tmp_path):
+    path = write_video(tmp_path / "a.avi", 40)
+    stream = open_video(path)
+    assert stream.size == (W, H)
+    assert stream.fps == pytest.approx(FPS)
+    assert stream.frame_count == 40
+    indices = [(i, decoded_index(f)) for i, f in stream]
+    assert indices == [(i, i) for i in range(40)]
+    assert stream.frames_read == 40
+    assert not stream.stopped_early and stream.stopped_at is None
+
+
+def test_missing_and_non_video_files_name_the_file(tmp_path):
+    with pytest.raises(InputError, match="not found") as e:
+        open_video(tmp_path / "nope.mp4")
+    assert e.value.path == tmp_path / "nope.mp4"
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(b"this is not a video" * 100)
+    with pytest.raises(InputError) as e:
+        open_video(junk)
+    assert e.value.path == junk
+    empty = tmp_path / "empty.avi"
+    empty.write_bytes(b"")
+    with pytest.raises(InputError):
+        open_video(empty)
+
+
+def test_truncated_video_is_read_as_far_as_possible(tmp_path):
+    path = write_video(tmp_path / "t.avi", 60)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(data[: len(data) // 2])
+    stream = open_video(cut)
+    assert stream.frame_count == 60  # the header still claims the full length
+    frames = [i for i, _ in stream]
+    assert 10 < len(frames) < 60
+    assert frames == list(range(len(frames)))
+    assert stream.stopped_early and stream.stopped_at == len(frames)
+
+
+@pytest.mark.parametrize("offset", [0, 3, -2])
+def test_stereo_pairs_frames_with_offset(tmp_path, offset):
+    left = write_video(tmp_path / "l.avi", 30)
+    right = write_video(tmp_path / "r.avi", 30)
+    with StereoReader(left, right, offset) as reader:
+        assert reader.frame_count == 30 - abs(offset)
+        triples = [(i, decoded_index(a), decoded_index(b)) for i, a, b in reader]
+    first = max(-offset, 0)
+    assert [t[0] for t in triples] == list(range(first, first + 30 - abs(offset)))
+    for i, a, b in triples:
+        assert a == i and b == i + offset
+    assert reader.stopped_early_at is None
+
+
+def test_stereo_stops_at_the_shorter_and_reports_a_truncated_stream(tmp_path):
+    left = write_video(tmp_path / "l.avi", 60)
+    right = write_video(tmp_path / "r.avi", 60)
+    data = right.read_bytes()
+    right.write_bytes(data[: len(data) // 2])
+    reader = StereoReader(left, right)
+    n = sum(1 for _ in reader)
+    assert 10 < n < 60
+    assert reader.stopped_early_at == n
+
+
+def test_stereo_checks_size_fps_and_offset(tmp_path):
+    left = write_video(tmp_path / "l.avi", 20)
+    small = write_video(tmp_path / "s.avi", 20, size=(W // 2, H // 2))
+    slow = write_video(tmp_path / "f.avi", 20, fps=25.0)
+    with pytest.raises(InputError, match="frame size") as e:
+        StereoReader(left, small)
+    assert e.value.path == small
+    with pytest.raises(InputError, match="frame rate") as e:
+        StereoReader(left, slow)
+    assert e.value.path == slow
+    right = write_video(tmp_path / "r.avi", 20)
+    with pytest.raises(InputError, match="longer than"):
+        StereoReader(left, right, 25)
+
+
+def test_early_break_and_transform_and_decode_rate(tmp_path):
+    left = write_video(tmp_path / "l.avi", 50)
+    right = write_video(tmp_path / "r.avi", 50)
+    to_gray = lambda f: cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)  # noqa: E731
+    with StereoReader(left, right, transform=to_gray) as reader:
+        for i, a, b in reader:
+            assert a.ndim == 2 and b.shape == (H, W)
+            if i == 5:
+                break
+    assert reader.stopped_early_at is None
+    assert decode_only_rate(left, right, max_frames=20) > 0
