@@ -72,5 +72,33 @@ def demo(
     run_demo(workspace, rallies=rallies)
 
 
+@app.command("import-camera")
+@reports_input_errors
+def import_camera(
+    source: Annotated[Path, typer.Argument(help="OpenCV YAML/XML/JSON or NYCU .cfg camera file")],
+    rig: Annotated[Path, typer.Option(help="rig folder, WS/calibration/<rig>")],
+    camera: Annotated[str, typer.Option(help="left or right")],
+) -> None:
+    """Import a camera calibrated elsewhere (K, distortion, R, t) into the rig's cameras.json."""
+    from hawkeye.interop import import_into_rig
+
+    imported = import_into_rig(rig, camera, source)
+    typer.echo(f"{camera}: imported {source.name}; Tsai conversion error over the image "
+               f"max {imported.conversion_max_px:.2f} px, RMS {imported.conversion_rms_px:.2f} px")
+
+
+@app.command("import-nycu")
+@reports_input_errors
+def import_nycu(
+    shared: Annotated[Path, typer.Argument(help="shared/data/nycu-cv2024-badminton-2cam")],
+    workspace: Annotated[Path, typer.Argument(help="workspace to create the rig and rallies in")],
+) -> None:
+    """Make a workspace for the real NYCU rig: its rig and one match per rally (videos linked)."""
+    from hawkeye.nycu import make_workspace
+
+    for path in make_workspace(shared, workspace):
+        typer.echo(str(path))
+
+
 def main() -> None:  # pragma: no cover
     sys.exit(app())

@@ -173,3 +173,26 @@ def read_camera_file(path: str | Path, image_size: tuple[int, int] | None = None
                 raise InputError(path, "missing image_size")
             return camera_from_opencv(data["K"], data["dist"], data["R"], data["t"], size)
     return read_opencv_file(path, image_size)
+
+
+def import_into_rig(
+    rig_path: str | Path, camera: str, source: str | Path, image_size: tuple[int, int] | None = None
+) -> ImportedCamera:
+    """Convert ``source`` and store it as ``camera`` (left/right) in the rig's cameras.json,
+    keeping the other camera if the file already has it."""
+    from hawkeye.workspace import CAMERAS, Rig, read_json
+
+    if camera not in CAMERAS:
+        raise InputError(source, f"camera must be left or right, not {camera!r}")
+    rig = Rig(rig_path)
+    imported = read_camera_file(source, image_size)
+    data = read_json(rig.cameras_path) if rig.cameras_path.exists() else {"cameras": {}}
+    data.setdefault("cameras", {})[camera] = imported.camera.to_dict() | {
+        "source": f"imported from {Path(source).name}",
+        "conversion_max_px": imported.conversion_max_px,
+    }
+    from hawkeye.workspace import write_json
+
+    rig.path.mkdir(parents=True, exist_ok=True)
+    write_json(rig.cameras_path, data)
+    return imported

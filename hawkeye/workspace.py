@@ -25,6 +25,8 @@ from hawkeye.court import check_discipline
 from hawkeye.errors import InputError
 
 CAMERAS = ("left", "right")
+_UMASK = os.umask(0)
+os.umask(_UMASK)
 LANDMARK_COLUMNS = ["name", "X", "Y", "Z", "u", "v"]
 
 
@@ -38,6 +40,7 @@ def atomic_file(path: Path) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        os.chmod(tmp_path, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the usual mode
         os.replace(tmp_path, path)
     finally:
         if tmp_path.exists():
