@@ -1,0 +1,120 @@
+"""Estimate the frame offset between the two streams from the shuttle's motion.
+
+For a candidate offset k, left frame i is paired with right frame i + k, and each pair
+of frames scores the smallest symmetric epipolar distance between their candidates
+(undistorted pixels, Hartley-Zisserman 11.4.3). The offset whose pairs agree best (the
+most frames below a threshold, ties broken by the median distance) wins. The sub-frame
+remainder comes from interpolating the right candidate between frames i + k and
+i + k + 1 (the shuttle moves nearly linearly over 1/120 s) and minimising the same score
+over the fraction. Only the moving shuttle tells time, so candidates that stay put
+(lines, a shuttle lying still) carry no information and are dropped first.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hawkeye.camera import CameraModel, epipolar_distance_px, fundamental_matrix
+from hawkeye.records import Detections
+
+
+@dataclass(frozen=True)
+class SyncConfig:
+    max_offset_frames: int = 60
+    inlier_px: float = 3.0
+    min_motion_px: float = 1.5  # a candidate must move at least this much between frames
+
+
+@dataclass(frozen=True)
+class SyncResult:
+    """ok, reason; offset_frames (int) and remainder_frames in [-0.5, 0.5]; per offset the
+    count of frames agreeing (scores: (2K+1,)) and the frames used."""
+
+    ok: bool
+    reason: str
+    offset_frames: int
+    remainder_frames: float
+    offsets: np.ndarray
+    scores: np.ndarray
+    median_epipolar_px: float
+
+
+def _by_frame(det: Detections, cam: CameraModel) -> dict[int, np.ndarray]:
+    """Undistorted candidate pixels grouped by frame."""
+    uv = cam.undistort(det.uv_px) if len(det) else np.zeros((0, 2))
+    out: dict[int, list] = {}
+    for f, p in zip(det.frame.astype(int), uv, strict=True):
+        out.setdefault(int(f), []).append(p)
+    return {f: np.array(v) for f, v in out.items()}
+
+
+def _moving(frames: dict[int, np.ndarray], min_motion_px: float) -> dict[int, np.ndarray]:
+    """Keep candidates that are not at (almost) the same place in the previous frame."""
+    kept = {}
+    for f, pts in frames.items():
+        prev = frames.get(f - 1)
+        if prev is None:
+            kept[f] = pts
+            continue
+        d = np.linalg.norm(pts[:, None, :] - prev[None, :, :], axis=2).min(axis=1)
+        if np.any(d >= min_motion_px):
+            kept[f] = pts[d >= min_motion_px]
+    return kept
+
+
+def _min_distance(F: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    ia, ib = np.meshgrid(np.arange(len(a)), np.arange(len(b)), indexing="ij")
+    return float(epipolar_distance_px(F, a[ia.ravel()], b[ib.ravel()]).min())
+
+
+def _score(F, left, right, k: int, inlier_px: float) -> tuple[int, float]:
+    d = [_min_distance(F, pts, right[f + k]) for f, pts in left.items() if f + k in right]
+    if not d:
+        return 0, np.inf
+    d = np.array(d)
+    return int(np.count_nonzero(d < inlier_px)), float(np.median(d))
+
+
+def _remainder(F, left, right, k: int, inlier_px: float) -> float:
+    """The fraction in [-0.5, 0.5] that minimises the interpolated epipolar distances."""
+    fractions = np.linspace(-0.5, 0.5, 41)
+    totals = np.zeros(len(fractions))
+    for f, pts in left.items():
+        before, a, b = (right.get(f + k + j) for j in (-1, 0, 1))
+        if any(p is None or len(p) != 1 for p in (before, a, b)):
+            continue
+        for j, frac in enumerate(fractions):
+            q = a + frac * (b - a) if frac >= 0 else a + frac * (a - before)
+            totals[j] += min(_min_distance(F, pts, q), inlier_px)
+    return float(fractions[np.argmin(totals)]) if totals.any() else 0.0
+
+
+def estimate_offset(
+    det_left: Detections,
+    det_right: Detections,
+    cams: dict[str, CameraModel],
+    config: SyncConfig = SyncConfig(),
+) -> SyncResult:
+    """``right_offset_frames``: right frame i + offset shows the instant of left frame i.
+
+    det_left, det_right : candidates per frame in each stream's own frame numbers.
+    """
+    F = fundamental_matrix(cams["left"], cams["right"])
+    left = _moving(_by_frame(det_left, cams["left"]), config.min_motion_px)
+    right = _moving(_by_frame(det_right, cams["right"]), config.min_motion_px)
+    offsets = np.arange(-config.max_offset_frames, config.max_offset_frames + 1)
+    if len(left) < 10 or len(right) < 10:
+        return SyncResult(False, "fewer than 10 frames with a moving candidate in a stream",
+                          0, 0.0, offsets, np.zeros(len(offsets)), np.nan)
+    results = [_score(F, left, right, int(k), config.inlier_px) for k in offsets]
+    counts = np.array([c for c, _ in results])
+    medians = np.array([m for _, m in results])
+    best = int(np.lexsort((medians, -counts))[0])
+    k = int(offsets[best])
+    if counts[best] < 5:
+        return SyncResult(False, "no offset makes the two streams' candidates agree",
+                          k, 0.0, offsets, counts, float(medians[best]))
+    frac = _remainder(F, left, right, k, config.inlier_px)
+    return SyncResult(True, "", k, frac, offsets, counts, float(medians[best]))
