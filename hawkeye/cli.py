@@ -72,6 +72,21 @@ def demo(
     run_demo(workspace, rallies=rallies)
 
 
+@app.command()
+@reports_input_errors
+def review(
+    match: Annotated[Path, typer.Argument(help="a processed match folder, WS/matches/<match>")],
+    rally: Annotated[int | None, typer.Option(help="rally to review [all: rebuild report]")] = None,
+    replay: Annotated[bool, typer.Option(help="rebuild the replay video (no --rally)")] = False,
+) -> None:
+    """Write one rally's review page (or rebuild the report) from a processed match."""
+    from hawkeye.report import ReportConfig, write_report_from_folder
+    from hawkeye.workspace import Match
+
+    config = ReportConfig(replay_video=replay)
+    typer.echo(str(write_report_from_folder(Match(match), rally=rally, config=config)))
+
+
 @app.command("import-camera")
 @reports_input_errors
 def import_camera(
