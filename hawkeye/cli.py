@@ -115,5 +115,35 @@ def import_nycu(
         typer.echo(str(path))
 
 
+@app.command()
+@reports_input_errors
+def calibrate(
+    rig: Annotated[Path, typer.Argument(help="the rig folder, WS/calibration/<rig>")],
+    intrinsics: Annotated[Path | None, typer.Option(help="board JSON, both cameras")] = None,
+    intrinsics_left: Annotated[Path | None, typer.Option(help="board JSON, left camera")] = None,
+    intrinsics_right: Annotated[Path | None, typer.Option(help="board JSON, right camera")] = None,
+    fix_intrinsics: Annotated[bool, typer.Option(help="fit only the pose (else: seed)")] = True,
+) -> None:
+    """Calibrate both cameras (Tsai 1987) from left.csv/right.csv; write cameras.json."""
+    from hawkeye.calibration import intrinsics_options, run_calibration
+
+    given = intrinsics_options(intrinsics, intrinsics_left, intrinsics_right)
+    run_calibration(rig, given, fix_intrinsics, echo=typer.echo)
+
+
+@app.command("calibrate-board")
+@reports_input_errors
+def calibrate_board(
+    images: Annotated[list[Path], typer.Argument(help="chessboard images of one camera")],
+    board: Annotated[str, typer.Option(help="inner corners, COLSxROWS")] = "9x6",
+    square_mm: Annotated[float, typer.Option(help="square size, mm")] = 25.0,
+    out: Annotated[Path | None, typer.Option(help="write the intrinsics JSON here")] = None,
+) -> None:
+    """Chessboard calibration (Zhang, via OpenCV) -> intrinsics for `calibrate --intrinsics`."""
+    from hawkeye.calibration import run_board_calibration
+
+    run_board_calibration(images, board, square_mm, out, echo=typer.echo)
+
+
 def main() -> None:  # pragma: no cover
     sys.exit(app())

@@ -1,0 +1,338 @@
+"""Tests of Tsai calibration (hawkeye.calibration) and the calibrate / calibrate-board commands."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from hawkeye import court
+from hawkeye.calibration import (
+    Intrinsics,
+    TsaiConfig,
+    calibrate_rig,
+    calibrate_tsai,
+    euler_zyx,
+    nearest_tsai_kappa1,
+)
+from hawkeye.cli import app
+from hawkeye.simulate import make_rig
+from hawkeye.workspace import Landmarks, Rig
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+WILLSON = DATA / "tsai-willson-v3.0b3"
+BOARD = DATA / "opencv-stereo-chessboard"
+NOISE_PX = 0.3
+DPY_MM = 0.023  # Willson's Photometrics Star I pixel pitch
+
+
+def held_out_points() -> np.ndarray:
+    """(N, 3) a floor grid over the court and points up to 3 m high (not landmarks)."""
+    g = np.mgrid[-3.05:3.06:0.5, -6.7:6.71:0.5].reshape(2, -1).T
+    layers = [np.column_stack([g[::3], np.full(len(g[::3]), z)]) for z in (1.0, 2.0, 3.0)]
+    return np.vstack([np.column_stack([g, np.zeros(len(g))]), *layers])
+
+
+def held_out_error_px(est, truth) -> np.ndarray:
+    pts = held_out_points()
+    seen = (truth.depth_m(pts) > 0) & truth.in_image(truth.project(pts))
+    return np.linalg.norm(est.project(pts[seen]) - truth.project(pts[seen]), axis=1)
+
+
+def noisy_landmarks(cam, rng, names=None):
+    names, xyz = court.landmark_array(names)
+    return names, xyz, cam.project(xyz) + rng.normal(0.0, NOISE_PX, (len(xyz), 2))
+
+
+# --- Willson's reference data -------------------------------------------------------------
+
+
+def willson(name: str):
+    if not WILLSON.is_dir():
+        pytest.skip("shared Willson data absent")
+    d = np.loadtxt(WILLSON / f"{name}_cd.dat")
+    pub = np.loadtxt(WILLSON / f"{name}_cpcc.dat")
+    return d[:, :3] / 1000.0, d[:, 3:], pub
+
+
+def run_willson(xyz, uv, optimiser: str):
+    return calibrate_tsai(xyz, uv, (576, 576), principal_point_px=(258.0, 204.0),
+                          pixel_pitch_mm=(DPY_MM, DPY_MM), config=TsaiConfig(optimiser=optimiser))
+
+
+def willson_sse_mm2(cam, xyz, uv) -> float:
+    """Willson's own objective: squared undistorted sensor-plane error (mm^2)."""
+    pc = cam.to_camera(xyz)
+    xd, yd = (uv[:, 0] - cam.cx) / cam.sx, uv[:, 1] - cam.cy
+    k = 1.0 + cam.kappa1 * (xd * xd + yd * yd)
+    ex = cam.f_px * pc[:, 0] / pc[:, 2] - xd * k
+    ey = cam.f_px * pc[:, 1] / pc[:, 2] - yd * k
+    return float(np.sum(ex * ex + ey * ey) * DPY_MM**2)
+
+
+def published_camera(pub) -> tuple:
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_euler("ZYX", pub[[16, 15, 14]]).as_matrix()
+    from hawkeye.camera import CameraModel
+
+    return CameraModel((576, 576), pub[9] / DPY_MM, pub[6], pub[7], R, pub[11:14] / 1000.0,
+                       sx=pub[8], kappa1=pub[10] * DPY_MM**2)
+
+
+def test_willson_noncoplanar_lmdif_matches_published():
+    xyz, uv, pub = willson("ncc")
+    r = run_willson(xyz, uv, "willson-lmdif")
+    c = r.camera
+    assert r.success and r.model == "non-coplanar" and not r.outliers
+    assert abs(c.f_px * DPY_MM / pub[9] - 1) < 1e-3
+    assert np.abs(c.T * 1000 - pub[11:14]).max() < 1.0
+    assert np.abs(np.degrees(euler_zyx(c.R) - pub[14:17])).max() < 0.02
+    assert abs(c.cx - pub[6]) < 1 and abs(c.cy - pub[7]) < 1
+    assert abs(c.sx - pub[8]) < 1e-4
+
+
+def test_willson_noncoplanar_converged_is_at_least_as_good_as_published():
+    xyz, uv, pub = willson("ncc")
+    r = run_willson(xyz, uv, "converged")
+    c = r.camera
+    # the converged least squares lies lower than Willson's early-stopped lmdif, in his metric
+    assert willson_sse_mm2(c, xyz, uv) <= willson_sse_mm2(published_camera(pub), xyz, uv)
+    # ... and differs only along the flat f-Tz valley
+    assert abs(c.f_px * DPY_MM / pub[9] - 1) < 3e-3
+    assert np.abs(c.T * 1000 - pub[11:14]).max() < 4.0
+    assert abs(c.T[2] / (c.f_px * DPY_MM) * 1000 / (pub[13] / pub[9]) - 1) < 2e-4
+    assert np.abs(np.degrees(euler_zyx(c.R) - pub[14:17])).max() < 0.02
+    assert abs(c.cx - pub[6]) < 1 and abs(c.cy - pub[7]) < 1 and abs(c.sx - pub[8]) < 1e-4
+    # Willson's basic calibration (nccal.log): f 68.168628 mm, Tz 1946.629897 mm
+    assert abs(r.basic.f_px * DPY_MM / 68.168628 - 1) < 1e-3
+    assert abs(r.basic.T[2] * 1000 - 1946.629897) < 2.0
+
+
+@pytest.mark.parametrize("optimiser", ["converged", "willson-lmdif"])
+def test_willson_coplanar(optimiser):
+    xyz, uv, pub = willson("cc")
+    r = run_willson(xyz, uv, optimiser)
+    c = r.camera
+    assert r.success and r.model == "coplanar" and c.sx == 1.0
+    f_mm = c.f_px * DPY_MM
+    assert abs((c.T[2] * 1000 / f_mm) / (pub[13] / pub[9]) - 1) < 1e-3
+    assert abs(f_mm / pub[9] - 1) < 0.02
+    assert np.abs(np.degrees(euler_zyx(c.R) - pub[14:17])).max() < 0.1
+    # basic (ccal.log): f 220.222296 mm
+    assert abs(r.basic.f_px * DPY_MM / 220.222296 - 1) < 2e-3
+
+
+# --- simulated rigs ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("layout,seed", [("wide", 11), ("binocular", 12), ("wide", 13)])
+def test_simulated_rig_accuracy_and_outlier(layout, seed):
+    rng = np.random.default_rng(seed)
+    for cam in make_rig(layout, (1280, 720), rng).values():
+        names, xyz, uv = noisy_landmarks(cam, rng)
+        bad = int(rng.integers(len(names)))
+        ang = rng.uniform(0, 2 * np.pi)
+        uv[bad] += 25.0 * np.array([np.cos(ang), np.sin(ang)])
+        r = calibrate_tsai(xyz, uv, cam.image_size, names=names)
+        assert r.success, r.reason
+        assert r.outlier_names == (names[bad],)
+        err = held_out_error_px(r.camera, cam)
+        assert np.median(err) < 0.5 and err.max() < 2.5
+        # centre within 4 sigma of the fit's own uncertainty (0.3 px noise gives 15-30 mm)
+        d = np.abs(r.camera.centre_m - cam.centre_m)
+        assert (d < 4 * r.centre_sigma_m + 1e-3).all() and np.linalg.norm(d) < 0.1
+        assert abs(r.camera.rms_px - NOISE_PX * np.sqrt(2)) < 0.15
+        assert r.residual_norm_px[bad] > 15.0
+
+
+def test_noise_free_round_trip_is_exact():
+    rng = np.random.default_rng(3)
+    cam = make_rig("wide", (1280, 720), rng)["left"]
+    names, xyz = court.landmark_array()
+    r = calibrate_tsai(xyz, cam.project(xyz), cam.image_size, names=names)
+    assert r.camera.rms_px < 1e-5
+    assert held_out_error_px(r.camera, cam).max() < 1e-3
+    assert abs(r.camera.kappa1 / cam.kappa1 - 1) < 1e-4
+
+
+def test_floor_only_landmarks_use_the_coplanar_model():
+    rng = np.random.default_rng(4)
+    cam = make_rig("binocular", (1280, 720), rng)["right"]
+    floor = [lm.name for lm in court.LANDMARKS if lm.on_floor]
+    names, xyz, uv = noisy_landmarks(cam, rng, floor)
+    r = calibrate_tsai(xyz, uv, cam.image_size, names=names)
+    assert r.success and r.model == "coplanar"
+    assert np.median(held_out_error_px(r.camera, cam)) < 1.0
+
+
+def test_fixed_intrinsics_fit_only_the_pose():
+    rng = np.random.default_rng(5)
+    cam = make_rig("wide", (1280, 720), rng)["right"]
+    names, xyz, uv = noisy_landmarks(cam, rng)
+    intr = Intrinsics(cam.image_size, cam.f_px, cam.cx, cam.cy, cam.sx, cam.kappa1)
+    r = calibrate_tsai(xyz, uv, cam.image_size, names=names, intrinsics=intr)
+    assert r.success and r.model == "fixed-intrinsics"
+    assert (r.camera.f_px, r.camera.cx, r.camera.kappa1) == (cam.f_px, cam.cx, cam.kappa1)
+    assert np.linalg.norm(r.camera.centre_m - cam.centre_m) < 0.03
+
+
+def test_failure_reasons_are_returned_not_raised():
+    names, xyz = court.landmark_array()
+    uv = np.full((len(xyz), 2), 100.0) + np.arange(len(xyz))[:, None]  # collinear pixels
+    r = calibrate_tsai(xyz, uv, (1280, 720), names=names)
+    assert not r.success and "collinear" in r.reason and r.camera is None
+    r = calibrate_tsai(xyz[:4], uv[:4], (1280, 720), names=names[:4])
+    assert not r.success and "at least" in r.reason
+
+
+def test_nearest_kappa1_matches_small_opencv_distortion():
+    K = np.array([[1000.0, 0, 640], [0, 1000.0, 360], [0, 0, 1]])
+    k1 = -0.005  # OpenCV: r_d = r_u (1 + k1 r_u^2), normalised; Tsai: r_u = r_d (1 + kappa r_d^2)
+    kappa = nearest_tsai_kappa1(K, np.array([k1, 0, 0, 0, 0]), (1280, 720))
+    assert kappa == pytest.approx(-k1 / 1000.0**2, rel=0.01)
+
+
+# --- the rig and the CLI -------------------------------------------------------------------
+
+
+def write_rig(path: Path, seed: int = 7, image_size=(1280, 720), mutate=None) -> Rig:
+    rng = np.random.default_rng(seed)
+    rig = Rig(path)
+    for name, cam in make_rig("wide", image_size, rng).items():
+        names, xyz, uv = noisy_landmarks(cam, rng)
+        lm = Landmarks(tuple(names), xyz, uv)
+        if mutate is not None:
+            lm = mutate(name, lm)
+        rig.write_landmarks(name, lm)
+    rig.write_rig_info({"image_size": list(image_size)})
+    return rig
+
+
+def test_calibrate_command_writes_cameras_json(tmp_path):
+    rig = write_rig(tmp_path / "calibration" / "r")
+    res = CliRunner().invoke(app, ["calibrate", str(rig.path)])
+    assert res.exit_code == 0, res.output
+    assert "left:" in res.output and "worst:" in res.output and "epipolar" in res.output
+    cams = rig.read_cameras()
+    assert set(cams) == {"left", "right"} and cams["left"].rms_px < 1.0
+    import json
+
+    info = json.loads(rig.cameras_path.read_text())["rig"]
+    assert info["epipolar_px"]["median"] < 1.0 and 7.0 < info["baseline_m"] < 10.5
+
+
+def test_calibrate_rig_names_the_outlier(tmp_path):
+    def click_wrong(name, lm):
+        if name == "left":
+            lm.uv_px[5] += [30.0, -10.0]
+        return lm
+
+    rc = calibrate_rig(write_rig(tmp_path / "r", mutate=click_wrong))
+    assert rc.results["left"].outlier_names == (court.LANDMARKS[5].name,)
+    assert rc.results["right"].outliers == ()
+    assert court.LANDMARKS[5].name not in rc.info["epipolar_px"]["per_landmark"]
+
+
+def test_calibrate_with_board_intrinsics_file(tmp_path):
+    import json
+
+    rng = np.random.default_rng(7)
+    truth = make_rig("wide", (1280, 720), rng)
+    rig = write_rig(tmp_path / "r", seed=7)
+    c = truth["left"]
+    board = {"image_size": [1280, 720], "f_px": c.f_px, "cx": c.cx, "cy": c.cy, "sx": 1.0,
+             "kappa1": c.kappa1}
+    (tmp_path / "board.json").write_text(json.dumps(board))
+    res = CliRunner().invoke(app, ["calibrate", str(rig.path), "--intrinsics-left",
+                                   str(tmp_path / "board.json")])
+    assert res.exit_code == 0, res.output
+    assert "fixed-intrinsics" in res.output
+    assert rig.read_cameras()["left"].f_px == pytest.approx(c.f_px)
+
+
+def _drop_to(n):
+    def mutate(name, lm):
+        return Landmarks(lm.names[:n], lm.xyz_m[:n], lm.uv_px[:n])
+    return mutate
+
+
+def _collinear(name, lm):
+    keep = [i for i, n in enumerate(lm.names) if "centre" in n and "post" not in n]
+    xyz = lm.xyz_m[keep].copy()
+    xyz[:, 2] = 0.0
+    return Landmarks(tuple(lm.names[i] for i in keep), xyz, lm.uv_px[keep])
+
+
+def _repeat(name, lm):
+    lm.xyz_m[3] = lm.xyz_m[2]
+    return lm
+
+
+def _outside(name, lm):
+    lm.uv_px[0] = [1400.0, 100.0]
+    return lm
+
+
+def _mirror(name, lm):  # left and right swapped: the court would be behind the camera
+    return Landmarks(lm.names, lm.xyz_m * np.array([-1.0, 1.0, 1.0]), lm.uv_px)
+
+
+def _floor_mirror(name, lm):
+    keep = [i for i, n in enumerate(lm.names) if "post" not in n and "tape" not in n]
+    return _mirror(name, Landmarks(tuple(lm.names[i] for i in keep), lm.xyz_m[keep],
+                                   lm.uv_px[keep]))
+
+
+@pytest.mark.parametrize("mutate,needle", [
+    (_drop_to(5), "at least"),
+    (_collinear, "collinear"),
+    (_repeat, "same court point"),
+    (_outside, "outside"),
+    (_mirror, "mirror"),
+    (_floor_mirror, "behind"),
+])
+def test_bad_landmarks_exit_2_without_writing(tmp_path, mutate, needle):
+    rig = write_rig(tmp_path / "r", mutate=mutate)
+    res = CliRunner().invoke(app, ["calibrate", str(rig.path)])
+    assert res.exit_code == 2, res.output
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "left.csv" in lines[0] and needle in lines[0], res.output
+    assert not rig.cameras_path.exists()
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (lambda p: p.write_text(p.read_text().replace(",u,", ",uu,")), "missing columns"),
+    (lambda p: p.write_text(p.read_text().replace("\n", "\nx,nan,1,0,5,5\n", 1)), "NaN"),
+    (lambda p: p.unlink(), "not found"),
+])
+def test_bad_files_exit_2_without_writing(tmp_path, edit, needle):
+    rig = write_rig(tmp_path / "r")
+    edit(rig.landmarks_path("right"))
+    res = CliRunner().invoke(app, ["calibrate", str(rig.path)])
+    assert res.exit_code == 2 and "right.csv" in res.output and needle in res.output, res.output
+    assert not rig.cameras_path.exists()
+
+
+# --- OpenCV's chessboard images -------------------------------------------------------------
+
+
+def test_board_calibration_and_single_view_tsai(tmp_path):
+    if not BOARD.is_dir():
+        pytest.skip("shared chessboard data absent")
+    lefts = sorted(BOARD.glob("left*.jpg"))
+    out = tmp_path / "board.json"
+    res = CliRunner().invoke(app, ["calibrate-board", *map(str, lefts), "--board", "9x6",
+                                   "--square-mm", "25", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    from hawkeye.calibration import board_points_m, find_board_corners, read_intrinsics
+
+    intr = read_intrinsics(out)
+    assert abs(intr.f_px / 535.9157 - 1) < 0.01  # OpenCV's reference/left_intrinsics.yml
+    assert intr.kappa1 > 0  # barrel
+    corners, size = find_board_corners(lefts[0], (9, 6))
+    r = calibrate_tsai(board_points_m((9, 6), 0.025), corners, size)
+    assert r.success and r.model == "coplanar"
+    assert abs(r.camera.f_px / 535.9157 - 1) < 0.1 and r.camera.rms_px < 1.0
