@@ -56,6 +56,7 @@ FLOOR_COLOUR = "#2f7a58"
 SURROUND_COLOUR = "#d8d8d8"
 LINE_COLOUR = "#ffffff"
 CLOSE_RING_COLOUR = "#ffd400"
+EDGE_COLOUR = "#ff8c00"  # the in-area's edge for the match's discipline
 REPLAY_FILE = "replay_left.mp4"
 REPORT_FILE = "report.html"
 
@@ -263,7 +264,8 @@ def rally_shot_table(
     Values missing from ``shots`` are measured on the trajectory (the first rows of a shot
     for its speed, the highest row for its apex).
     Columns: shot, hit_time_s, hit_x_m, hit_y_m, hit_z_m, from, speed_mps, apex_z_m,
-    net_clearance_m, end_y_m, type.
+    apex_y_m (where the flight peaks, NaN without a trajectory), net_clearance_m, net_z_m
+    (cork-centre height over the net), end_y_m, type, call (the serve's call, if any).
     """
     ids = set()
     if "shot" in trajectory.columns:
@@ -276,7 +278,7 @@ def rally_shot_table(
         rows.append(_shot_row(shot_id, trajectory, speed, shots))
     table = pd.DataFrame(rows, columns=[
         "shot", "hit_time_s", "hit_x_m", "hit_y_m", "hit_z_m", "from", "speed_mps",
-        "apex_z_m", "net_clearance_m", "end_y_m", "type",
+        "apex_z_m", "apex_y_m", "net_clearance_m", "net_z_m", "end_y_m", "type", "call",
     ])
     if table.empty:
         return table
@@ -317,12 +319,17 @@ def _shot_row(shot_id: int, trajectory: pd.DataFrame, speed: np.ndarray,
     apex = _num(first.get("apex_z_m"))
     if not np.isfinite(apex) and len(xyz):
         apex = float(np.nanmax(xyz[:, 2]))
+    serve = _text(first.get("serve_call"))
+    if serve:
+        serve = f"serve {serve} {format_margin_mm(_num(first.get('serve_margin_m')))}"
     end_y = float(xyz[-1, 1]) if len(xyz) else math.nan
+    apex_y = float(xyz[np.nanargmax(xyz[:, 2]), 1]) if len(xyz) else math.nan
+    _, net_z, clearance = net_crossing(xyz)
     return {
         "shot": shot_id, "hit_time_s": hit_t, "hit_x_m": hit[0], "hit_y_m": hit[1],
         "hit_z_m": hit[2], "from": hitting_side(-hit[1]) if np.isfinite(hit[1]) else "—",
-        "speed_mps": v0, "apex_z_m": apex, "net_clearance_m": net_crossing(xyz)[2],
-        "end_y_m": end_y, "type": "",
+        "speed_mps": v0, "apex_z_m": apex, "apex_y_m": apex_y, "net_clearance_m": clearance,
+        "net_z_m": net_z, "end_y_m": end_y, "type": "", "call": serve,
     }
 
 
@@ -382,6 +389,10 @@ def _draw_court(ax, discipline: str, line_width_scale: float = 1.0) -> None:
                                facecolor=LINE_COLOUR, edgecolor="none", zorder=1))
     ax.plot([-court.NET_POST_X_M, court.NET_POST_X_M], [0, 0], color="#222222",
             lw=1.5 * line_width_scale, zorder=2)
+    area = court.rally_area(discipline)
+    ax.add_patch(Rectangle((area.x_min, area.y_min), area.x_max - area.x_min,
+                           area.y_max - area.y_min, facecolor="none", edgecolor=EDGE_COLOUR,
+                           lw=0.8 * line_width_scale, ls="--", zorder=2))
     ax.set_aspect("equal", adjustable="box")
 
 
@@ -413,14 +424,18 @@ def _call_of(row) -> str:
 
 
 def _sigma_ellipse(row) -> Ellipse | Circle | None:
-    """The 1-sigma ellipse if the row has a covariance, else a circle of sigma_m."""
+    """The 1-sigma ellipse if the row has the contact's covariance (cov_xx_m2, cov_xy_m2,
+    cov_yy_m2, or sigma_x_m, sigma_y_m), else a circle of sigma_m."""
     x, y = _num(row.get("x_m")), _num(row.get("y_m"))
-    sx, sy = _num(row.get("sigma_x_m")), _num(row.get("sigma_y_m"))
+    cxx, cyy = _num(row.get("cov_xx_m2")), _num(row.get("cov_yy_m2"))
+    if not (np.isfinite(cxx) and np.isfinite(cyy)):
+        cxx, cyy = _num(row.get("sigma_x_m")) ** 2, _num(row.get("sigma_y_m")) ** 2
     colour = CALL_COLOURS[_call_of(row)]
     style = dict(facecolor="none", edgecolor=colour, alpha=0.6, lw=0.8, zorder=3)
-    if np.isfinite(sx) and np.isfinite(sy):
+    if np.isfinite(cxx) and np.isfinite(cyy):
         cxy = _num(row.get("cov_xy_m2"), 0.0)
-        vals, vecs = np.linalg.eigh(np.array([[sx * sx, cxy], [cxy, sy * sy]]))
+        cxy = cxy if np.isfinite(cxy) else 0.0
+        vals, vecs = np.linalg.eigh(np.array([[cxx, cxy], [cxy, cyy]]))
         angle = math.degrees(math.atan2(vecs[1, 1], vecs[0, 1]))
         return Ellipse((x, y), 2 * math.sqrt(vals[1]), 2 * math.sqrt(max(vals[0], 0.0)),
                        angle=angle, **style)
@@ -431,11 +446,11 @@ def _sigma_ellipse(row) -> Ellipse | Circle | None:
 def render_landing_map(landings: pd.DataFrame, discipline: str, dpi: int = 100) -> CourtMap:
     """The court to scale, landings coloured by call with 1-sigma ellipses, one panel per
     half that hit. Rows without a contact point (NaN x_m/y_m) are left out."""
-    fig = _figure(8.0, 8.4, dpi)
+    fig = _figure(8.0, 7.8, dpi)
     landed = _landed(landings)
     axes = {}
     for i, side in enumerate(("near", "far")):
-        ax = fig.add_axes([0.04 + 0.5 * i, 0.03, 0.44, 0.9])
+        ax = fig.add_axes([0.05 + 0.5 * i, 0.035, 0.43, 0.915])
         _draw_court(ax, discipline)
         rows = [r for _, r in landed.iterrows() if hitting_side(float(r["y_m"])) == side]
         for r in rows:
@@ -465,19 +480,19 @@ def _court_limits(ax, pad_m: float = 0.6) -> None:
 
 def render_heatmaps(landings: pd.DataFrame, discipline: str, dpi: int = 100) -> bytes:
     """Landing density per half that hit: counts on a 10 x 20 grid over the doubles court."""
-    fig = _figure(8.0, 8.4, dpi)
+    fig = _figure(8.0, 7.8, dpi)
     landed = _landed(landings)
     x_edges = np.linspace(-court.HALF_WIDTH_DOUBLES_M, court.HALF_WIDTH_DOUBLES_M, 11)
     y_edges = np.linspace(-court.HALF_LENGTH_M, court.HALF_LENGTH_M, 21)
     for i, side in enumerate(("near", "far")):
-        ax = fig.add_axes([0.04 + 0.5 * i, 0.03, 0.44, 0.9])
+        ax = fig.add_axes([0.05 + 0.5 * i, 0.035, 0.43, 0.915])
         _draw_court(ax, discipline)
         y = landed["y_m"].to_numpy(float) if len(landed) else np.zeros(0)
         x = landed["x_m"].to_numpy(float) if len(landed) else np.zeros(0)
         mine = np.array([hitting_side(v) == side for v in y], bool)
         counts, _, _ = np.histogram2d(x[mine], y[mine], bins=[x_edges, y_edges])
         shown = np.where(counts > 0, counts, np.nan)
-        ax.imshow(shown.T, origin="lower", cmap="magma_r", alpha=0.85, zorder=2,
+        ax.imshow(shown.T, origin="lower", cmap="magma_r", alpha=0.85, zorder=0.5,
                   extent=(x_edges[0], x_edges[-1], y_edges[0], y_edges[-1]),
                   vmin=0, vmax=max(1.0, float(counts.max(initial=0))))
         _court_limits(ax)
@@ -531,10 +546,18 @@ def _mark_shots(ax_top, ax_side, shot_table: pd.DataFrame) -> None:
         ax_side.scatter([r.hit_y_m], [r.hit_z_m], s=28, c="white", edgecolors="black", zorder=5)
         ax_side.annotate(f"{r.shot}: {r.type}", (r.hit_y_m, r.hit_z_m), xytext=(4, 4),
                          textcoords="offset points", fontsize=7)
-        if np.isfinite(r.apex_z_m):
-            ax_side.axhline(r.apex_z_m, color="grey", lw=0.4, ls=":")
-            ax_side.annotate(f"apex {r.apex_z_m:.2f} m", (r.hit_y_m, r.apex_z_m), fontsize=6,
-                             xytext=(0, 2), textcoords="offset points", color="dimgrey")
+        if np.isfinite(r.apex_y_m) and r.apex_z_m > r.hit_z_m + 0.1:
+            ax_side.scatter([r.apex_y_m], [r.apex_z_m], marker="^", s=22, c="dimgrey",
+                            zorder=5)
+            ax_side.annotate(f"apex {r.apex_z_m:.2f} m", (r.apex_y_m, r.apex_z_m),
+                             xytext=(4, 2), textcoords="offset points", fontsize=7,
+                             color="dimgrey")
+        if np.isfinite(r.net_clearance_m):
+            ax_side.scatter([0.0], [r.net_z_m], marker="_", s=60, c="black", zorder=5)
+            ax_side.annotate(f"net +{100 * r.net_clearance_m:.0f} cm"
+                             if r.net_clearance_m >= 0 else
+                             f"net {100 * r.net_clearance_m:.0f} cm", (0.0, r.net_z_m),
+                             xytext=(4, -9), textcoords="offset points", fontsize=7)
 
 
 def _side_view_frame(ax) -> None:
@@ -575,11 +598,21 @@ def render_line_review(landing: pd.Series, discipline: str, crops: list[CameraCr
     n = 1 + len(crops)
     fig = _figure(3.6 * n, 3.9, config.dpi)
     ax = fig.add_axes([0.06 / n, 0.12, 0.82 / n, 0.72])
-    _draw_closeup(ax, landing, discipline, config.closeup_half_mm)
+    _draw_closeup(ax, landing, discipline, _closeup_half_mm(landing, config))
     for i, crop in enumerate(crops):
         cax = fig.add_axes([(i + 1 + 0.06) / n, 0.12, 0.86 / n, 0.72])
         _draw_crop(cax, crop, CALL_COLOURS[_call_of(landing)])
     return _png(fig)
+
+
+def _closeup_half_mm(landing: pd.Series, config: ReportConfig) -> float:
+    """Half-size of the close-up: the configured size, widened (up to 0.6 m) so that the
+    nearest line and the in-area edge are in view."""
+    x, y = _num(landing.get("x_m")), _num(landing.get("y_m"))
+    s = court.nearest_line(x, y)
+    to_line = math.hypot(max(s.x_min - x, 0.0, x - s.x_max), max(s.y_min - y, 0.0, y - s.y_max))
+    need_m = max(to_line, min(abs(_num(landing.get("margin_m"), 0.0)), 0.6)) + 0.03
+    return float(np.clip(1000 * need_m, config.closeup_half_mm, 600.0))
 
 
 def _draw_closeup(ax, landing: pd.Series, discipline: str, half_mm: float) -> None:
@@ -596,8 +629,10 @@ def _draw_closeup(ax, landing: pd.Series, discipline: str, half_mm: float) -> No
                                edgecolor="none", zorder=1))
     area = court.rally_area(discipline)
     (ex, ey), (fx, fy) = mm(area.x_min, area.y_min), mm(area.x_max, area.y_max)
-    ax.add_patch(Rectangle((ex, ey), fx - ex, fy - ey, facecolor="none", edgecolor="#ff8c00",
+    ax.add_patch(Rectangle((ex, ey), fx - ex, fy - ey, facecolor="none", edgecolor=EDGE_COLOUR,
                            lw=1.0, ls="--", zorder=2))
+    ax.text(0.02, 0.02, "dashed: edge of the in-area", transform=ax.transAxes, fontsize=6,
+            color=EDGE_COLOUR)
     call = _call_of(landing)
     colour = CALL_COLOURS[call]
     ax.add_patch(Circle((0, 0), SHUTTLE.cork_radius_m * 1000, facecolor=colour,
@@ -616,7 +651,7 @@ def _draw_closeup(ax, landing: pd.Series, discipline: str, half_mm: float) -> No
     ax.set_xlabel("x from contact (mm)", fontsize=7)
     ax.set_ylabel("y from contact (mm)", fontsize=7)
     ax.tick_params(labelsize=6)
-    ax.set_title(f"{line.name.replace('_', ' ')}\n{call} {margin}, confidence "
+    ax.set_title(f"nearest line: {line.name.replace('_', ' ')}\n{call} {margin}, confidence "
                  f"{format_confidence(_num(landing.get('confidence')))}", fontsize=8)
 
 
@@ -945,6 +980,11 @@ def summary_table(match_name: str, landings: pd.DataFrame, trajectory: pd.DataFr
     return pd.DataFrame(rows, columns=["item", "value"])
 
 
+def _text(value) -> str:
+    return "" if value is None or (not isinstance(value, str) and pd.isna(value)) \
+        else str(value)
+
+
 def _row_close(row) -> bool:
     if "close" in row.index and not pd.isna(row["close"]):
         return _as_bool(row["close"])
@@ -967,7 +1007,8 @@ def rallies_table(landings: pd.DataFrame) -> pd.DataFrame:
             "sigma": format_margin_mm(_num(r.get("sigma_m"))).lstrip("+"),
             "confidence": format_confidence(_num(r.get("confidence"))),
             "close": "close" if _row_close(r) else "",
-            "status": str(r.get("status", "")) if not pd.isna(r.get("status", "")) else "",
+            "status": _text(r.get("status")) + (f" ({_text(r.get('reason'))})"
+                                                 if _text(r.get("reason")) else ""),
         })
     return pd.DataFrame(rows).replace("nan", "—")
 
@@ -1030,6 +1071,7 @@ def _shot_display(table: pd.DataFrame) -> pd.DataFrame:
         "apex (m)": fmt(table["apex_z_m"], ".2f"),
         "net clearance (cm)": fmt(table["net_clearance_m"], "+.0f", 100.0),
         "type": table["type"],
+        "call": table["call"],
     })
 
 
