@@ -1,0 +1,316 @@
+"""``hawkeye bench calibration``: Tsai calibration against published and OpenCV figures.
+
+1. Reg Willson's reference data (non-coplanar ncc_cd.dat, coplanar cc_cd.dat): our converged
+   least squares, our reproduction of Willson's lmdif stopping rule, his published results, and
+   OpenCV's ``calibrateCamera`` on the same points.
+2. OpenCV's chessboard images: Tsai (coplanar) on every single view vs OpenCV's reference
+   intrinsics, and the stereo baseline from each left/right pair vs the PROVENANCE figure.
+3. Simulated rigs (``hawkeye.simulate.make_rig``, 0.3 px landmark noise, several seeds):
+   held-out reprojection error and camera-centre error vs the true camera, a planted 25 px
+   outlier, beside OpenCV ``calibrateCamera`` and ``solvePnP`` with the true intrinsics.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from hawkeye import court
+from hawkeye.calibration import (
+    Intrinsics,
+    TsaiConfig,
+    board_points_m,
+    calibrate_board,
+    calibrate_tsai,
+    euler_zyx,
+    find_board_corners,
+    nearest_tsai_kappa1,
+)
+from hawkeye.camera import CameraModel
+
+DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
+WILLSON = DATA / "tsai-willson-v3.0b3"
+BOARD = DATA / "opencv-stereo-chessboard"
+DPY_MM = 0.023
+NOISE_PX = 0.3
+OUTLIER_PX = 25.0
+REF_F_PX = 535.91573396163199  # reference/left_intrinsics.yml
+REF_BASELINE_MM = 3.3449 * 25.0  # PROVENANCE: |T| = 3.3449 squares, 25 mm squares
+OPENCV_K1_ONLY = cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3
+
+
+def run(quick: bool = False) -> None:
+    t0 = time.perf_counter()
+    if WILLSON.is_dir():
+        _willson("ncc", "non-coplanar, 300 points")
+        _willson("cc", "coplanar, 100 points")
+    else:
+        print(f"(skipped Willson: {WILLSON} absent)")
+    if BOARD.is_dir():
+        _chessboard()
+    else:
+        print(f"(skipped chessboard: {BOARD} absent)")
+    _simulated(seeds=range(3) if quick else range(10))
+    print(f"\nbench calibration: {time.perf_counter() - t0:.1f} s")
+
+
+# --- 1. Willson ----------------------------------------------------------------------------
+
+
+def _willson_row(cam: CameraModel) -> dict:
+    ang = np.degrees(euler_zyx(cam.R))
+    f_mm = cam.f_px * DPY_MM
+    return {"f mm": f_mm, "Tx mm": cam.T[0] * 1e3, "Ty mm": cam.T[1] * 1e3,
+            "Tz mm": cam.T[2] * 1e3, "Rx deg": ang[0], "Ry deg": ang[1], "Rz deg": ang[2],
+            "Cx px": cam.cx, "Cy px": cam.cy, "sx": cam.sx,
+            "kappa1 1/mm2": cam.kappa1 / DPY_MM**2, "Tz/f": cam.T[2] * 1e3 / f_mm}
+
+
+def _published(pub: np.ndarray) -> CameraModel:
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_euler("ZYX", pub[[16, 15, 14]]).as_matrix()
+    return CameraModel((576, 576), pub[9] / DPY_MM, pub[6], pub[7], R, pub[11:14] / 1e3,
+                       sx=pub[8], kappa1=pub[10] * DPY_MM**2)
+
+
+def _opencv_single_view(xyz: np.ndarray, uv: np.ndarray, size: tuple[int, int],
+                        K0: np.ndarray, planar: bool) -> CameraModel | None:
+    """cv2.calibrateCamera on one view, k1 only, seeded with K0; as a Tsai-like CameraModel."""
+    flags = OPENCV_K1_ONLY | cv2.CALIB_USE_INTRINSIC_GUESS
+    if planar:
+        flags |= cv2.CALIB_FIX_ASPECT_RATIO
+    try:
+        _, K, dist, rv, tv = cv2.calibrateCamera(
+            [xyz.astype(np.float32)], [uv.astype(np.float32)], size, K0.copy(), None,
+            flags=flags)
+    except cv2.error:
+        return None
+    R = cv2.Rodrigues(rv[0])[0]
+    cam = CameraModel(size, K[1, 1], K[0, 2], K[1, 2], R, tv[0].ravel(), sx=K[0, 0] / K[1, 1],
+                      kappa1=nearest_tsai_kappa1(K, dist, size))
+    return cam if np.isfinite(cam.f_px) else None
+
+
+def _mean_err_px(cam: CameraModel | None, xyz: np.ndarray, uv: np.ndarray) -> float:
+    if cam is None:
+        return float("nan")
+    return float(np.mean(np.linalg.norm(cam.project(xyz) - uv, axis=1)))
+
+
+def _willson(name: str, what: str) -> None:
+    d = np.loadtxt(WILLSON / f"{name}_cd.dat")
+    xyz, uv = d[:, :3] / 1e3, d[:, 3:]
+    pub = _published(np.loadtxt(WILLSON / f"{name}_cpcc.dat"))
+    kw = dict(principal_point_px=(258.0, 204.0), pixel_pitch_mm=(DPY_MM, DPY_MM))
+    conv = calibrate_tsai(xyz, uv, (576, 576), **kw)
+    lm = calibrate_tsai(xyz, uv, (576, 576), config=TsaiConfig(optimiser="willson-lmdif"), **kw)
+    f0 = conv.linear.f_px
+    K0 = np.array([[f0, 0, 258.0], [0, f0, 204.0], [0, 0, 1]])
+    ocv = _opencv_single_view(xyz, uv, (576, 576), K0, planar=name == "cc")
+    cols = {"published full": pub, "ours converged": conv.camera,
+            "ours Willson-lmdif": lm.camera, "OpenCV calib.": ocv}
+    rows = {k: _willson_row(c) if c is not None else None for k, c in cols.items()}
+    print(f"\n== Willson {name}_cd.dat ({what}); OpenCV seeded with Tsai's linear f ==")
+    print(f"{'':14s}" + "".join(f"{k:>20s}" for k in cols))
+    for key in rows["published full"]:
+        vals = [r[key] if r else float("nan") for r in rows.values()]
+        fmt = "{:20.4e}" if "kappa" in key else ("{:20.6f}" if key == "sx" else "{:20.4f}")
+        print(f"{key:14s}" + "".join(fmt.format(v) for v in vals))
+    errs = [_mean_err_px(c, xyz, uv) for c in cols.values()]
+    print(f"{'mean err px':14s}" + "".join(f"{e:20.6f}" for e in errs))
+    p, c, w = rows["published full"], rows["ours converged"], rows["ours Willson-lmdif"]
+    for lab, r in (("converged", c), ("Willson-lmdif", w)):
+        dT = max(abs(r[k] - p[k]) for k in ("Tx mm", "Ty mm", "Tz mm"))
+        dA = max(abs(r[k] - p[k]) for k in ("Rx deg", "Ry deg", "Rz deg"))
+        print(f"  ours {lab:14s} vs published: f {100 * (r['f mm'] / p['f mm'] - 1):+.3f} %, "
+              f"T max {dT:.2f} mm, angles max {dA:.4f} deg, Cx {r['Cx px'] - p['Cx px']:+.2f} "
+              f"Cy {r['Cy px'] - p['Cy px']:+.2f} px, sx {r['sx'] - p['sx']:+.1e}, "
+              f"Tz/f {100 * (r['Tz/f'] / p['Tz/f'] - 1):+.4f} %")
+    basic_pub = {"ncc": (68.168628, 1946.629897), "cc": (220.222296, 5375.732834)}[name]
+    b = conv.basic
+    print(f"  basic Tsai (f, Tz, kappa1): ours f {b.f_px * DPY_MM:.4f} mm, "
+          f"Tz {b.T[2] * 1e3:.3f} mm; published f {basic_pub[0]:.4f} mm, "
+          f"Tz {basic_pub[1]:.3f} mm")
+
+
+# --- 2. chessboard -------------------------------------------------------------------------
+
+
+def _board_views(side: str) -> dict[str, tuple[np.ndarray, tuple[int, int]]]:
+    out = {}
+    for p in sorted(BOARD.glob(f"{side}*.jpg")):
+        found = find_board_corners(p, (9, 6))
+        if found is not None:
+            out[p.stem[len(side):]] = found
+    return out
+
+
+def _chessboard() -> None:
+    obj = board_points_m((9, 6), 0.025)
+    views = {s: _board_views(s) for s in ("left", "right")}
+    print("\n== OpenCV chessboard images (9x6, 25 mm), single views ==")
+    ours, ocv = {}, {}
+    for side in ("left", "right"):
+        for num, (uv, size) in views[side].items():
+            r = calibrate_tsai(obj, uv, size)
+            ours[side, num] = r.camera if r.success else None
+            w, h = size
+            K0 = np.array([[w, 0, (w - 1) / 2], [0, w, (h - 1) / 2], [0, 0, 1.0]])
+            ocv[side, num] = _opencv_single_view(obj, uv, size, K0, planar=True)
+    f_ours = [c.f_px for (s, _), c in ours.items() if s == "left" and c is not None]
+    f_ocv = [c.f_px for (s, _), c in ocv.items() if s == "left" and c is not None]
+    print(f"left f per view, Tsai : {' '.join(f'{f:.0f}' for f in f_ours)}")
+    print(f"left f per view, OpenCV: {' '.join(f'{f:.0f}' for f in f_ocv)}")
+    for lab, fs in (("Tsai single view", f_ours), ("OpenCV single view", f_ocv)):
+        med = float(np.median(fs))
+        print(f"  {lab:20s} median f {med:.1f} px ({100 * (med / REF_F_PX - 1):+.2f} % vs "
+              f"OpenCV reference {REF_F_PX:.1f} px, {len(fs)} views)")
+    boards = {s: calibrate_board(sorted(BOARD.glob(f"{s}*.jpg")), (9, 6), 25.0)
+              for s in ("left", "right")}
+    bl = boards["left"]
+    print(f"  board (13 views, Zhang/OpenCV): f {bl.intrinsics.f_px:.1f} px "
+          f"({100 * (bl.intrinsics.f_px / REF_F_PX - 1):+.2f} %), RMS {bl.rms_px:.3f} px, "
+          f"Tsai kappa1 {bl.intrinsics.kappa1:.3e}/px^2")
+    _baselines(obj, views, ours, ocv, {s: b.intrinsics for s, b in boards.items()}, boards)
+
+
+def _baselines(obj, views, ours, ocv, intr: dict[str, Intrinsics], boards) -> None:
+    pairs = sorted(set(views["left"]) & set(views["right"]))
+    fixed = {}
+    for side in ("left", "right"):
+        for num in pairs:
+            uv, size = views[side][num]
+            r = calibrate_tsai(obj, uv, size, intrinsics=intr[side])
+            fixed[side, num] = r.camera if r.success else None
+    pnp = {}
+    for side, b in boards.items():
+        for num in pairs:
+            uv, _ = views[side][num]
+            ok, rv, tv = cv2.solvePnP(obj, uv, b.camera_matrix, b.dist_coeffs)
+            pnp[side, num] = (-cv2.Rodrigues(rv)[0].T @ tv.ravel()) if ok else None
+
+    def baseline(cams, num):
+        a, b = cams.get(("left", num)), cams.get(("right", num))
+        if a is None or b is None:
+            return float("nan")
+        ca = a if isinstance(a, np.ndarray) else a.centre_m
+        cb = b if isinstance(b, np.ndarray) else b.centre_m
+        return 1e3 * float(np.linalg.norm(ca - cb))
+
+    print(f"stereo baseline per pair, mm (PROVENANCE: {REF_BASELINE_MM:.1f} mm):")
+    table = {"Tsai single view": ours, "Tsai, board intrinsics": fixed,
+             "OpenCV single view": ocv, "OpenCV solvePnP, board K": pnp}
+    for lab, cams in table.items():
+        b = np.array([baseline(cams, n) for n in pairs])
+        med = float(np.nanmedian(b))
+        print(f"  {lab:26s} median {med:6.1f} ({100 * (med / REF_BASELINE_MM - 1):+.2f} %) "
+              f" per pair: {' '.join(f'{v:.0f}' for v in b)}")
+
+
+# --- 3. simulated rigs ----------------------------------------------------------------------
+
+
+def _held_out_points() -> np.ndarray:
+    g = np.mgrid[-3.05:3.06:0.5, -6.7:6.71:0.5].reshape(2, -1).T
+    layers = [np.column_stack([g[::3], np.full(len(g[::3]), z)]) for z in (1.0, 2.0, 3.0)]
+    return np.vstack([np.column_stack([g, np.zeros(len(g))]), *layers])
+
+
+class _OpenCVCam:
+    """A camera fitted by OpenCV (K, dist, rvec, tvec) with project() and centre_m."""
+
+    def __init__(self, K, dist, rv, tv):
+        self.K, self.dist, self.rv, self.tv = K, dist, rv, tv
+        self.centre_m = -cv2.Rodrigues(rv)[0].T @ tv.ravel()
+
+    def project(self, xyz):
+        return cv2.projectPoints(xyz, self.rv, self.tv, self.K, self.dist)[0].reshape(-1, 2)
+
+
+def _opencv_calibrate(xyz, uv, size):
+    w, h = size
+    K0 = np.array([[float(w), 0, (w - 1) / 2], [0, float(w), (h - 1) / 2], [0, 0, 1]])
+    flags = OPENCV_K1_ONLY | cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_ASPECT_RATIO
+    try:
+        _, K, d, rv, tv = cv2.calibrateCamera([xyz.astype(np.float32)],
+                                              [uv.astype(np.float32)], size, K0, None,
+                                              flags=flags)
+    except cv2.error:
+        return None
+    return _OpenCVCam(K, d, rv[0], tv[0])
+
+
+def _opencv_pnp_true_k(xyz, uv, truth: CameraModel) -> CameraModel | None:
+    """solvePnP on the undistorted pixels with the true intrinsics, as a Tsai camera."""
+    ok, rv, tv = cv2.solvePnP(xyz, truth.undistort(uv), truth.K, None)
+    if not ok:
+        return None
+    return CameraModel(truth.image_size, truth.f_px, truth.cx, truth.cy,
+                       cv2.Rodrigues(rv)[0], tv.ravel(), sx=truth.sx, kappa1=truth.kappa1)
+
+
+def _score(cam, truth: CameraModel, pts: np.ndarray) -> tuple[float, float, float]:
+    """Held-out raw-pixel error median, max (px) and camera-centre error (mm)."""
+    if cam is None:
+        return float("nan"), float("nan"), float("nan")
+    seen = (truth.depth_m(pts) > 0) & truth.in_image(truth.project(pts))
+    e = np.linalg.norm(cam.project(pts[seen]) - truth.project(pts[seen]), axis=1)
+    dc = 1e3 * float(np.linalg.norm(cam.centre_m - truth.centre_m))
+    return float(np.median(e)), float(e.max()), dc
+
+
+def _simulated(seeds) -> None:
+    from hawkeye.simulate import make_rig
+
+    names, xyz = court.landmark_array()
+    pts = _held_out_points()
+    print(f"\n== simulated rigs, 1280x720, {len(names)} court landmarks, {NOISE_PX} px noise, "
+          f"seeds {seeds.start}..{seeds.stop - 1}; held-out: floor grid + points to 3 m ==")
+    print("per camera: held-out reprojection median / max px, camera centre error mm")
+    stats: dict[str, list] = {}
+    named = total = 0
+    for layout in ("wide", "binocular"):
+        for seed in seeds:
+            rng = np.random.default_rng(1000 + seed)
+            for truth in make_rig(layout, (1280, 720), rng).values():
+                uv = truth.project(xyz) + rng.normal(0.0, NOISE_PX, (len(xyz), 2))
+                bad = int(rng.integers(len(xyz)))
+                ang = rng.uniform(0, 2 * np.pi)
+                uv_out = uv.copy()
+                uv_out[bad] += OUTLIER_PX * np.array([np.cos(ang), np.sin(ang)])
+                r = calibrate_tsai(xyz, uv, truth.image_size, names=names)
+                ro = calibrate_tsai(xyz, uv_out, truth.image_size, names=names)
+                named += ro.outlier_names == (names[bad],)
+                total += 1
+                rows = {
+                    "Tsai (ours)": r.camera,
+                    "Tsai, 25 px outlier": ro.camera,
+                    "OpenCV calibrateCamera": _opencv_calibrate(xyz, uv, truth.image_size),
+                    "OpenCV calib., outlier": _opencv_calibrate(xyz, uv_out, truth.image_size),
+                    "OpenCV solvePnP true K": _opencv_pnp_true_k(xyz, uv, truth),
+                }
+                for lab, cam in rows.items():
+                    stats.setdefault((layout, lab), []).append(_score(cam, truth, pts))
+                stats.setdefault((layout, "centre sigma"), []).append(
+                    1e3 * float(np.linalg.norm(r.centre_sigma_m)))
+    print(f"{'layout':10s}{'method':26s}{'median px':>22s}{'max px':>22s}{'centre mm':>22s}"
+          f"{'  pass':>8s}")
+    print(f"{'':36s}{'(median / worst)':>22s}{'(median / worst)':>22s}{'(median / worst)':>22s}")
+    for (layout, lab), v in stats.items():
+        if lab == "centre sigma":
+            continue
+        a = np.array(v)
+        ok = np.mean((a[:, 0] <= 0.5) & (a[:, 1] <= 1.5) & (a[:, 2] <= 30.0))
+        cells = "".join(f"{np.nanmedian(a[:, i]):11.2f} /{np.nanmax(a[:, i]):8.2f}"
+                        for i in range(3))
+        print(f"{layout:10s}{lab:26s}{cells}{100 * ok:7.0f}%")
+    for layout in ("wide", "binocular"):
+        s = np.array(stats[layout, "centre sigma"])
+        print(f"{layout}: the fit's own 1-sigma of the camera centre: median {np.median(s):.1f} "
+              f"mm, range {s.min():.1f}-{s.max():.1f} mm")
+    print(f"planted {OUTLIER_PX:.0f} px outlier named and excluded: {named}/{total} cameras "
+          "(pass = median <= 0.5 px, max <= 1.5 px, centre <= 30 mm)")
