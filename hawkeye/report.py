@@ -289,9 +289,13 @@ def rally_shot_table(
             table.loc[i, "end_y_m"] = end
     table["type"] = [
         classify_shot(r.hit_y_m, r.hit_z_m, r.end_y_m, r.speed_mps, r.apex_z_m,
-                      is_serve=(i == 0))
-        for i, r in enumerate(table.itertuples())
+                      is_serve=(r.shot == 1))
+        for r in table.itertuples()
     ]
+    if landing is not None and np.isfinite(land_y):
+        landed = f"landed {_call_of(landing)} {format_margin_mm(_num(landing.get('margin_m')))}"
+        last = len(table) - 1
+        table.loc[last, "call"] = "; ".join(c for c in (table.loc[last, "call"], landed) if c)
     return table
 
 
@@ -301,8 +305,12 @@ def _shot_row(shot_id: int, trajectory: pd.DataFrame, speed: np.ndarray,
         in_shot = pd.to_numeric(trajectory["shot"], errors="coerce").to_numpy() == shot_id
     else:
         in_shot = np.zeros(len(trajectory), bool)
-    flight = trajectory[in_shot].sort_values("time_s") if in_shot.any() else trajectory[in_shot]
-    xyz = flight[["x", "y", "z"]].to_numpy(float) if len(flight) else np.zeros((0, 3))
+    flight = trajectory[in_shot]
+    if "time_s" in flight.columns:
+        flight = flight.sort_values("time_s")
+    has_xyz = {"x", "y", "z"} <= set(flight.columns)
+    xyz = flight[["x", "y", "z"]].to_numpy(float) if len(flight) and has_xyz \
+        else np.zeros((0, 3))
     listed = shots[pd.to_numeric(shots["shot"], errors="coerce") == shot_id] \
         if "shot" in shots.columns else shots.iloc[0:0]
     first = listed.iloc[0] if len(listed) else pd.Series(dtype=object)
@@ -310,7 +318,7 @@ def _shot_row(shot_id: int, trajectory: pd.DataFrame, speed: np.ndarray,
     if not np.all(np.isfinite(hit)) and len(xyz):
         hit = list(xyz[0])
     hit_t = _num(first.get("hit_time_s"))
-    if not np.isfinite(hit_t) and len(flight):
+    if not np.isfinite(hit_t) and len(flight) and "time_s" in flight.columns:
         hit_t = float(flight["time_s"].iloc[0])
     v0 = _num(first.get("speed_mps"))
     if not np.isfinite(v0) and len(flight):
@@ -397,12 +405,22 @@ def _draw_court(ax, discipline: str, line_width_scale: float = 1.0) -> None:
 
 
 @dataclass(frozen=True)
-class CourtMap:
-    """The rendered landing map and, per panel (``near``/``far`` = the half that hit),
-    the (2, 3) affine from court (x, y) metres to PNG pixel centres (column, row)."""
+class Rendered:
+    """A rendered figure and, per named panel, the (2, 3) affine from the panel's data
+    coordinates to PNG pixel centres (column, row)."""
 
     png: bytes
     affines: dict
+
+    def pixel(self, panel: str, x: float, y: float) -> np.ndarray:
+        """(2,) PNG pixel (column, row) of the data point (x, y) of ``panel``."""
+        a = self.affines[panel]
+        return a[:, :2] @ np.array([x, y]) + a[:, 2]
+
+
+@dataclass(frozen=True)
+class CourtMap(Rendered):
+    """The landing map: panels ``near`` and ``far`` (the half that hit), court metres."""
 
     def pixel_of(self, x_m: float, y_m: float) -> np.ndarray:
         """(2,) PNG pixel (column, row) where a landing at (x, y) is drawn."""
@@ -527,7 +545,8 @@ def render_rally_flight(trajectory: pd.DataFrame, shot_table: pd.DataFrame,
                        edgecolors="black", linewidths=0.5, zorder=6)
         ax_side.scatter([landing["y_m"]], [0.0], marker="X", s=60, c=colour,
                         edgecolors="black", linewidths=0.5, zorder=6)
-    _side_view_frame(ax_side)
+    z = trajectory["z"].to_numpy(float)
+    _side_view_frame(ax_side, float(np.nanmax(z)) if np.isfinite(z).any() else 0.0)
     ax_speed.set_xlabel("time (s)", fontsize=8)
     ax_speed.set_ylabel("speed (m/s)", fontsize=8)
     ax_speed.tick_params(labelsize=7)
@@ -560,11 +579,11 @@ def _mark_shots(ax_top, ax_side, shot_table: pd.DataFrame) -> None:
                              xytext=(4, -9), textcoords="offset points", fontsize=7)
 
 
-def _side_view_frame(ax) -> None:
+def _side_view_frame(ax, top_m: float) -> None:
     ax.plot([0, 0], [0, court.NET_HEIGHT_CENTRE_M], color="black", lw=2)
     ax.axhline(0, color="black", lw=0.8)
     ax.set_xlim(-court.HALF_LENGTH_M - 0.6, court.HALF_LENGTH_M + 0.6)
-    ax.set_ylim(bottom=0)
+    ax.set_ylim(0, max(top_m, court.NET_HEIGHT_POSTS_M) * 1.15 + 0.1)
     ax.set_xlabel("y along the court (m), net at 0", fontsize=8)
     ax.set_ylabel("height (m)", fontsize=8)
     ax.set_title("side view", fontsize=9)
@@ -593,16 +612,22 @@ class CameraCrop:
 
 
 def render_line_review(landing: pd.Series, discipline: str, crops: list[CameraCrop],
-                       config: ReportConfig = ReportConfig()) -> bytes:
-    """The broadcast-style close-up of one landing, beside the cameras' crops."""
+                       config: ReportConfig = ReportConfig()) -> Rendered:
+    """The broadcast-style close-up of one landing, beside the cameras' crops.
+
+    Panel ``closeup`` is in millimetres from the contact point (court x, y directions);
+    panels ``left``/``right`` are in the camera's raw pixels.
+    """
     n = 1 + len(crops)
     fig = _figure(3.6 * n, 3.9, config.dpi)
     ax = fig.add_axes([0.06 / n, 0.12, 0.82 / n, 0.72])
     _draw_closeup(ax, landing, discipline, _closeup_half_mm(landing, config))
+    axes = {"closeup": ax}
     for i, crop in enumerate(crops):
-        cax = fig.add_axes([(i + 1 + 0.06) / n, 0.12, 0.86 / n, 0.72])
-        _draw_crop(cax, crop, CALL_COLOURS[_call_of(landing)])
-    return _png(fig)
+        axes[crop.camera] = fig.add_axes([(i + 1 + 0.06) / n, 0.12, 0.86 / n, 0.72])
+        _draw_crop(axes[crop.camera], crop, CALL_COLOURS[_call_of(landing)])
+    png = _png(fig)
+    return Rendered(png, {name: _png_affine(a, fig) for name, a in axes.items()})
 
 
 def _closeup_half_mm(landing: pd.Series, config: ReportConfig) -> float:
@@ -636,7 +661,7 @@ def _draw_closeup(ax, landing: pd.Series, discipline: str, half_mm: float) -> No
     call = _call_of(landing)
     colour = CALL_COLOURS[call]
     ax.add_patch(Circle((0, 0), SHUTTLE.cork_radius_m * 1000, facecolor=colour,
-                        edgecolor="black", lw=0.6, alpha=0.85, zorder=4))
+                        edgecolor="none", zorder=4))
     sigma = _num(landing.get("sigma_m"))
     if np.isfinite(sigma) and sigma > 0:
         ax.add_patch(Circle((0, 0), sigma * 1000, facecolor="none", edgecolor="white",
@@ -1037,7 +1062,7 @@ def _rally_section(landing: pd.Series, trajectory: pd.DataFrame, shots: pd.DataF
         parts.append(_table(_shot_display(table)))
     if call is not None:
         parts.append("<h3>Line-call review</h3>")
-        parts.append(_img(render_line_review(landing, discipline, crops or [], config),
+        parts.append(_img(render_line_review(landing, discipline, crops or [], config).png,
                           f"rally {rally} line-call review"))
     parts.append("</section>")
     return "\n".join(parts)

@@ -1,5 +1,6 @@
 """The report: drawings checked against the data, the page checked in headless Chromium."""
 
+import io
 import math
 import re
 import shutil
@@ -10,6 +11,8 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
+from rich.console import Console
+from rich.progress import Progress
 from typer.testing import CliRunner
 
 from hawkeye import court, report
@@ -104,7 +107,7 @@ def _tables(rallies, cams, rng):
 def _landing_row(rally, xyz, t_contact):
     if not np.isfinite(t_contact):
         return {"rally": rally, "frame": math.nan, "time_s": math.nan, "x_m": math.nan,
-                "y_m": math.nan, "call": None, "margin_m": math.nan, "sigma_m": math.nan,
+                "y_m": math.nan, "call": "NONE", "margin_m": math.nan, "sigma_m": math.nan,
                 "confidence": math.nan, "close": False, "status": "no_contact: net",
                 "model": "drag"}
     x, y = xyz[-1, 0], xyz[-1, 1]
@@ -257,6 +260,23 @@ def test_landing_map_draws_each_landing_at_its_court_position():
     assert cmap.pixel_of(1.2, 4.5)[0] < img.shape[1] / 2 < cmap.pixel_of(-2.65, -6.9)[0]
 
 
+def test_line_closeup_is_to_millimetre_scale():
+    # 19 mm beyond the near back boundary (its strip: y in [-6.70, -6.66])
+    landing = pd.Series({"rally": 2, "frame": 100.0, "x_m": 0.3, "y_m": -6.719, "call": "OUT",
+                         "margin_m": -0.019, "sigma_m": 0.015, "confidence": 0.9})
+    drawn = report.render_line_review(landing, "singles", [])
+    img = cv2.imdecode(np.frombuffer(drawn.png, np.uint8), cv2.IMREAD_COLOR)
+    px_per_mm = np.linalg.norm(drawn.affines["closeup"][:, 0])
+    centroid, n, _ = _colour_centroid(drawn.png, report.CALL_COLOURS["OUT"], tol=4)
+    np.testing.assert_allclose(centroid, drawn.pixel("closeup", 0, 0), atol=1.0)
+    footprint_mm2 = np.pi * (1000 * SHUTTLE.cork_radius_m) ** 2
+    assert n / px_per_mm**2 == pytest.approx(footprint_mm2, rel=0.15)
+    white, floor = np.array([255, 255, 255]), np.array(report._bgr(report.FLOOR_COLOUR))
+    for dy_mm, expected in ((10, floor), (25, white), (53, white), (65, floor)):
+        col, row = np.round(drawn.pixel("closeup", 40.0, dy_mm)).astype(int)
+        np.testing.assert_allclose(img[row, col], expected, atol=3, err_msg=str(dy_mm))
+
+
 def test_read_video_frames_seeks_the_right_frames(tmp_path):
     path = tmp_path / "grey.mp4"
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), FPS, SIZE)
@@ -336,6 +356,14 @@ def test_report_tolerates_empty_and_partial_tables(tmp_path, workspace):
                               info={"discipline": "doubles"},
                               video_paths={"left": tmp_path / "missing.mp4"})
     assert report.format_margin_mm(float(landings["margin_m"].iloc[0])) in out.read_text()
+    # a Rich progress bar is driven too
+    console = Console(file=io.StringIO(), force_terminal=False)
+    with Progress(console=console) as bar:
+        report.write_report(tmp_path / "bar", match_name="bar", landings=landings,
+                            trajectory=traj, shots=pd.DataFrame(), cameras=cams, info={},
+                            progress=bar)
+        assert {t.description for t in bar.tasks} >= {"camera crops", "rally pages"}
+        assert all(t.finished for t in bar.tasks)
 
 
 # --- the whole page in a browser ----------------------------------------------------------
