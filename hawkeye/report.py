@@ -895,6 +895,7 @@ class _ReplayOverlay:
             self.markers.append((start, start + hold, uv, _bgr(CALL_COLOURS[call]), text))
 
     def draw(self, image: np.ndarray, index: int) -> None:
+        scale = max(1, round(image.shape[0] / 360))  # line widths and text grow with the image
         lo, hi = np.searchsorted(self.frames, [index - self.trail, index], side="right")
         if hi > lo:
             same = self.rally[lo:hi] == self.rally[hi - 1]
@@ -902,16 +903,20 @@ class _ReplayOverlay:
             pts = pts[np.isfinite(pts).all(axis=1)]
             if len(pts):
                 fixed = np.round(pts * 16).astype(np.int32).reshape(-1, 1, 2)
-                cv2.polylines(image, [fixed], False, (0, 255, 102), 1, cv2.LINE_AA, shift=4)
-                cv2.circle(image, tuple(int(v) for v in np.round(pts[-1])), 3,
-                           (0, 255, 255), 1, cv2.LINE_AA)
+                cv2.polylines(image, [fixed], False, (0, 255, 102), scale, cv2.LINE_AA,
+                              shift=4)
+                cv2.circle(image, tuple(int(v) for v in np.round(pts[-1])), 3 * scale,
+                           (0, 255, 255), scale, cv2.LINE_AA)
+            cv2.putText(image, f"rally {self.rally[hi - 1]}", (8 * scale, 16 * scale),
+                        cv2.FONT_HERSHEY_SIMPLEX, 0.45 * scale, (255, 255, 255), scale,
+                        cv2.LINE_AA)
         for start, end, uv, colour, text in self.markers:
             if start <= index <= end:
                 ring = np.round(uv).astype(np.int32).reshape(-1, 1, 2)
-                cv2.polylines(image, [ring], True, colour, 2, cv2.LINE_AA)
-                org = (int(uv[:, 0].max()) + 4, int(uv[:, 1].min()))
-                cv2.putText(image, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1,
-                            cv2.LINE_AA)
+                cv2.polylines(image, [ring], True, colour, 2 * scale, cv2.LINE_AA)
+                org = (int(uv[:, 0].max()) + 4 * scale, int(uv[:, 1].min()))
+                cv2.putText(image, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.4 * scale, colour,
+                            scale, cv2.LINE_AA)
 
 
 def _floor_ring(x_m: float, y_m: float, radius_m: float, n: int = 24) -> np.ndarray:
@@ -977,9 +982,8 @@ def summary_table(match_name: str, landings: pd.DataFrame, trajectory: pd.DataFr
         else pd.Series(dtype=str)
     n_in, n_out = int((calls == "IN").sum()), int((calls == "OUT").sum())
     close = sum(_row_close(r) for _, r in landings.iterrows())
-    rms = _info_value(info, "rms") or {}
-    if not isinstance(rms, dict):
-        rms = {"rig": rms}
+    rms = _info_value(info, "rms")
+    rms = dict(rms) if isinstance(rms, dict) else ({} if rms is None else {"rig": rms})
     for name, cam in cameras.items():
         rms.setdefault(name, cam.rms_px)
     processed = _num(_info_value(info, "processed"))
@@ -998,10 +1002,12 @@ def summary_table(match_name: str, landings: pd.DataFrame, trajectory: pd.DataFr
         ("calls", f"{n_in} IN, {n_out} OUT, {len(landings) - n_in - n_out} without a call"),
         ("close calls (|margin| < 2 sigma)", str(close)),
     ]
-    rows += [(f"calibration RMS, {k}", f"{_num(v):.2f} px") for k, v in rms.items()]
+    rows += [(f"calibration RMS, {k}", f"{_num(v):.2f} px" if np.isfinite(_num(v)) else "—")
+             for k, v in rms.items()]
     rows.append(("frames with a 3D point", share))
     known = ("version", "discipline", "fps", "rms", "processed", "with_point")
-    rows += [(k, str(v)) for k, v in info.items() if not any(s in k for s in known)]
+    rows += [(k, str(v)) for k, v in info.items()
+             if v is not None and not any(s in k for s in known)]
     return pd.DataFrame(rows, columns=["item", "value"])
 
 
@@ -1182,6 +1188,10 @@ def _map_sections(landings: pd.DataFrame, discipline: str, config: ReportConfig,
            "<h2>Rallies</h2>"]
     out.append(_table(rallies_table(landings)) if len(landings)
                else '<p class="muted">No rallies.</p>')
+    if "rally" in landings.columns and len(landings):
+        links = " ".join(f'<a href="#rally-{html.escape(str(r))}">{html.escape(str(r))}</a>'
+                         for r in landings["rally"])
+        out.append(f"<p>Coaching replay and line-call review of rally: {links}</p>")
     if replay_link:
         out.append(f'<p>Replay video (left camera, flight and landings drawn): '
                    f'<a href="{html.escape(replay_link)}">{html.escape(replay_link)}</a></p>')
