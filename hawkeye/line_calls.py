@@ -1,0 +1,300 @@
+"""Line calls: each rally's first floor contact judged IN/OUT, and every serve judged.
+
+For each shot of the tracker's segmentation (``records.Shots``) the measured blob
+centroids (``records.Track.xyz_meas_m``/``cov_meas_m2``) are fitted
+(``fitting.fit_flight``); the last shot of a rally gives the rally's landing
+(``fitting.contact``), judged against ``court.rally_area``; the first shot is the serve,
+judged against the service court diagonally opposite the server
+(``court.receiving_service_court``) at its contact, or, when the receiver returned it, at
+the floor contact of its fitted flight extrapolated past the return (marked so).
+
+Uncertainty of a call: ``sigma_m`` is the 1-sigma of the *margin*, i.e. of the contact
+point along the normal of the nearest edge of the in-area
+(``sqrt(n^T C n)``, C the contact point's 2x2 covariance, n the unit gradient of
+``court.margin_m``). ``confidence = Phi(|margin| / sigma_m)`` (normal approximation), the
+probability that the call is right; a call with ``|margin| < close_sigma * sigma_m``
+is marked ``close``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from scipy.stats import norm
+
+from hawkeye import court, records
+from hawkeye.fitting import Contact, FitConfig, FlightFit, apex_z_m, contact, fit_flight
+
+LANDING_COLUMNS = ["rally", "frame", "time_s", "x_m", "y_m", "call", "margin_m", "sigma_m",
+                   "confidence", "close", "status", "reason", "model", "n_points",
+                   "extrapolated_s", "cov_xx_m2", "cov_xy_m2", "cov_yy_m2"]
+SHOT_COLUMNS = ["rally", "shot", "hit_frame", "hit_time_s", "hit_x_m", "hit_y_m", "hit_z_m",
+                "speed_mps", "apex_z_m", "end", "serve_call", "serve_margin_m",
+                "serve_sigma_m", "serve_confidence", "serve_close", "serve_extrapolated",
+                "model", "n_points", "rms_m", "status"]
+
+
+@dataclass(frozen=True)
+class CallConfig:
+    """Settings of the line calls (units in the names)."""
+
+    fit: FitConfig = field(default_factory=FitConfig)
+    close_sigma: float = 2.0  # |margin| below this many sigma: a close call
+    extra_sigma_m: float = 0.0  # added in quadrature to the contact (e.g. calibration)
+    max_landing_gap_s: float = 0.15  # a landing may be extrapolated this far past the data
+    max_landing_height_m: float = 0.8  # ... from a last point no higher than this
+    serve_horizon_s: float = 3.0  # how far a returned serve may be extrapolated
+
+
+@dataclass(frozen=True)
+class LineCall:
+    """A judged floor point: ``call`` IN/OUT, ``margin_m`` (positive inside),
+    ``sigma_m`` (1-sigma of the margin), ``confidence`` (P(call right)), ``close``."""
+
+    call: str
+    margin_m: float
+    sigma_m: float
+    confidence: float
+    close: bool
+
+
+@dataclass(frozen=True)
+class MatchCalls:
+    """``landings``: one row per rally (LANDING_COLUMNS). ``shots``: one row per shot
+    (SHOT_COLUMNS). ``fits``: (rally, shot) -> FlightFit, for trajectory output."""
+
+    landings: pd.DataFrame
+    shots: pd.DataFrame
+    fits: dict = field(default_factory=dict)
+
+
+def margin_normal(xy_m: np.ndarray, area: court.Area, eps_m: float = 1e-5) -> np.ndarray:
+    """(2,) unit gradient of ``court.margin_m`` at xy (inward normal of the nearest edge)."""
+    x, y = float(xy_m[0]), float(xy_m[1])
+    g = np.array([court.margin_m(x + eps_m, y, area) - court.margin_m(x - eps_m, y, area),
+                  court.margin_m(x, y + eps_m, area) - court.margin_m(x, y - eps_m, area)])
+    n = np.linalg.norm(g)
+    return g / n if n > 0 else np.array([1.0, 0.0])
+
+
+def judge_landing(xy_m: np.ndarray, cov_xy_m2: np.ndarray, area: court.Area,
+                  close_sigma: float = 2.0) -> LineCall:
+    """Call a floor contact point against an in-area (lines are IN).
+
+    xy_m : (2,) court frame, m.   cov_xy_m2 : (2, 2) its covariance, m^2.
+    sigma_m is the 1-sigma along the normal of the nearest edge; NaN covariance gives
+    NaN sigma and confidence (the call itself stands).
+    """
+    xy = np.asarray(xy_m, dtype=float).reshape(2)
+    margin = float(court.margin_m(xy[0], xy[1], area))
+    n = margin_normal(xy, area)
+    var = float(n @ np.asarray(cov_xy_m2, dtype=float).reshape(2, 2) @ n)
+    sigma = float(np.sqrt(max(var, 0.0))) if np.isfinite(var) else float("nan")
+    if not np.isfinite(sigma):
+        confidence = float("nan")
+    elif sigma == 0.0:
+        confidence = 1.0
+    else:
+        confidence = float(norm.cdf(abs(margin) / sigma))
+    close = bool(np.isfinite(sigma) and abs(margin) < close_sigma * sigma)
+    return LineCall(str(court.call_for(margin)), margin, sigma, confidence, close)
+
+
+# --- a match -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _ShotFit:
+    rally: int
+    shot: int
+    fit: FlightFit
+    hit_t: float
+    t_end: float  # time of the shot's last tracked point
+    n_points: int
+    tracker_end: str
+    hit_xyz: np.ndarray
+
+
+def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps: float,
+                config: CallConfig = CallConfig()) -> MatchCalls:
+    """Fit every shot, judge every rally's landing and every serve.
+
+    track : the tracked frames (``measured``, ``xyz_meas_m``, ``cov_meas_m2``, ``rally``,
+    ``shot``, ``frame``, ``time_s``).   shots : the tracker's segmentation.
+    discipline : ``singles``/``doubles``.   fps : left-stream frame rate (frame = t * fps).
+    """
+    court.check_discipline(discipline)
+    frame0 = _frame0(track, fps)
+    landing_rows, shot_rows, fits = [], [], {}
+    for rally in _rallies(track, shots):
+        shot_fits = _fit_rally(track, shots, rally, fps, frame0, config)
+        for sf in shot_fits:
+            fits[(sf.rally, sf.shot)] = sf.fit
+        landing, land_contact = _landing_row(rally, shot_fits, discipline, fps, frame0, config)
+        landing_rows.append(landing)
+        shot_rows += _shot_rows(shot_fits, landing, land_contact, discipline, fps, frame0,
+                                config)
+    landings = pd.DataFrame(landing_rows, columns=LANDING_COLUMNS)
+    shot_df = pd.DataFrame(shot_rows, columns=SHOT_COLUMNS)
+    return MatchCalls(landings=landings, shots=shot_df, fits=fits)
+
+
+def _frame0(track: records.Track, fps: float) -> float:
+    """Frame at time 0 of the track's clock (0 when time_s = frame / fps)."""
+    if len(track) == 0:
+        return 0.0
+    return float(np.median(track.frame - track.time_s * fps))
+
+
+def _rallies(track: records.Track, shots: records.Shots) -> list[int]:
+    have = set(np.asarray(shots.rally).tolist()) | set(np.asarray(track.rally).tolist())
+    return sorted(int(r) for r in have if r > 0)
+
+
+def _fit_rally(track: records.Track, shots: records.Shots, rally: int, fps: float,
+               frame0: float, config: CallConfig) -> list[_ShotFit]:
+    rows = np.flatnonzero(np.asarray(shots.rally) == rally)
+    rows = rows[np.argsort(np.asarray(shots.shot)[rows])]
+    out = []
+    for i in rows:
+        s = int(shots.shot[i])
+        sel = ((track.rally == rally) & (track.shot == s) & track.measured.astype(bool)
+               & np.all(np.isfinite(track.xyz_meas_m), axis=1))
+        t = track.time_s[sel]
+        fit = fit_flight(t, track.xyz_meas_m[sel], track.cov_meas_m2[sel], config.fit)
+        hit_frame = float(shots.hit_frame[i])
+        hit_t = (hit_frame - frame0) / fps if np.isfinite(hit_frame) else (
+            float(t.min()) if len(t) else float("nan"))
+        t_end = float(t.max()) if len(t) else float("nan")
+        out.append(_ShotFit(rally, s, fit, hit_t, t_end, int(sel.sum()), str(shots.end[i]),
+                            np.asarray(shots.hit_xyz_m[i], dtype=float)))
+    return out
+
+
+def _with_extra_sigma(c: Contact, extra_sigma_m: float) -> np.ndarray:
+    return c.cov_xy_m2 + np.eye(2) * extra_sigma_m**2
+
+
+def _crossed_net(fit: FlightFit, hit_xyz: np.ndarray, t_contact: float,
+                 tolerance_m: float = 0.05) -> bool:
+    """True if the flight ends on the other side of the net from where it was hit and,
+    where the net crossing lies within the measured span, passes above the tape."""
+    y_hit = hit_xyz[1] if np.isfinite(hit_xyz[1]) else fit.position(
+        np.array([fit.t_first_s]))[0, 1]
+    side = np.sign(y_hit)
+    end = fit.position(np.array([t_contact]))[0]
+    if side == 0 or np.sign(end[1]) == side:
+        return False
+    t = np.linspace(fit.t_first_s, min(fit.t_last_s, t_contact),
+                    max(3, int((fit.t_last_s - fit.t_first_s) / 0.004)))
+    p = fit.position(t)
+    over = np.flatnonzero(np.sign(p[:, 1]) != side)
+    if len(over) == 0 or over[0] == 0:  # crossing not in the measured span: not judged
+        return True
+    k = over[0]
+    return bool(p[k, 2] > court.net_top_height_m(p[k, 0]) - tolerance_m)
+
+
+def _landing_row(rally: int, shot_fits: list[_ShotFit], discipline: str, fps: float,
+                 frame0: float, config: CallConfig) -> tuple[dict, Contact | None]:
+    row = {c: np.nan for c in LANDING_COLUMNS}
+    row.update(rally=rally, call="NONE", close=False, model="none", reason="",
+               n_points=0, status="")
+    if not shot_fits:
+        row.update(status="no_track", reason="no shots tracked in this rally")
+        return row, None
+    last = shot_fits[-1]
+    fit = last.fit
+    row.update(model=fit.model, n_points=last.n_points)
+    if not fit.ok:
+        status = "too_few_points" if fit.reason.startswith("too few") else "fit_failed"
+        row.update(status=status, reason=fit.reason)
+        return row, None
+    c = contact(fit, fps, frame0, horizon_s=config.fit.contact_horizon_s,
+                floor_z_m=config.fit.floor_z_m)
+    if not c.ok:
+        row.update(status="lost", reason=c.reason)
+        return row, None
+    if not _crossed_net(fit, last.hit_xyz, c.t_s):
+        row.update(status="net", reason="the flight does not cross over the net")
+        return row, None
+    gap_ok = c.extrapolated_s <= config.max_landing_gap_s
+    if not (gap_ok and c.last_z_m <= config.max_landing_height_m):
+        row.update(status="lost", reason=f"track ends {c.last_z_m:.2f} m up, "
+                                         f"{c.extrapolated_s:.2f} s before the floor")
+        return row, None
+    cov = _with_extra_sigma(c, config.extra_sigma_m)
+    lc = judge_landing(c.xy_m, cov, court.rally_area(discipline), config.close_sigma)
+    row.update(frame=c.frame, time_s=c.frame / fps, x_m=c.xy_m[0], y_m=c.xy_m[1],
+               call=lc.call, margin_m=lc.margin_m, sigma_m=lc.sigma_m,
+               confidence=lc.confidence, close=lc.close, status="landed",
+               extrapolated_s=max(c.extrapolated_s, 0.0), cov_xx_m2=cov[0, 0],
+               cov_xy_m2=cov[0, 1], cov_yy_m2=cov[1, 1])
+    return row, c
+
+
+def _shot_rows(shot_fits: list[_ShotFit], landing: dict, land_contact: Contact | None,
+               discipline: str, fps: float, frame0: float, config: CallConfig) -> list[dict]:
+    rows = []
+    for k, sf in enumerate(shot_fits):
+        is_last = k == len(shot_fits) - 1
+        row = _shot_basics(sf, land_contact if is_last else None)
+        row["end"] = _shot_end(landing["status"]) if is_last else "hit"
+        if k == 0:
+            row.update(_serve_call(sf, is_last, landing, land_contact, discipline, fps,
+                                   frame0, config))
+        rows.append(row)
+    return rows
+
+
+def _shot_end(landing_status: str) -> str:
+    return {"landed": "landed", "net": "net"}.get(landing_status, "lost")
+
+
+def _shot_basics(sf: _ShotFit, land_contact: Contact | None) -> dict:
+    fit = sf.fit
+    row = {c: np.nan for c in SHOT_COLUMNS}
+    row.update(rally=sf.rally, shot=sf.shot, model=fit.model, n_points=sf.n_points,
+               serve_call="", serve_close=False, serve_extrapolated=False,
+               status="ok" if fit.ok else fit.reason, rms_m=fit.rms_m)
+    hit_xyz = sf.hit_xyz
+    if fit.ok and np.isfinite(sf.hit_t):
+        p = fit.position(np.array([sf.hit_t]))[0]
+        v = fit.velocity(np.array([sf.hit_t]))[0]
+        hit_xyz = p
+        row["speed_mps"] = float(np.linalg.norm(v))
+        t_to = land_contact.t_s if land_contact is not None else sf.t_end
+        row["apex_z_m"] = apex_z_m(fit, sf.hit_t, t_to)
+    row.update(hit_x_m=hit_xyz[0], hit_y_m=hit_xyz[1], hit_z_m=hit_xyz[2])
+    return row
+
+
+def _serve_call(sf: _ShotFit, is_last: bool, landing: dict, land_contact: Contact | None,
+                discipline: str, fps: float, frame0: float, config: CallConfig) -> dict:
+    """Judge the serve against the receiving service court: at its landing if the rally
+    ended with it, else at the floor contact of its flight extrapolated past the return."""
+    fit = sf.fit
+    server = sf.hit_xyz if np.all(np.isfinite(sf.hit_xyz[:2])) else (
+        fit.position(np.array([fit.t_first_s]))[0] if fit.ok else np.full(3, np.nan))
+    if not np.all(np.isfinite(server[:2])):
+        return {"serve_call": "NONE"}
+    area = court.receiving_service_court(discipline, float(server[0]), float(server[1]))
+    if is_last:
+        if landing["status"] != "landed" or land_contact is None:
+            return {"serve_call": "NONE"}
+        c, extrapolated = land_contact, False
+    else:
+        if not fit.ok:
+            return {"serve_call": "NONE"}
+        c = contact(fit, fps, frame0, horizon_s=config.serve_horizon_s,
+                    floor_z_m=config.fit.floor_z_m)
+        if not c.ok or not _crossed_net(fit, server, c.t_s):
+            return {"serve_call": "NONE"}
+        extrapolated = True
+    lc = judge_landing(c.xy_m, _with_extra_sigma(c, config.extra_sigma_m), area,
+                       config.close_sigma)
+    return {"serve_call": lc.call, "serve_margin_m": lc.margin_m, "serve_sigma_m": lc.sigma_m,
+            "serve_confidence": lc.confidence, "serve_close": lc.close,
+            "serve_extrapolated": extrapolated}

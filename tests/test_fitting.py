@@ -1,0 +1,150 @@
+"""Flight fit and floor contact: round trips through simulated, noisy measurements."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from hawkeye import flight
+from hawkeye.benchmarks.landing import ShotFlight, Sim3DConfig, measure_flight
+from hawkeye.fitting import (
+    CORK_RADIUS_M,
+    FitConfig,
+    _model_states,
+    contact,
+    cork_from_centroid,
+    fit_flight,
+)
+from hawkeye.simulate import make_rig
+
+FPS = 120.0
+D = flight.blob_offset_m()
+
+# (name, hit position, launch velocity): the shot families of a match
+SHOTS = [
+    ("clear", [0.8, -5.2, 2.6], [-0.5, 13.0, 11.0]),
+    ("drop", [-1.0, -5.0, 2.7], [0.8, 9.0, 0.5]),
+    ("smash", [0.5, -4.0, 2.9], [1.5, 45.0, -10.0]),
+    ("drive", [1.5, 3.0, 1.3], [-2.0, -22.0, 1.0]),
+    ("lift", [0.0, 2.2, 0.4], [1.0, -10.0, 12.0]),
+]
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return make_rig("wide", (1280, 720), np.random.default_rng(3))
+
+
+def _shot(p0, v0, t0=1.0) -> ShotFlight:
+    p0, v0 = np.asarray(p0, float), np.asarray(v0, float)
+    _, ps, _, tc = flight.integrate_until_floor(p0, v0)
+    return ShotFlight(t0, p0, v0, t0 + tc, t0 + tc, ps[-1, :2].copy())
+
+
+def _measured(rng, cams, f: ShotFlight, config: Sim3DConfig | None = None):
+    part = measure_flight(rng, cams, f, 1, 1, True, config or Sim3DConfig())
+    return part.time_s, part.xyz_meas_m, part.cov_meas_m2
+
+
+def test_cork_from_centroid_inverts_the_blob_offset():
+    v = np.array([[3.0, -4.0, 0.0], [0.0, 0.0, -6.0], [0.0, 0.0, 0.0]])
+    cork = np.array([[1.0, 2.0, 3.0], [0.0, 0.0, 1.0], [0.5, 0.5, 0.02]])
+    centroid = cork - D * np.array([[0.6, -0.8, 0.0], [0, 0, -1.0], [0, 0, 0]])
+    np.testing.assert_allclose(cork_from_centroid(centroid, v, D), cork, atol=1e-12)
+
+
+@pytest.mark.parametrize("name,p0,v0", SHOTS)
+def test_coarse_rk4_model_matches_fine_integration(name, p0, v0):
+    f = _shot(p0, v0, t0=0.0)
+    t = np.linspace(0.0, f.landing_t_s, 97)
+    fine, _ = flight.integrate(np.array(p0), np.array(v0), t, max_step_s=1e-4)
+    pos, _ = _model_states("drag", np.r_[p0, v0, flight.TERMINAL_SPEED_MPS][None], 0.0, t,
+                           FitConfig().step_s, 0)
+    assert np.abs(pos[0] - fine).max() < 1e-4  # 0.1 mm: far below the measurement noise
+
+
+def test_noiseless_fit_recovers_the_flight_and_contact():
+    f = _shot(*SHOTS[0][1:])
+    t = np.arange(np.ceil(f.t0_s * FPS), np.floor(f.landing_t_s * FPS) + 1) / FPS
+    cork, vel = flight.integrate(f.p0_m, f.v0_mps, t - f.t0_s, max_step_s=1e-4)
+    centroid = cork - D * vel / np.linalg.norm(vel, axis=1, keepdims=True)
+    fit = fit_flight(t, centroid, None)
+    assert fit.ok and fit.model == "drag"
+    np.testing.assert_allclose(fit.vt_mps, flight.TERMINAL_SPEED_MPS, atol=1e-3)
+    c = contact(fit, FPS)
+    assert c.ok
+    np.testing.assert_allclose(c.xy_m, f.landing_xy_m, atol=1e-4)
+    assert abs(c.t_s - f.landing_t_s) < 1e-4
+    assert abs(c.frame - c.t_s * FPS) < 1e-9
+    np.testing.assert_allclose(fit.position(np.array([c.t_s]))[0, 2], CORK_RADIUS_M, atol=1e-6)
+
+
+def test_round_trip_landing_errors_match_the_reported_uncertainty(rig):
+    """Noisy, anisotropic, outliers, occlusion before contact, still points after: the
+    landing errors normalised by the reported covariance are chi-square with 2 dof."""
+    rng = np.random.default_rng(11)
+    d2, errs = [], []
+    for trial in range(10):
+        _, p0, v0 = SHOTS[trial % len(SHOTS)]
+        f = _shot(np.add(p0, [rng.uniform(-0.3, 0.3), 0, 0]), v0)
+        t, xyz, cov = _measured(rng, rig, f)
+        fit = fit_flight(t, xyz, cov)
+        assert fit.ok and fit.model == "drag", fit.reason
+        assert fit.after_contact.sum() >= Sim3DConfig().still_frames[0]  # cut the still ones
+        c = contact(fit, FPS)
+        assert c.ok
+        e = c.xy_m - f.landing_xy_m
+        d2.append(float(e @ np.linalg.solve(c.cov_xy_m2, e)))
+        errs.append(np.linalg.norm(e))
+    d2 = np.array(d2)
+    assert np.all(d2 < chi2.ppf(0.999, 2)), d2
+    assert 0.4 < d2.mean() < 4.0  # E = 2 for a calibrated covariance
+    assert np.median(errs) < 0.008
+
+
+def test_fit_rejects_outliers():
+    rng = np.random.default_rng(5)
+    f = _shot(*SHOTS[1][1:])
+    t = np.arange(np.ceil(f.t0_s * FPS), np.floor(f.landing_t_s * FPS)) / FPS
+    cork, vel = flight.integrate(f.p0_m, f.v0_mps, t - f.t0_s, max_step_s=1e-3)
+    xyz = cork - D * vel / np.linalg.norm(vel, axis=1, keepdims=True)
+    xyz = xyz + rng.normal(0.0, 0.005, xyz.shape)
+    bad = np.arange(5, len(t), 9)
+    xyz[bad] += np.array([0.3, -0.2, 0.25])
+    fit = fit_flight(t, xyz, np.broadcast_to(np.eye(3) * 0.005**2, (len(t), 3, 3)))
+    assert fit.ok
+    assert not fit.inliers[bad].any()
+    assert fit.inliers.sum() >= len(t) - len(bad) - 3
+    assert fit.rms_m < 0.015
+
+
+def test_too_few_points_says_why():
+    t = np.arange(3) / FPS
+    fit = fit_flight(t, np.array([[0, 0, 1.0], [0, 0.1, 1.0], [0, 0.2, 1.0]]), None)
+    assert not fit.ok and "too few points" in fit.reason
+    c = contact(fit, FPS)
+    assert not c.ok and "too few points" in c.reason
+
+
+def test_polynomial_fallback_is_labelled():
+    f = _shot(*SHOTS[3][1:])
+    t = (np.floor(f.landing_t_s * FPS) - np.arange(6)[::-1]) / FPS  # 6 points before contact
+    cork, vel = flight.integrate(f.p0_m, f.v0_mps, t - f.t0_s, max_step_s=1e-3)
+    xyz = cork - D * vel / np.linalg.norm(vel, axis=1, keepdims=True)
+    fit = fit_flight(t, xyz, None)
+    assert fit.ok and fit.model == "poly"
+    c = contact(fit, FPS)
+    assert c.ok
+    assert np.linalg.norm(c.xy_m - f.landing_xy_m) < 0.05
+
+
+def test_non_physical_path_falls_back_to_polynomial():
+    """Accelerating upwards is no free flight: the drag fit is refused, the polynomial
+    fits, and the fit says which model was used and why."""
+    t = np.arange(40) / FPS
+    xyz = np.column_stack([np.zeros(40), 6.0 * t, 1.0 + 6.0 * t**2])
+    fit = fit_flight(t, xyz, np.broadcast_to(np.eye(3) * 0.003**2, (40, 3, 3)))
+    assert fit.ok and fit.model == "poly"
+    assert "drag" in fit.reason
+    assert fit.rms_m < 0.003

@@ -1,0 +1,183 @@
+"""Line calls: margins at lines, sigma along the edge normal, calibrated confidence, and
+whole simulated rallies (landings, serves, the rows that say why there is no call)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from hawkeye import court, flight, records
+from hawkeye.benchmarks.landing import (
+    ShotFlight,
+    Sim3DConfig,
+    measure_flight,
+    score_3d,
+    simulate_match_3d,
+)
+from hawkeye.line_calls import (
+    LANDING_COLUMNS,
+    SHOT_COLUMNS,
+    judge_landing,
+    judge_match,
+)
+from hawkeye.simulate import make_rig
+
+FPS = 120.0
+CONTRACT_LANDING = ["rally", "frame", "time_s", "x_m", "y_m", "call", "margin_m", "sigma_m",
+                    "confidence"]
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return make_rig("wide", (1280, 720), np.random.default_rng(3))
+
+
+def test_landing_exactly_on_a_line_is_in():
+    area = court.rally_area("singles")
+    cov = np.eye(2) * 0.002**2
+    on_edge = judge_landing(np.array([court.HALF_WIDTH_SINGLES_M, 3.0]), cov, area)
+    assert on_edge.call == "IN" and on_edge.margin_m == 0.0 and on_edge.close
+    on_strip = judge_landing(np.array([2.57, 3.0]), cov, area)  # on the painted strip
+    assert on_strip.call == "IN" and on_strip.margin_m == pytest.approx(0.02)
+    back = judge_landing(np.array([0.0, -court.HALF_LENGTH_M]), cov, area)
+    assert back.call == "IN"
+    out = judge_landing(np.array([2.60, 3.0]), cov, area)
+    assert out.call == "OUT" and out.margin_m == pytest.approx(-0.01)
+    corner = judge_landing(np.array([2.59 + 0.03, 6.70 + 0.04]), cov, area)
+    assert corner.call == "OUT" and corner.margin_m == pytest.approx(-0.05)
+
+
+def test_sigma_is_along_the_normal_of_the_nearest_edge():
+    area = court.rally_area("doubles")
+    cov = np.diag([0.003**2, 0.012**2])
+    side = judge_landing(np.array([3.04, 0.5]), cov, area)
+    assert side.sigma_m == pytest.approx(0.003)
+    back = judge_landing(np.array([0.3, -6.69]), cov, area)
+    assert back.sigma_m == pytest.approx(0.012)
+    assert back.confidence == pytest.approx(norm.cdf(0.01 / 0.012))
+    assert back.close
+    far_in = judge_landing(np.array([0.0, 3.0]), cov, area)
+    assert far_in.confidence == pytest.approx(1.0) and not far_in.close
+
+
+def test_confidence_is_calibrated_for_gaussian_contact_errors():
+    rng = np.random.default_rng(0)
+    area = court.rally_area("singles")
+    right, conf = [], []
+    for _ in range(3000):
+        sx, sy = rng.uniform(0.001, 0.01, 2)
+        rho = rng.uniform(-0.8, 0.8)
+        cov = np.array([[sx * sx, rho * sx * sy], [rho * sx * sy, sy * sy]])
+        true = np.array([2.59 + rng.normal(0, 0.01), rng.uniform(-6.5, 6.5)])
+        est = rng.multivariate_normal(true, cov)
+        lc = judge_landing(est, cov, area)
+        right.append(lc.call == court.call_for(court.margin_m(*true, area)))
+        conf.append(lc.confidence)
+    right, conf = np.array(right), np.array(conf)
+    sure = conf >= 0.95
+    assert sure.sum() > 500
+    assert right[sure].mean() >= 0.95
+    for lo, hi in ((0.5, 0.7), (0.7, 0.9), (0.9, 1.0)):  # reliability per bin
+        sel = (conf >= lo) & (conf < hi)
+        assert abs(right[sel].mean() - conf[sel].mean()) < 0.06
+
+
+@pytest.fixture(scope="module")
+def simulated_match(rig):
+    rng = np.random.default_rng(21)
+    config = Sim3DConfig(near_line_fraction=0.7, max_shots=3)
+    track, shots, truths = simulate_match_3d(rng, rig, "doubles", 6, config)
+    calls = judge_match(track, shots, "doubles", FPS)
+    return calls, truths, score_3d(calls.landings, calls.shots, truths, "doubles")
+
+
+def test_match_tables_follow_the_contract(simulated_match):
+    calls, truths, _ = simulated_match
+    assert list(calls.landings.columns[:9]) == CONTRACT_LANDING
+    assert list(calls.landings.columns) == LANDING_COLUMNS
+    assert list(calls.shots.columns) == SHOT_COLUMNS
+    assert list(calls.landings.rally) == [t.rally for t in truths]
+    landed = calls.landings[calls.landings.status == "landed"]
+    np.testing.assert_allclose(landed.time_s, landed.frame / FPS)
+    assert set(landed.call) <= {"IN", "OUT"}
+    assert set(calls.shots.end) <= {"hit", "landed", "net", "lost"}
+
+
+def test_simulated_rallies_are_called_right(simulated_match):
+    calls, truths, s = simulated_match
+    assert (s.status == "landed").all()
+    sure = s[np.abs(s.margin_m) > 3 * s.sigma_m]
+    assert sure.right.all()
+    # landing errors within what the noise allows: the 99.9 % error ellipse
+    assert (s.chi2 < 13.8).all(), s.chi2.to_numpy()
+    assert np.median(s.err_m) < 0.008
+    # speeds off the racket and apexes are physical
+    assert (calls.shots.speed_mps.between(2.0, 120.0)).all()
+    assert (calls.shots.apex_z_m.between(0.3, 12.0)).all()
+
+
+def test_serves_are_judged_against_the_receiving_service_court(simulated_match):
+    calls, truths, s = simulated_match
+    serves = calls.shots[calls.shots.shot == 1]
+    assert serves.serve_call.isin(["IN", "OUT"]).all()
+    clear = np.abs(s.serve_true_margin_m) > 0.02
+    assert s[clear].serve_right.all()
+    # a returned serve is extrapolated to the floor, one that landed is judged at contact
+    single = calls.shots.groupby("rally").shot.count() == 1
+    for rally, only_serve in single.items():
+        row = serves[serves.rally == rally].iloc[0]
+        assert bool(row.serve_extrapolated) == (not only_serve)
+    assert (calls.shots[calls.shots.shot > 1].serve_call == "").all()
+
+
+def _single_shot_rally(rng, cams, p0, v0, keep=slice(None)):
+    p0, v0 = np.asarray(p0, float), np.asarray(v0, float)
+    _, ps, _, tc = flight.integrate_until_floor(p0, v0)
+    f = ShotFlight(1.0, p0, v0, 1.0 + tc, 1.0 + tc, ps[-1, :2].copy())
+    part = measure_flight(rng, cams, f, 1, 1, True, Sim3DConfig(outlier_fraction=0.0))
+    part = part.select(np.arange(len(part))[keep])
+    shots = records.Shots(np.array([1]), np.array([1]), np.array([part.frame.min()]),
+                          np.array([part.frame.max()]), np.array([1.0 * FPS]),
+                          p0[None].copy(), np.array(["lost"], dtype=object))
+    return part, shots
+
+
+def test_too_few_points_gives_a_row_that_says_why(rig):
+    part, shots = _single_shot_rally(np.random.default_rng(1), rig, [0.5, -5.0, 2.6],
+                                     [0.0, 13.0, 11.0], keep=slice(-7, -4))
+    calls = judge_match(part, shots, "singles", FPS)
+    row = calls.landings.iloc[0]
+    assert row.status == "too_few_points" and "too few points" in row.reason
+    assert row.call == "NONE" and np.isnan(row.x_m)
+    assert calls.shots.iloc[0].end == "lost"
+
+
+def test_polynomial_fallback_is_labelled_in_the_output(rig):
+    part, shots = _single_shot_rally(np.random.default_rng(2), rig, [0.5, -5.0, 2.6],
+                                     [0.0, 13.0, 11.0])
+    last = np.flatnonzero(part.xyz_meas_m[:, 2] > 0.1)[-1]
+    part = part.select(np.arange(last - 5, last + 1))  # six points close to the floor
+    calls = judge_match(part, shots, "singles", FPS)
+    row = calls.landings.iloc[0]
+    assert row.model == "poly" and calls.shots.iloc[0].model == "poly"
+    assert row.status == "landed" and row.call in ("IN", "OUT")
+
+
+def test_track_lost_high_up_gives_no_landing(rig):
+    part, shots = _single_shot_rally(np.random.default_rng(3), rig, [0.5, -5.0, 2.6],
+                                     [0.0, 13.0, 11.0])
+    high = np.flatnonzero(part.xyz_meas_m[:, 2] > 3.0)
+    part = part.select(np.arange(0, high[-1] + 1))  # track ends 3 m up, still rising/falling
+    calls = judge_match(part, shots, "singles", FPS)
+    row = calls.landings.iloc[0]
+    assert row.status == "lost" and row.call == "NONE" and np.isnan(row.x_m)
+
+
+def test_shuttle_into_the_net_is_not_called(rig):
+    part, shots = _single_shot_rally(np.random.default_rng(4), rig, [0.0, -3.0, 1.0],
+                                     [0.0, 5.0, 1.0])  # falls short of the net
+    calls = judge_match(part, shots, "singles", FPS)
+    row = calls.landings.iloc[0]
+    assert row.status == "net" and row.call == "NONE"
+    assert calls.shots.iloc[0].end == "net" and calls.shots.iloc[0].serve_call == "NONE"
