@@ -53,6 +53,8 @@ class TsaiConfig:
         (sigma = median residual norm / 1.1774, the Rayleigh median) and ``outlier_min_px``
         is left out and the fit redone.
     max_outlier_fraction : at most this share of the landmarks is dropped.
+    robust_scale_px : scale of the soft-L1 loss of the fits that look for outliers (the final
+        fit on the kept landmarks is plain least squares).
     coplanar_thickness_ratio : landmarks whose smallest principal extent is below this fraction
         of the largest are treated as coplanar.
     fit_principal_point_px / fit_sx : let the full optimisation move cx, cy / sx (sx only ever
@@ -68,6 +70,7 @@ class TsaiConfig:
     fit_sx: bool = True
     min_sigma_px: float = 0.05
     max_nfev: int = 400
+    robust_scale_px: float = 1.0
     sx_max_sigma: float = 2e-4
     optimiser: str = "converged"  # or "willson-lmdif", see _refine_willson
 
@@ -377,11 +380,14 @@ PENALTY_PX = 1e4  # residual for a parameter vector that puts a landmark behind 
 
 
 def _refine(p: _Params, xyz: np.ndarray, uv: np.ndarray, free: Sequence[str], r0: float,
-            max_nfev: int, with_cov: bool = False) -> _Params | tuple[_Params, np.ndarray]:
+            max_nfev: int, with_cov: bool = False,
+            robust_px: float = 0.0) -> _Params | tuple[_Params, np.ndarray]:
     """Least squares on the named parameters (rvec, T, f, kappa1, cx, cy, sx, tz).
 
     with_cov : also return the (n, n) covariance of the free parameters, s^2 (J^T J)^-1 with
     s^2 the residual variance (Gauss-Newton approximation at the minimum).
+    robust_px : > 0 uses the soft-L1 loss with this scale (pixels), so that a wrongly clicked
+    landmark barely pulls the fit while the outliers are being looked for.
     """
     rv0 = Rotation.from_matrix(p.R).as_rotvec()
     layout = {"rvec": 3, "T": 3, "tz": 1, "f": 1, "kappa1": 1, "cx": 1, "cy": 1, "sx": 1}
@@ -407,8 +413,12 @@ def _refine(p: _Params, xyz: np.ndarray, uv: np.ndarray, free: Sequence[str], r0
         uv_hat = unpack(x).project(xyz)
         return np.full(uv.size, PENALTY_PX) if uv_hat is None else (uv_hat - uv).ravel()
 
-    sol = least_squares(residuals, x0, method="lm" if uv.size > len(x0) else "trf",
-                        x_scale="jac", max_nfev=max_nfev * (len(x0) + 1))
+    if robust_px > 0:
+        sol = least_squares(residuals, x0, method="trf", loss="soft_l1", f_scale=robust_px,
+                            x_scale="jac", max_nfev=max_nfev * (len(x0) + 1))
+    else:
+        sol = least_squares(residuals, x0, method="lm" if uv.size > len(x0) else "trf",
+                            x_scale="jac", max_nfev=max_nfev * (len(x0) + 1))
     if not with_cov:
         return unpack(sol.x)
     dof = max(uv.size - len(x0), 1)
@@ -503,7 +513,7 @@ def _stage1(xyz: np.ndarray, uv: np.ndarray, cx: float, cy: float, sx0: float,
 
 
 def _fit_once(xyz: np.ndarray, uv: np.ndarray, start: Intrinsics, fixed: bool,
-              config: TsaiConfig) -> _Fit:
+              config: TsaiConfig, robust: bool = False) -> _Fit:
     coplanar = is_coplanar(xyz, config.coplanar_thickness_ratio)
     model = "fixed-intrinsics" if fixed else ("coplanar" if coplanar else "non-coplanar")
     uv_s1 = uv
@@ -518,6 +528,7 @@ def _fit_once(xyz: np.ndarray, uv: np.ndarray, start: Intrinsics, fixed: bool,
         return _Fit(False, s1, model=model)
     R, T, f, sx = s1
     r0 = 0.5 * float(np.hypot(*start.image_size))
+    rob = config.robust_scale_px if robust else 0.0
     if fixed:
         p = _Params(R, T, start.f_px, start.cx, start.cy, start.sx, start.kappa1)
         xy = np.column_stack([(uv_s1[:, 0] - p.cx) / p.sx, uv_s1[:, 1] - p.cy])
@@ -531,20 +542,20 @@ def _fit_once(xyz: np.ndarray, uv: np.ndarray, start: Intrinsics, fixed: bool,
         if p.project(xyz) is None:
             return _Fit(False, "the court lies behind the camera with these intrinsics",
                         model=model)
-        full, cov = _refine(p, xyz, uv, ["rvec", "T"], r0, config.max_nfev, with_cov=True)
+        full, cov = _refine(p, xyz, uv, ["rvec", "T"], r0, config.max_nfev, True, rob)
         return _finish(full, p, p, xyz, model, _centre_sigma(full, cov))
     linear = _Params(R, T, f, start.cx, start.cy, sx, 0.0)
     if config.optimiser == "willson-lmdif":
         return _willson_sequence(linear, xyz, uv, coplanar, model)
     basic = _refine(_Params(R, T, f, start.cx, start.cy, sx, start.kappa1), xyz, uv,
-                    ["f", "tz", "kappa1"], r0, config.max_nfev)
+                    ["f", "tz", "kappa1"], r0, config.max_nfev, robust_px=rob)
     free = ["rvec", "T", "f", "kappa1"]
     if config.fit_principal_point_px:
         free += ["cx", "cy"]
     known_sx = _Params(basic.R, basic.T, basic.f, basic.cx, basic.cy, start.sx, basic.kappa1)
-    full, cov = _refine(known_sx, xyz, uv, free, r0, config.max_nfev, with_cov=True)
+    full, cov = _refine(known_sx, xyz, uv, free, r0, config.max_nfev, True, rob)
     if config.fit_sx and not coplanar:
-        with_sx, cov_sx = _refine(basic, xyz, uv, free + ["sx"], r0, config.max_nfev, True)
+        with_sx, cov_sx = _refine(basic, xyz, uv, free + ["sx"], r0, config.max_nfev, True, rob)
         # fit sx only where the landmarks determine it (a few off-plane points do not)
         if np.sqrt(cov_sx[-1, -1]) <= config.sx_max_sigma:
             full, cov = with_sx, cov_sx
@@ -621,21 +632,44 @@ def calibrate_tsai(
     start = _start_intrinsics((w, h), principal_point_px, pixel_pitch_mm, intrinsics)
     fixed = intrinsics is not None and fix_intrinsics
     keep = np.ones(len(xyz), bool)
+    fit = _fit_once(xyz, uv, start, fixed, config, robust=True)
+    if not fit.ok:
+        fit, keep = _leave_one_out(xyz, uv, start, fixed, config, fit)
+    if not fit.ok:
+        return _fail(fit.reason, names)
+    fit, keep = _drop_outliers(fit, keep, xyz, uv, start, fixed, config)
+    final = _fit_once(xyz[keep], uv[keep], start, fixed, config)  # plain least squares
+    fit = final if final.ok else fit
+    return _result(fit, _residuals(fit, xyz, uv), keep, names, (w, h), pixel_pitch_mm)
+
+
+def _residuals(fit: _Fit, xyz: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    uv_hat = fit.params.project(xyz)
+    return np.full_like(uv, np.nan) if uv_hat is None else uv_hat - uv
+
+
+def _drop_outliers(fit: _Fit, keep: np.ndarray, xyz, uv, start, fixed,
+                   config: TsaiConfig) -> tuple[_Fit, np.ndarray]:
+    """Greedy: leave out the worst landmark above the robust threshold, refit, repeat.
+
+    If the refit without the worst one fails, the next candidates are tried (a gross outlier
+    can make an innocent landmark look worst in the fit it spoiled).
+    """
     max_out = int(config.max_outlier_fraction * len(xyz))
-    while True:
-        fit = _fit_once(xyz[keep], uv[keep], start, fixed, config)
-        if not fit.ok and keep.all():
-            fit, keep = _leave_one_out(xyz, uv, start, fixed, config, fit)
-        if not fit.ok:
-            return _fail(fit.reason, names)
-        res = fit.params.project(xyz)
-        res = np.full_like(uv, np.nan) if res is None else res - uv
-        worst = _worst_outlier(res, keep, config)
+    while (~keep).sum() < max_out:
         n_min = min_landmarks(is_coplanar(xyz[keep], config.coplanar_thickness_ratio), fixed)
-        if worst is None or (~keep).sum() >= max_out or keep.sum() - 1 < n_min + 1:
+        if keep.sum() - 1 < n_min + 1:
             break
-        keep[worst] = False
-    return _result(fit, res, keep, names, (w, h), pixel_pitch_mm)
+        for i in _outlier_candidates(_residuals(fit, xyz, uv), keep, config)[:3]:
+            trial = keep.copy()
+            trial[i] = False
+            refit = _fit_once(xyz[trial], uv[trial], start, fixed, config, robust=True)
+            if refit.ok:
+                fit, keep = refit, trial
+                break
+        else:
+            break
+    return fit, keep
 
 
 def _start_intrinsics(size, principal_point_px, pixel_pitch_mm, intrinsics) -> Intrinsics:
@@ -648,15 +682,15 @@ def _start_intrinsics(size, principal_point_px, pixel_pitch_mm, intrinsics) -> I
     return Intrinsics(size, float("nan"), float(cx), float(cy), sx, 0.0)
 
 
-def _worst_outlier(res: np.ndarray, keep: np.ndarray, config: TsaiConfig) -> int | None:
+def _outlier_candidates(res: np.ndarray, keep: np.ndarray, config: TsaiConfig) -> list[int]:
+    """Kept landmarks whose residual exceeds the robust threshold, worst first."""
     norm = np.hypot(res[:, 0], res[:, 1])
     if not np.isfinite(norm[keep]).all():
-        return None
+        return []
     sigma = max(float(np.median(norm[keep])) / RAYLEIGH_MEDIAN, config.min_sigma_px)
-    cand = np.where(keep, norm, -np.inf)
-    i = int(np.argmax(cand))
     limit = max(config.outlier_threshold_sigma * sigma, config.outlier_min_px)
-    return i if cand[i] > limit else None
+    order = np.argsort(-np.where(keep, norm, -np.inf))
+    return [int(i) for i in order if keep[i] and norm[i] > limit]
 
 
 def _leave_one_out(xyz, uv, start, fixed, config, failed: _Fit) -> tuple[_Fit, np.ndarray]:
@@ -665,7 +699,7 @@ def _leave_one_out(xyz, uv, start, fixed, config, failed: _Fit) -> tuple[_Fit, n
     for i in range(len(xyz)):
         keep = np.ones(len(xyz), bool)
         keep[i] = False
-        fit = _fit_once(xyz[keep], uv[keep], start, fixed, config)
+        fit = _fit_once(xyz[keep], uv[keep], start, fixed, config, robust=True)
         if fit.ok:
             uv_hat = fit.params.project(xyz[keep])
             rms = np.inf if uv_hat is None else float(np.sqrt(((uv_hat - uv[keep]) ** 2).mean()))

@@ -148,6 +148,32 @@ def test_simulated_rig_accuracy_and_outlier(layout, seed):
         assert r.residual_norm_px[bad] > 15.0
 
 
+@pytest.mark.parametrize("landmark,offset_px", [
+    ("right_post_top", (-25.0, 0.0)),  # one of only three off-floor points: stage 1 hinges on it
+    ("near_right_doubles_corner", (0.0, -300.0)),  # gross, where distortion is largest
+    ("far_centre_back", (60.0, 60.0)),
+])
+def test_single_gross_outlier_cannot_corrupt_the_fit(landmark, offset_px):
+    rng = np.random.default_rng(51)
+    for cam in make_rig("binocular", (1280, 720), rng).values():
+        names, xyz, uv = noisy_landmarks(cam, rng)
+        i = names.index(landmark)
+        uv[i] = np.clip(uv[i] + offset_px, [0, 0], [1279, 719])
+        r = calibrate_tsai(xyz, uv, cam.image_size, names=names)
+        assert r.success and r.outlier_names == (landmark,), (r.reason, r.outlier_names)
+        assert np.median(held_out_error_px(r.camera, cam)) < 0.5
+
+
+def test_two_outliers_are_both_found():
+    rng = np.random.default_rng(8)
+    cam = make_rig("wide", (1280, 720), rng)["left"]
+    names, xyz, uv = noisy_landmarks(cam, rng)
+    uv[3] += [20.0, 5.0]
+    uv[20] += [-8.0, 40.0]
+    r = calibrate_tsai(xyz, uv, cam.image_size, names=names)
+    assert sorted(r.outliers) == [3, 20]
+
+
 def test_noise_free_round_trip_is_exact():
     rng = np.random.default_rng(3)
     cam = make_rig("wide", (1280, 720), rng)["left"]
