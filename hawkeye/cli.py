@@ -145,5 +145,23 @@ def calibrate_board(
     run_board_calibration(images, board, square_mm, out, echo=typer.echo)
 
 
+@app.command()
+@reports_input_errors
+def landmarks(
+    source: Annotated[Path, typer.Argument(help="a video (its median frame is used) or an image")],
+    out: Annotated[Path, typer.Option(help="landmark CSV, WS/calibration/<rig>/left.csv")],
+    clicks: Annotated[Path | None, typer.Option(help="CSV name,u,v of >= 4 landmarks")] = None,
+    camera: Annotated[Path | None, typer.Option(help="a rough camera file instead")] = None,
+    overlay: Annotated[Path | None, typer.Option(help="PNG of the fitted court")] = None,
+    frames: Annotated[int | None, typer.Option(help="frames in the background median")] = None,
+) -> None:
+    """Find the court lines, fit the court with lens distortion, write the landmark CSV."""
+    from hawkeye.landmarks import run_landmarks
+
+    r = run_landmarks(source, out, clicks, overlay, frames, camera)
+    typer.echo(f"{len(r.landmarks.names)} landmarks -> {out}; line fit RMS {r.rms_px:.2f} px "
+               f"over {r.n_line_points} line points")
+
+
 def main() -> None:  # pragma: no cover
     sys.exit(app())
