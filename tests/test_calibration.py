@@ -205,6 +205,44 @@ def test_fixed_intrinsics_fit_only_the_pose():
     assert np.linalg.norm(r.camera.centre_m - cam.centre_m) < 0.03
 
 
+def test_coplanar_landmarks_on_any_plane():
+    """A board on a tilted wall: the plane is rotated to Z = 0 and the pose mapped back."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(9)
+    cam = make_rig("wide", (1280, 720), rng)["left"]
+    g = np.mgrid[-2.0:2.01:0.5, 0:3.01:0.5].reshape(2, -1).T
+    Q = Rotation.from_euler("xyz", [70.0, 10.0, 5.0], degrees=True).as_matrix()
+    xyz = np.column_stack([g, np.zeros(len(g))]) @ Q.T + [0.3, 1.0, 1.0]
+    xyz = xyz[cam.in_image(cam.project(xyz), margin_px=5)]
+    assert len(xyz) > 20
+    uv = cam.project(xyz) + rng.normal(0.0, NOISE_PX, (len(xyz), 2))
+    r = calibrate_tsai(xyz, uv, cam.image_size)
+    assert r.success and r.model == "coplanar"
+    assert np.median(np.linalg.norm(r.camera.project(xyz) - cam.project(xyz), axis=1)) < 0.5
+
+
+def test_seeded_intrinsics_are_refined():
+    rng = np.random.default_rng(10)
+    cam = make_rig("wide", (1280, 720), rng)["left"]
+    names, xyz, uv = noisy_landmarks(cam, rng)
+    seed = Intrinsics(cam.image_size, cam.f_px * 1.05, cam.cx + 10, cam.cy - 8, 1.0, 0.0)
+    r = calibrate_tsai(xyz, uv, cam.image_size, intrinsics=seed, fix_intrinsics=False)
+    assert r.success and r.model == "non-coplanar" and r.camera.f_px != seed.f_px
+    assert np.median(held_out_error_px(r.camera, cam)) < 0.5
+
+
+def test_rig_without_rig_json_and_with_pixel_pitch(tmp_path):
+    rig = write_rig(tmp_path / "a")
+    rig.rig_json_path.unlink()
+    rc = calibrate_rig(rig)  # size guessed from the pixels: 1280x720
+    assert rc.cameras["left"].image_size == (1280, 720)
+    rig = write_rig(tmp_path / "b")
+    rig.write_rig_info({"image_size": [1280, 720], "pixel_pitch_mm": [0.003, 0.003]})
+    c = calibrate_rig(rig).cameras["right"]
+    assert c.extra["calibration"]["f_mm"] == pytest.approx(c.f_px * 0.003)
+
+
 def test_failure_reasons_are_returned_not_raised():
     names, xyz = court.landmark_array()
     uv = np.full((len(xyz), 2), 100.0) + np.arange(len(xyz))[:, None]  # collinear pixels
