@@ -39,6 +39,7 @@ NOISE_PX = 0.3
 OUTLIER_PX = 25.0
 REF_F_PX = 535.91573396163199  # reference/left_intrinsics.yml
 REF_BASELINE_MM = 3.3449 * 25.0  # PROVENANCE: |T| = 3.3449 squares, 25 mm squares
+REF_REL_ROT_DEG = float(np.degrees(np.linalg.norm([0.00029, 0.00352, -0.00413])))
 OPENCV_K1_ONLY = cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3
 
 
@@ -191,24 +192,25 @@ def _baselines(obj, views, ours, ocv, intr: dict[str, Intrinsics], boards) -> No
         for num in pairs:
             uv, _ = views[side][num]
             ok, rv, tv = cv2.solvePnP(obj, uv, b.camera_matrix, b.dist_coeffs)
-            pnp[side, num] = (-cv2.Rodrigues(rv)[0].T @ tv.ravel()) if ok else None
+            pnp[side, num] = CameraModel((640, 480), 1.0, 0.0, 0.0, cv2.Rodrigues(rv)[0],
+                                         tv.ravel()) if ok else None
 
-    def baseline(cams, num):
+    def relative(cams, num) -> tuple[float, float]:
         a, b = cams.get(("left", num)), cams.get(("right", num))
         if a is None or b is None:
-            return float("nan")
-        ca = a if isinstance(a, np.ndarray) else a.centre_m
-        cb = b if isinstance(b, np.ndarray) else b.centre_m
-        return 1e3 * float(np.linalg.norm(ca - cb))
+            return float("nan"), float("nan")
+        ang = np.degrees(np.arccos(np.clip((np.trace(b.R @ a.R.T) - 1) / 2, -1, 1)))
+        return 1e3 * float(np.linalg.norm(a.centre_m - b.centre_m)), float(ang)
 
-    print(f"stereo baseline per pair, mm (PROVENANCE: {REF_BASELINE_MM:.1f} mm):")
+    print(f"stereo pairs: baseline mm (PROVENANCE: {REF_BASELINE_MM:.1f} mm) and relative "
+          f"rotation deg (PROVENANCE: {REF_REL_ROT_DEG:.2f} deg)")
     table = {"Tsai single view": ours, "Tsai, board intrinsics": fixed,
              "OpenCV single view": ocv, "OpenCV solvePnP, board K": pnp}
     for lab, cams in table.items():
-        b = np.array([baseline(cams, n) for n in pairs])
-        med = float(np.nanmedian(b))
-        print(f"  {lab:26s} median {med:6.1f} ({100 * (med / REF_BASELINE_MM - 1):+.2f} %) "
-              f" per pair: {' '.join(f'{v:.0f}' for v in b)}")
+        rel = np.array([relative(cams, n) for n in pairs])
+        med, rot = float(np.nanmedian(rel[:, 0])), float(np.nanmedian(rel[:, 1]))
+        print(f"  {lab:26s} median {med:6.1f} mm ({100 * (med / REF_BASELINE_MM - 1):+.2f} %), "
+              f"rotation {rot:.2f} deg;  per pair: {' '.join(f'{v:.0f}' for v in rel[:, 0])}")
 
 
 # --- 3. simulated rigs ----------------------------------------------------------------------
@@ -286,8 +288,12 @@ def _simulated(seeds) -> None:
                 ro = calibrate_tsai(xyz, uv_out, truth.image_size, names=names)
                 named += ro.outlier_names == (names[bad],)
                 total += 1
+                known = Intrinsics(truth.image_size, truth.f_px, truth.cx, truth.cy, truth.sx,
+                                   truth.kappa1)
+                rk = calibrate_tsai(xyz, uv, truth.image_size, intrinsics=known)
                 rows = {
                     "Tsai (ours)": r.camera,
+                    "Tsai, true intrinsics": rk.camera,
                     "Tsai, 25 px outlier": ro.camera,
                     "OpenCV calibrateCamera": _opencv_calibrate(xyz, uv, truth.image_size),
                     "OpenCV calib., outlier": _opencv_calibrate(xyz, uv_out, truth.image_size),
