@@ -1,0 +1,594 @@
+"""Per-camera shuttle detection: adaptive background differencing, opening, components.
+
+For every frame of one camera, :class:`ShuttleDetector` returns the shuttle candidates
+(several per frame is normal; the tracker chooses). The steps, all whole-image OpenCV work
+on an 8-bit grey image at a working resolution (``downscale``):
+
+1. Global gain against flicker: the median ratio frame / background over background
+   pixels (a sparse grid), applied to the background before differencing.
+2. Difference ``|frame - gain * background|``; the threshold is ``threshold_sigma`` times
+   the measured noise: the robust MAD of the difference over background pixels (tracked
+   over time), or the pixel's own mean absolute difference where that is larger (textured
+   or compressed areas), never a constant.
+3. Morphological opening sized to the shuttle's expected size in that part of the image,
+   known from the calibration (a ray from the camera through the play volume gives the
+   nearest and farthest depth at a coarse grid of image positions): small kernels where a
+   far shuttle is only 3-4 px so it survives, bigger ones where it is near.
+4. Connected components (``cv2.connectedComponentsWithStats``) become candidates with a
+   sub-pixel centroid weighted by the difference image, area, elongation and the direction
+   of the major axis (second moments: motion blur), brightness. Blobs far bigger or wider
+   than a (motion-blurred) shuttle at that position are players and are rejected.
+5. Selective background update (Wren et al. 1997 running average, masked): background
+   pixels follow the frame (lighting drift); foreground pixels only at a very slow rate,
+   so a player standing still does not burn in; small components that stay put (a shuttle
+   lying on the floor) are blended into the background after ``absorb_still_s``.
+
+``mog2_detector`` is the baseline a user would try first: OpenCV's MOG2 (Zivkovic 2004)
+followed by the same connected components and measurements.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from hawkeye.camera import CameraModel
+from hawkeye.court import PLAY_VOLUME_M
+from hawkeye.records import Detections
+
+_GRID = (32, 18)  # coarse grid of image positions for the expected shuttle size
+_SUBSAMPLE_STEP = 7  # pixels between samples for the gain and noise statistics
+MAD_TO_SIGMA = 1.4826
+MEAN_ABS_TO_SIGMA = 1.2533  # sigma / E|x| for a Gaussian
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Shuttle detector settings. Pixel sizes are full-resolution raw pixels unless named
+    ``_work_px`` (the working, downscaled, resolution)."""
+
+    downscale: int = 1  # detect on a frame reduced by this factor (INTER_AREA)
+    bg_time_constant_s: float = 0.5  # background follows lighting drift this fast
+    fg_time_constant_s: float = 30.0  # foreground pixels burn in this slowly (ghosts fade)
+    noise_time_constant_s: float = 1.0  # per-pixel noise and global MAD tracking
+    threshold_sigma: float = 4.0  # foreground if |diff| > threshold_sigma * noise sigma
+    min_noise_gray: float = 1.0  # floor on the noise sigma (8-bit quantisation)
+    max_false_pixel_frac: float = 2e-3  # of background pixels above the threshold
+    max_measured: int = 80  # components measured per frame (largest first)
+    absorb_still_s: float = 1.0  # a small blob that stays put this long becomes background
+    shuttle_size_m: tuple[float, float] = (0.06, 0.09)  # smallest / largest silhouette
+    max_speed_mps: float = 60.0  # for the longest motion-blur streak expected
+    exposure_frac_of_frame: float = 0.5  # shutter open time / frame interval
+    opening_frac_of_size: float = 0.5  # opening kernel = this x the smallest expected size
+    max_opening_px: int = 7
+    min_area_work_px: int = 2
+    max_area_factor: float = 3.0  # reject blobs larger than this x the largest expected area
+    max_width_factor: float = 2.5  # reject blobs wider than this x the largest expected size
+    fallback_shuttle_px: tuple[float, float] = (3.0, 40.0)  # without a camera: size range
+    fallback_blur_px: float = 80.0  # without a camera: longest streak
+    max_candidates: int = 20
+    ghost_check_s: float = 0.25  # how often big blobs are tested for being ghosts
+    ghost_edge_ratio: float = 0.9  # ghost if the frame's edges on its rim < this x the bg's
+    gain_limits: tuple[float, float] = (0.5, 2.0)
+
+
+# --- expected shuttle size from the calibration ---------------------------------------
+
+
+def _ray_box_depths(centre_m: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Near/far distances (m) where rays (N, 3) from ``centre_m`` cross the play volume
+    (slab method, Kay & Kajiya 1986); NaN where a ray misses it."""
+    lo = np.array([PLAY_VOLUME_M["x"][0], PLAY_VOLUME_M["y"][0], 0.0])
+    hi = np.array([PLAY_VOLUME_M["x"][1], PLAY_VOLUME_M["y"][1], PLAY_VOLUME_M["z"][1]])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (lo - centre_m) / dirs
+        t2 = (hi - centre_m) / dirs
+    t_near = np.nanmax(np.minimum(t1, t2), axis=1)
+    t_far = np.nanmin(np.maximum(t1, t2), axis=1)
+    t_near = np.maximum(t_near, 0.3)  # nothing is detected closer than 0.3 m
+    miss = ~(t_far > t_near)
+    t_near[miss] = np.nan
+    t_far[miss] = np.nan
+    return t_near, t_far
+
+
+@dataclass(frozen=True)
+class SizeMap:
+    """Expected shuttle size on a coarse grid of image positions (full-resolution px).
+
+    u_px (gx,), v_px (gy,) : grid positions.   min_px, max_px (gy, gx) : silhouette size of
+    the farthest / nearest shuttle.   blur_px (gy, gx) : longest motion streak.
+    valid (gy, gx) : the ray through that position crosses the play volume.
+    """
+
+    u_px: np.ndarray
+    v_px: np.ndarray
+    min_px: np.ndarray
+    max_px: np.ndarray
+    blur_px: np.ndarray
+    valid: np.ndarray
+
+    def lookup(self, uv_px: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(N, 2) full-resolution pixels -> (min_px, max_px, blur_px, valid), each (N,)."""
+        iu = np.clip(np.round(np.interp(uv_px[:, 0], self.u_px, np.arange(len(self.u_px)))),
+                     0, len(self.u_px) - 1).astype(int)
+        iv = np.clip(np.round(np.interp(uv_px[:, 1], self.v_px, np.arange(len(self.v_px)))),
+                     0, len(self.v_px) - 1).astype(int)
+        return (self.min_px[iv, iu], self.max_px[iv, iu], self.blur_px[iv, iu],
+                self.valid[iv, iu])
+
+
+def expected_size_map(camera: CameraModel | None, image_size: tuple[int, int], fps: float,
+                      config: DetectorConfig) -> SizeMap:
+    """The shuttle's expected image size over a coarse grid, from the camera model.
+
+    For each grid position the viewing ray is cut by the play volume (court.PLAY_VOLUME_M,
+    floor to ceiling height); the shuttle lies between the near and far crossing. Size in
+    px = f_px * size_m / distance, scaled by the local radial distortion (barrel distortion
+    shrinks objects at the edge). Without a camera, ``fallback_shuttle_px`` everywhere.
+    """
+    w, h = image_size
+    gx, gy = _GRID
+    u = (np.arange(gx) + 0.5) * w / gx - 0.5
+    v = (np.arange(gy) + 0.5) * h / gy - 0.5
+    shape = (gy, gx)
+    if camera is None:
+        lo, hi = config.fallback_shuttle_px
+        return SizeMap(u, v, np.full(shape, lo), np.full(shape, hi),
+                       np.full(shape, config.fallback_blur_px), np.ones(shape, bool))
+    uu, vv = np.meshgrid(u, v)
+    uv = np.column_stack([uu.ravel(), vv.ravel()])
+    t_near, t_far = _ray_box_depths(camera.centre_m, camera.rays(uv))
+    xd = (uv[:, 0] - camera.cx) / camera.sx
+    yd = uv[:, 1] - camera.cy
+    shrink = 1.0 / camera.distort_factor(xd * xd + yd * yd)
+    f = camera.f_px * shrink
+    small, large = config.shuttle_size_m
+    blur_m = config.max_speed_mps * config.exposure_frac_of_frame / fps
+    valid = np.isfinite(t_near)
+    far = np.where(valid, t_far, 1.0)
+    near = np.where(valid, t_near, 1.0)
+    return SizeMap(u, v, (f * small / far).reshape(shape), (f * large / near).reshape(shape),
+                   (f * blur_m / near).reshape(shape), valid.reshape(shape))
+
+
+# --- connected components -> candidates ------------------------------------------------
+
+
+def _moments(weights: np.ndarray) -> tuple[float, float, float, float, float]:
+    """Weighted centroid (x, y) and central second moments (xx, yy, xy) of a small image."""
+    total = float(weights.sum())
+    ys, xs = np.indices(weights.shape)
+    mx = float((weights * xs).sum()) / total
+    my = float((weights * ys).sum()) / total
+    dx, dy = xs - mx, ys - my
+    return (mx, my, float((weights * dx * dx).sum()) / total,
+            float((weights * dy * dy).sum()) / total, float((weights * dx * dy).sum()) / total)
+
+
+def _axes(cxx: float, cyy: float, cxy: float) -> tuple[float, float, float]:
+    """Major / minor variance (px^2, the minor floored at a pixel's 1/12) and the major
+    axis angle (rad) of a 2x2 covariance."""
+    half_tr = 0.5 * (cxx + cyy)
+    root = float(np.hypot(0.5 * (cxx - cyy), cxy))
+    l1 = half_tr + root + 1.0 / 12.0
+    l2 = max(half_tr - root, 0.0) + 1.0 / 12.0
+    return l1, l2, 0.5 * float(np.arctan2(2.0 * cxy, cxx - cyy))
+
+
+@dataclass(frozen=True)
+class _Blob:
+    u: float
+    v: float
+    area: float
+    elongation: float
+    angle: float
+    brightness: float
+    width: float  # minor-axis full width, working px
+    length: float  # major-axis full length, working px
+    box: tuple[int, int, int, int] = (0, 0, 0, 0)  # x0, y0, x1, y1 (working px, +1 px rim)
+
+
+def measure_blob(labels: np.ndarray, stat: np.ndarray, label: int, diff: np.ndarray,
+                 floor: float) -> _Blob:
+    """Measure one component in its bounding box (+1 px, so the faint rim counts).
+
+    The centroid is weighted by ``diff - floor`` over the component dilated by one pixel;
+    box-filter downscaling preserves first moments, so it stays sub-pixel. Positions are
+    working-resolution pixels.
+    """
+    x, y, w, h, area = (int(s) for s in stat[:5])
+    hgt, wid = labels.shape
+    x0, y0 = max(x - 1, 0), max(y - 1, 0)
+    x1, y1 = min(x + w + 1, wid), min(y + h + 1, hgt)
+    own = (labels[y0:y1, x0:x1] == label).astype(np.uint8)
+    near = cv2.dilate(own, np.ones((3, 3), np.uint8))
+    d = diff[y0:y1, x0:x1].astype(np.float32)
+    weights = np.maximum(d - floor, 0.0) * near
+    if weights.sum() <= 0:
+        weights = near.astype(np.float32)
+    mx, my, cxx, cyy, cxy = _moments(weights)
+    l1, l2, angle = _axes(cxx, cyy, cxy)
+    return _Blob(u=x0 + mx, v=y0 + my, area=float(area), elongation=float(np.sqrt(l1 / l2)),
+                 angle=angle, brightness=float(d[own > 0].mean()),
+                 width=4.0 * float(np.sqrt(l2)), length=4.0 * float(np.sqrt(l1)),
+                 box=(x0, y0, x1, y1))
+
+
+def connected_components(mask: np.ndarray, block_px: int = 8,
+                         labels: np.ndarray | None = None
+                         ) -> tuple[int, np.ndarray, np.ndarray]:
+    """``cv2.connectedComponentsWithStats`` (8-connected) of a sparse mask, computed only
+    where there is foreground: the mask is reduced to blocks (any pixel set -> block set),
+    blocks are grouped, and each group's crop is labelled on its own. A component's pixels
+    all lie in one block group, so the result equals the whole-image labelling (up to the
+    label order) at a fraction of the cost. Returns (n, labels (h, w) int32, stats (n, 5));
+    row 0 is the background, as in OpenCV. ``labels`` (optional) is an all-zero int32
+    buffer to reuse; the caller zeroes it again through ``clear_labels``."""
+    h, w = mask.shape
+    b = block_px
+    ph, pw = -h % b, -w % b
+    padded = cv2.copyMakeBorder(mask, 0, ph, 0, pw, cv2.BORDER_CONSTANT, 0) if ph or pw else mask
+    coarse = cv2.resize(padded, ((w + pw) // b, (h + ph) // b), interpolation=cv2.INTER_AREA)
+    n_groups, groups, gstats, _ = cv2.connectedComponentsWithStats(
+        (coarse > 0).view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+    if labels is None:
+        labels = np.zeros((h, w), np.int32)
+    stats = [np.zeros((1, 5), np.int32)]
+    n = 1
+    for g in range(1, n_groups):
+        gx, gy, gw, gh = (int(v) for v in gstats[g, :4])
+        x0, y0, x1, y1 = gx * b, gy * b, min((gx + gw) * b, w), min((gy + gh) * b, h)
+        own = (groups[gy:gy + gh, gx:gx + gw] == g).astype(np.uint8)
+        own = np.repeat(np.repeat(own, b, axis=0), b, axis=1)[: y1 - y0, : x1 - x0]
+        crop = mask[y0:y1, x0:x1] & (own * 255)
+        k, local, st, _ = cv2.connectedComponentsWithStats(crop, connectivity=8,
+                                                           ltype=cv2.CV_32S)
+        if k <= 1:
+            continue
+        on = local > 0
+        labels[y0:y1, x0:x1][on] = local[on] + (n - 1)
+        st = st[1:].copy()
+        st[:, 0] += x0
+        st[:, 1] += y0
+        stats.append(st)
+        n += k - 1
+    return n, labels, np.concatenate(stats)
+
+
+def clear_labels(labels: np.ndarray, stats: np.ndarray) -> None:
+    """Zero the boxes of the components in ``stats`` (rows 1..) of a reused label buffer."""
+    if len(stats) > 200:
+        labels.fill(0)
+        return
+    for x, y, w, h in stats[1:, :4]:
+        labels[y:y + h, x:x + w] = 0
+
+
+def _gradient(img: np.ndarray) -> np.ndarray:
+    """Sobel gradient magnitude of a float32 image."""
+    gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3)
+    return cv2.magnitude(gx, gy)
+
+
+def _to_full(uv_work: np.ndarray, downscale: int) -> np.ndarray:
+    """Working-resolution pixel centres -> full-resolution raw pixels (pixel centre (0,0))."""
+    return (uv_work + 0.5) * downscale - 0.5
+
+
+def _detections(blobs: list[_Blob], frame_index: int, downscale: int) -> Detections:
+    if not blobs:
+        return Detections.empty()
+    uv = np.array([[b.u, b.v] for b in blobs], float)
+    return Detections(
+        frame=np.full(len(blobs), frame_index, int),
+        uv_px=_to_full(uv, downscale),
+        area_px=np.array([b.area for b in blobs]) * downscale**2,
+        elongation=np.array([b.elongation for b in blobs]),
+        angle_rad=np.array([b.angle for b in blobs]),
+        brightness=np.array([b.brightness for b in blobs]),
+    )
+
+
+def to_gray(frame: np.ndarray, downscale: int = 1) -> np.ndarray:
+    """BGR (or already grey) uint8 frame -> grey uint8 at 1/downscale (area averaging)."""
+    gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
+    if downscale > 1:
+        h, w = gray.shape
+        gray = cv2.resize(gray, (w // downscale, h // downscale), interpolation=cv2.INTER_AREA)
+    return gray
+
+
+# --- the detector ------------------------------------------------------------------------
+
+
+@dataclass
+class _StillBlob:
+    """A small blob seen at the same place in consecutive frames (working px)."""
+
+    u: float
+    v: float
+    box: tuple[int, int, int, int]  # x0, y0, x1, y1
+    frames: int
+
+
+class ShuttleDetector:
+    """Stateful shuttle detector for one camera; see the module docstring.
+
+    camera : the calibrated camera (or None: fixed fallback sizes).   fps : frame rate.
+    ``detect(frame, frame_index)`` -> Detections in full-resolution raw pixels; ``frame``
+    is BGR uint8 (h, w, 3) or already grey (h, w).
+    """
+
+    STILL_RADIUS_WORK_PX = 1.5  # a blob within this of last frame's "stayed put"
+    SLOW_UPDATE_EVERY = 4  # frames between the (amortised) slow updates
+
+    def __init__(self, camera: CameraModel | None, fps: float,
+                 config: DetectorConfig = DetectorConfig()) -> None:
+        if fps <= 0:
+            raise ValueError("fps must be positive")
+        self.camera = camera
+        self.fps = float(fps)
+        self.config = config
+        self.d = max(int(config.downscale), 1)
+        self.frames_seen = 0
+        self.sigma = float("nan")  # tracked global noise sigma, grey levels (working res)
+        self.gain = 1.0
+        self.bg: np.ndarray | None = None
+        self.still: list[_StillBlob] = []
+
+    def _alpha(self, tau_s: float, every: int = 1) -> float:
+        """Per-update blending weight for a time constant, updating every ``every`` frames."""
+        return float(min(1.0, every / max(tau_s * self.fps, 1.0)))
+
+    def _setup(self, gray: np.ndarray, full_size: tuple[int, int]) -> None:
+        c = self.config
+        if self.camera is not None and tuple(self.camera.image_size) != full_size:
+            raise ValueError(f"frame is {full_size[0]}x{full_size[1]} but the camera is"
+                             f" calibrated for {self.camera.image_size}")
+        self.full_size = full_size
+        self.sizes = expected_size_map(self.camera, full_size, self.fps, c)
+        h, w = gray.shape
+        self.bg = gray.astype(np.float32)
+        self.noise = np.zeros((h, w), np.float32)
+        self.labels = np.zeros((h, w), np.int32)
+        self.update_mask = np.full((h, w), 255, np.uint8)
+        self.absorb_frames = max(int(round(c.absorb_still_s * self.fps)), 1)
+        self.ghost_every = max(int(round(c.ghost_check_s * self.fps)), 1)
+        self._setup_opening(w, h)
+        step = max(_SUBSAMPLE_STEP, int(np.sqrt(h * w / 12000.0)))  # ~12k samples
+        self.grid = (slice(step // 2, None, step),) * 2
+        self.threshold = None
+
+    def _setup_opening(self, w: int, h: int) -> None:
+        """Per-region opening kernels (working px) from the smallest expected size."""
+        c = self.config
+        k = np.clip(np.round(c.opening_frac_of_size * self.sizes.min_px / self.d),
+                    1, c.max_opening_px).astype(np.uint8)
+        kmap = cv2.resize(k, (w, h), interpolation=cv2.INTER_NEAREST)
+        self.openings = []
+        for size in np.unique(kmap):
+            region = np.where(kmap == size, 255, 0).astype(np.uint8)
+            shape = cv2.MORPH_RECT if size <= 3 else cv2.MORPH_ELLIPSE  # rect is separable
+            kernel = cv2.getStructuringElement(shape, (int(size), int(size)))
+            self.openings.append((int(size), kernel, region))
+
+    def _open(self, mask: np.ndarray) -> np.ndarray:
+        if len(self.openings) == 1:
+            size, kernel, _ = self.openings[0]
+            return mask if size <= 1 else cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
+        out = np.zeros_like(mask)
+        for size, kernel, region in self.openings:
+            opened = mask if size <= 1 else cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
+            out |= cv2.bitwise_and(opened, region)
+        return out
+
+    def _gain(self, gray: np.ndarray) -> float:
+        """Median frame/background ratio over background pixels of a sparse grid."""
+        f = gray[self.grid].astype(np.float32)
+        b = self.bg[self.grid]
+        ok = (self.update_mask[self.grid] > 0) & (b > 8.0)
+        if ok.sum() < 50:
+            return 1.0
+        lo, hi = self.config.gain_limits
+        return float(np.clip(np.median(f[ok] / b[ok]), lo, hi))
+
+    def _track_noise(self, diff: np.ndarray) -> None:
+        """Robust global sigma: MAD of |diff| over background pixels, averaged over time."""
+        c = self.config
+        d = diff[self.grid]
+        ok = self.update_mask[self.grid] > 0
+        sample = d[ok] if ok.sum() >= 50 else d.ravel()
+        sigma = max(MAD_TO_SIGMA * float(np.median(sample)), c.min_noise_gray)
+        # Compressed video: most differences are 0 but the tail is heavy (blocks, ringing
+        # at lines). The noise is then also measured by its tail: the threshold must leave
+        # at most ``max_false_pixel_frac`` of background pixels above it.
+        tail = float(np.quantile(sample, 1.0 - c.max_false_pixel_frac))
+        sigma = max(sigma, tail / c.threshold_sigma)
+        if not np.isfinite(self.sigma):
+            self.sigma = sigma
+            self.noise[:] = sigma / MEAN_ABS_TO_SIGMA
+        else:
+            self.sigma += self._alpha(self.config.noise_time_constant_s) * (sigma - self.sigma)
+
+    def _threshold_map(self) -> np.ndarray:
+        """Per-pixel threshold: threshold_sigma x max(global sigma, the pixel's own noise).
+        Refreshed every few frames (noise changes slowly)."""
+        if self.threshold is None or self.frames_seen % self.SLOW_UPDATE_EVERY == 0:
+            k = self.config.threshold_sigma
+            local = cv2.convertScaleAbs(self.noise, alpha=k * MEAN_ABS_TO_SIGMA)
+            self.threshold = cv2.max(local, int(np.ceil(k * self.sigma)))
+        return self.threshold
+
+    def detect(self, frame: np.ndarray, frame_index: int) -> Detections:
+        """Candidates in this frame (full-resolution raw pixels); updates the background."""
+        full_size = (int(frame.shape[1]), int(frame.shape[0]))
+        gray = to_gray(frame, self.d)
+        self.frames_seen += 1
+        if self.bg is None:
+            self._setup(gray, full_size)
+            return Detections.empty()
+        self.gain = self._gain(gray)
+        diff = cv2.absdiff(gray, cv2.convertScaleAbs(self.bg, alpha=self.gain))
+        self._track_noise(diff)
+        raw = cv2.compare(diff, self._threshold_map(), cv2.CMP_GT)
+        fg = self._open(raw)
+        n, labels, stats = connected_components(fg, labels=self.labels)
+        blobs, big = self._candidates(n, labels, stats, diff)
+        self._update(gray, diff, self._object_mask(blobs, stats, big))
+        self._absorb_still(gray, blobs)
+        if big and self.frames_seen % self.ghost_every == 0:
+            self._absorb_ghosts(gray, labels, stats, big)
+        clear_labels(labels, stats)
+        blobs.sort(key=lambda b: -b.brightness)
+        return _detections(blobs[: self.config.max_candidates], frame_index, self.d)
+
+    def _candidates(self, n: int, labels: np.ndarray, stats: np.ndarray,
+                    diff: np.ndarray) -> tuple[list[_Blob], list[int]]:
+        """Shuttle-like components and the labels too big to be a shuttle (players)."""
+        c = self.config
+        if n <= 1:
+            return [], []
+        idx = np.arange(1, n)
+        st = stats[1:]
+        centre = _to_full(st[:, :2] + 0.5 * st[:, 2:4] - 0.5, self.d)
+        _, smax, blur, valid = self.sizes.lookup(centre)
+        smax_w, blur_w = smax / self.d, blur / self.d
+        max_area = c.max_area_factor * smax_w * (smax_w + blur_w) + 4.0
+        max_extent = smax_w + blur_w + 4.0
+        area = st[:, cv2.CC_STAT_AREA]
+        extent = np.maximum(st[:, cv2.CC_STAT_WIDTH], st[:, cv2.CC_STAT_HEIGHT])
+        big = (area > max_area) | (extent > 1.5 * max_extent)
+        keep = ~big & valid & (area >= c.min_area_work_px)
+        blobs = []
+        not_shuttle = [int(i) for i in idx[big]]
+        keep = np.flatnonzero(keep)
+        if len(keep) > c.max_measured:  # a noisy frame: measure the largest only
+            keep = keep[np.argsort(-area[keep], kind="stable")[: c.max_measured]]
+        for j in keep:
+            b = measure_blob(labels, stats[idx[j]], int(idx[j]), diff, self.sigma)
+            if b.width > c.max_width_factor * smax_w[j] + 2.0 or b.length > max_extent[j]:
+                not_shuttle.append(int(idx[j]))  # too wide or too long: a limb, a racket
+                continue
+            blobs.append(b)
+        return blobs, not_shuttle
+
+    def _object_mask(self, blobs: list[_Blob], stats: np.ndarray, big: list[int]) -> np.ndarray:
+        """255 where there is an object: the boxes (+2 px) of the candidates and of the
+        blobs too big to be a shuttle. Isolated noise specks are not objects: their pixels
+        keep being learnt (else they would never heal) and count in the noise statistics."""
+        busy = np.zeros_like(self.update_mask)
+        for b in blobs:
+            x0, y0, x1, y1 = b.box
+            cv2.rectangle(busy, (x0 - 2, y0 - 2), (x1 + 1, y1 + 1), 255, -1)
+        for label in big:
+            x, y, w, h = (int(v) for v in stats[label, :4])
+            cv2.rectangle(busy, (x - 2, y - 2), (x + w + 1, y + h + 1), 255, -1)
+        return busy
+
+    def _update(self, gray: np.ndarray, diff: np.ndarray, busy: np.ndarray) -> None:
+        """Selective running average: background pixels at ``bg_time_constant_s``; pixels
+        of objects only at ``fg_time_constant_s`` (a still player stays out)."""
+        c = self.config
+        self.update_mask = cv2.bitwise_not(busy)
+        cv2.accumulateWeighted(gray, self.bg, self._alpha(c.bg_time_constant_s),
+                               mask=self.update_mask)
+        every = self.SLOW_UPDATE_EVERY
+        if self.frames_seen % every == 0:
+            cv2.accumulateWeighted(gray, self.bg, self._alpha(c.fg_time_constant_s, every),
+                                   mask=busy)
+            cv2.accumulateWeighted(diff, self.noise,
+                                   self._alpha(c.noise_time_constant_s, every),
+                                   mask=self.update_mask)
+
+    def _absorb_still(self, gray: np.ndarray, blobs: list[_Blob]) -> None:
+        """Blend small blobs that stayed put ``absorb_still_s`` (a shuttle lying on the
+        floor) into the background. Only shuttle-sized blobs are followed, so a player
+        standing still is never absorbed this way."""
+        r2 = self.STILL_RADIUS_WORK_PX**2
+        previous = self.still
+        self.still = []
+        hgt, wid = gray.shape
+        if not blobs:
+            return
+        match = np.full(len(blobs), -1)
+        if previous:
+            # compared with where it was first seen, so a slow flight does not count
+            here = np.array([[b.u, b.v] for b in blobs])
+            there = np.array([[s.u, s.v] for s in previous])
+            d2 = ((here[:, None, :] - there[None, :, :]) ** 2).sum(axis=2)
+            match = np.where(d2.min(axis=1) <= r2, d2.argmin(axis=1), -1)
+        for b, m in zip(blobs, match, strict=True):
+            anchor = previous[m] if m >= 0 else None
+            if anchor is None:
+                self.still.append(_StillBlob(b.u, b.v, b.box, 1))
+            elif anchor.frames + 1 >= self.absorb_frames:
+                x0, y0, x1, y1 = b.box
+                x0, y0, x1, y1 = max(x0 - 2, 0), max(y0 - 2, 0), min(x1 + 2, wid), min(y1 + 2, hgt)
+                self.bg[y0:y1, x0:x1] = gray[y0:y1, x0:x1]
+            else:
+                self.still.append(_StillBlob(anchor.u, anchor.v, b.box, anchor.frames + 1))
+
+    def _absorb_ghosts(self, gray: np.ndarray, labels: np.ndarray, stats: np.ndarray,
+                       big: list[int]) -> None:
+        """Blend in big blobs that are ghosts: where something that was in the background
+        (a player in the first frame, or one who stood still a long time) has gone. The
+        rim of a real object has edges in the frame; the rim of a ghost has them only in
+        the background (the cue of Cucchiara et al. 2003)."""
+        hgt, wid = gray.shape
+        for label in big:
+            x, y, w, h = (int(s) for s in stats[label, :4])
+            x0, y0 = max(x - 2, 0), max(y - 2, 0)
+            x1, y1 = min(x + w + 2, wid), min(y + h + 2, hgt)
+            own = (labels[y0:y1, x0:x1] == label).astype(np.uint8)
+            rim = cv2.morphologyEx(own, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
+            if rim.sum() < 8:
+                continue
+            frame_edges = _gradient(gray[y0:y1, x0:x1].astype(np.float32))[rim].mean()
+            bg_edges = _gradient(self.bg[y0:y1, x0:x1] * self.gain)[rim].mean()
+            if frame_edges < self.config.ghost_edge_ratio * bg_edges:
+                region = cv2.dilate(own, np.ones((5, 5), np.uint8)) > 0
+                self.bg[y0:y1, x0:x1][region] = gray[y0:y1, x0:x1][region]
+
+
+# --- the MOG2 baseline -------------------------------------------------------------------
+
+
+class Mog2Detector:
+    """OpenCV's MOG2 background subtractor (Zivkovic 2004) followed by a 3x3 opening and
+    the same connected components and measurements as ShuttleDetector (fixed size limits:
+    no calibration). Same ``detect`` interface."""
+
+    def __init__(self, fps: float, downscale: int = 1, history_s: float = 4.0,
+                 var_threshold: float = 16.0, min_area_px: float = 4.0,
+                 max_area_px: float = 2000.0, max_candidates: int = 20) -> None:
+        self.d = max(int(downscale), 1)
+        self.mog = cv2.createBackgroundSubtractorMOG2(
+            history=max(int(history_s * fps), 10), varThreshold=var_threshold,
+            detectShadows=False)
+        self.min_area = min_area_px / self.d**2
+        self.max_area = max_area_px / self.d**2
+        self.max_candidates = max_candidates
+        self.kernel = np.ones((3, 3), np.uint8) if self.d == 1 else None
+
+    def detect(self, frame_bgr: np.ndarray, frame_index: int) -> Detections:
+        gray = to_gray(frame_bgr, self.d)
+        mask = self.mog.apply(gray)
+        if self.kernel is not None:
+            mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self.kernel)
+        n, labels, stats = connected_components(mask)
+        area = stats[1:, cv2.CC_STAT_AREA]
+        keep = np.flatnonzero((area >= self.min_area) & (area <= self.max_area)) + 1
+        blobs = [measure_blob(labels, stats[k], int(k), mask, 0.0) for k in keep]
+        for i, b in enumerate(blobs):  # brightness: the grey level, MOG2 gives no difference
+            blobs[i] = replace(b, brightness=float(gray[int(round(b.v)), int(round(b.u))]))
+        blobs.sort(key=lambda b: -b.brightness)
+        return _detections(blobs[: self.max_candidates], frame_index, self.d)
+
+
+def mog2_detector(fps: float, downscale: int = 1, **kwargs) -> Mog2Detector:
+    """The MOG2 baseline detector (see Mog2Detector) for benchmarks."""
+    return Mog2Detector(fps, downscale=downscale, **kwargs)

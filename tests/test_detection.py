@@ -1,0 +1,297 @@
+"""Shuttle detector on synthetic frames (textured floor, noise, flicker, motion blur,
+players, a shuttle that comes to rest), the size map from a camera, the MOG2 baseline, and
+a short stretch of a real NYCU rally."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+from hawkeye.camera import CameraModel, look_at
+from hawkeye.detection import (
+    DetectorConfig,
+    ShuttleDetector,
+    connected_components,
+    expected_size_map,
+    mog2_detector,
+)
+
+FPS = 120.0
+W, H = 320, 180
+NOISE_SIGMA = 3.0  # grey levels of sensor noise put into every frame
+SHUTTLE_SIGMA_PX = 1.1  # Gaussian blob: about 3-4 px across, as a far shuttle
+SHUTTLE_AMP = 110.0
+# fixed sizes for a 320x180 frame with no camera
+CONFIG = DetectorConfig(fallback_shuttle_px=(3.0, 20.0), fallback_blur_px=20.0)
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "nycu-cv2024-badminton-2cam"
+
+
+class Scene:
+    """A textured floor seen by a noisy, flickering camera; objects drawn per frame."""
+
+    def __init__(self, rng: np.random.Generator, flicker: float = 0.06) -> None:
+        self.rng = rng
+        tex = cv2.GaussianBlur(rng.normal(0, 1, (H, W)).astype(np.float32), (0, 0), 2.0)
+        self.floor = np.clip(90 + tex / tex.std() * 18.0, 0, 255).astype(np.float32)
+        self.flicker = flicker
+        self.ys, self.xs = np.mgrid[0:H, 0:W].astype(np.float32)
+
+    def blob(self, img: np.ndarray, centre, blur_px=(0.0, 0.0), samples: int = 9,
+             amp: float = SHUTTLE_AMP) -> None:
+        """A Gaussian blob smeared along ``blur_px`` (the exposure), centred on ``centre``."""
+        r = int(5 * SHUTTLE_SIGMA_PX + abs(blur_px[0]) + abs(blur_px[1])) + 2
+        x0, x1 = max(int(centre[0]) - r, 0), min(int(centre[0]) + r + 1, W)
+        y0, y1 = max(int(centre[1]) - r, 0), min(int(centre[1]) + r + 1, H)
+        if x1 <= x0 or y1 <= y0:
+            return
+        xs, ys = self.xs[y0:y1, x0:x1], self.ys[y0:y1, x0:x1]
+        acc = np.zeros_like(xs)
+        for s in np.linspace(-0.5, 0.5, samples):
+            px, py = centre[0] + s * blur_px[0], centre[1] + s * blur_px[1]
+            acc += np.exp(-((xs - px) ** 2 + (ys - py) ** 2) / (2 * SHUTTLE_SIGMA_PX**2))
+        img[y0:y1, x0:x1] += amp * acc / samples
+
+    def player(self, img: np.ndarray, centre, value: float = 40.0) -> None:
+        m = np.zeros((H, W), np.uint8)
+        cv2.ellipse(m, (int(centre[0]), int(centre[1])), (12, 30), 0, 0, 360, 255, -1)
+        m = cv2.GaussianBlur(m.astype(np.float32) / 255, (0, 0), 1.0)
+        img[:] = img * (1 - m) + value * m
+
+    def render(self, i: int, shuttle=None, player=None, still=None,
+               amp: float = SHUTTLE_AMP) -> np.ndarray:
+        img = self.floor.copy()
+        if player is not None:
+            self.player(img, player)
+        if shuttle is not None:
+            self.blob(img, *shuttle, amp=amp)
+        if still is not None:
+            self.blob(img, still)
+        gain = 1.0 + self.flicker * np.sin(2 * np.pi * 0.37 * i)  # aliased mains flicker
+        img = img * gain + self.rng.normal(0, NOISE_SIGMA, img.shape)
+        gray = np.clip(np.round(img), 0, 255).astype(np.uint8)
+        return cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
+
+
+def flight(i: int) -> tuple[np.ndarray, np.ndarray]:
+    """Shuttle centre (px) at frame i and its blur vector over the exposure."""
+    t = i - 40
+    p = np.array([20 + 1.1 * t, 150 - 0.5 * t + 0.002 * t * t])
+    v = np.array([1.1, -0.5 + 0.004 * t]) * 4.0  # a streak of ~4.8 px
+    return p, v
+
+
+def nearest(det, uv) -> tuple[float, int]:
+    if len(det) == 0:
+        return np.inf, -1
+    d = np.hypot(*(det.uv_px - np.asarray(uv)).T)
+    return float(d.min()), int(d.argmin())
+
+
+def run_flight(seed: int):
+    rng = np.random.default_rng(seed)
+    scene = Scene(rng)
+    det = ShuttleDetector(None, FPS, CONFIG)
+    errors, hits, frames, false = [], 0, 0, 0
+    for i in range(300):
+        player = (60 + 100 * np.sin(i / 50), 90)
+        shuttle = flight(i) if 40 <= i < 290 else None
+        out = det.detect(scene.render(i, shuttle, player), i)
+        if shuttle is None or i < 50:
+            continue
+        far_from_player = abs(shuttle[0][0] - player[0]) > 30
+        dist, k = nearest(out, shuttle[0])
+        frames += far_from_player
+        if dist < 2.0:
+            hits += far_from_player
+            errors.append(out.uv_px[k] - shuttle[0])
+        false += int(np.sum(np.hypot(*(out.uv_px - shuttle[0]).T) >= 2.0))
+    return hits / frames, np.array(errors), false / 240
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_recall_and_subpixel_centroid(seed):
+    recall, errors, false_per_frame = run_flight(seed)
+    assert recall > 0.97
+    # the centroid's noise from NOISE_SIGMA over a ~110-level blob is ~0.05 px; allow for
+    # the thresholded rim and 8-bit rounding of the background: 0.3 px RMS per axis
+    rms = np.sqrt((errors**2).mean(axis=0))
+    assert np.all(rms < 0.3), rms
+    assert np.all(np.abs(errors.mean(axis=0)) < 0.2)
+    assert false_per_frame < 0.5  # fragments at a player's edge, rarely
+
+
+def test_blur_direction_and_elongation():
+    rng = np.random.default_rng(3)
+    scene = Scene(rng, flicker=0.0)
+    det = ShuttleDetector(None, FPS, CONFIG)
+    blur = np.array([10.0, 5.0])  # an 11 px streak: its peak is ~1/4 of a still blob's
+    found = []
+    for i in range(40):
+        centre = np.array([40 + 6.0 * i, 30.0 + 3.0 * i])
+        out = det.detect(scene.render(i, (centre, blur), amp=3 * SHUTTLE_AMP), i)
+        dist, k = nearest(out, centre)
+        if i > 5 and dist < 2:
+            found.append((out.elongation[k], out.angle_rad[k]))
+    found = np.array(found)
+    assert len(found) > 25
+    assert np.median(found[:, 0]) > 2.0
+    angle = np.arctan2(blur[1], blur[0])
+    diff = np.angle(np.exp(2j * (found[:, 1] - angle))) / 2  # axis: modulo pi
+    assert np.median(np.abs(diff)) < np.deg2rad(5)
+
+
+def test_player_is_rejected():
+    rng = np.random.default_rng(4)
+    scene = Scene(rng)
+    det = ShuttleDetector(None, FPS, CONFIG)
+    on_player = 0
+    for i in range(200):
+        centre = (100 + 80 * np.sin(i / 30), 90)
+        out = det.detect(scene.render(i, player=centre), i)
+        if i > 10 and len(out):
+            inside = (((out.uv_px[:, 0] - centre[0]) / 10) ** 2
+                      + ((out.uv_px[:, 1] - centre[1]) / 26) ** 2) < 1
+            on_player += int(inside.any())
+    assert on_player <= 5  # the player's body is never a candidate (edge fragments aside)
+
+
+def test_still_shuttle_is_absorbed_after_the_configured_time():
+    rng = np.random.default_rng(5)
+    scene = Scene(rng)
+    config = DetectorConfig(fallback_shuttle_px=(3.0, 20.0), fallback_blur_px=20.0,
+                            absorb_still_s=0.5)
+    det = ShuttleDetector(None, FPS, config)
+    spot = (200.3, 60.7)
+    seen = {}
+    for i in range(200):
+        out = det.detect(scene.render(i, still=spot if i >= 40 else None), i)
+        seen[i] = nearest(out, spot)[0] < 1.5
+    absorb = 40 + int(0.5 * FPS)
+    assert all(seen[i] for i in range(42, absorb - 2))
+    assert not any(seen[i] for i in range(absorb + 2, 200))
+
+
+def test_still_player_does_not_burn_in():
+    rng = np.random.default_rng(6)
+    scene = Scene(rng)
+    det = ShuttleDetector(None, FPS, CONFIG)
+    spot = (160, 90)
+    for i in range(60 + int(2.0 * FPS)):
+        x = 40 + 2 * i if i < 60 else spot[0]  # walks in, then stands still for 2 s
+        det.detect(scene.render(i, player=(x, spot[1])), i)
+    core = (slice(80, 100), slice(155, 165))
+    burnt = np.abs(det.bg[core] - scene.floor[core]).mean()
+    assert burnt < 10.0  # the player is 50 grey levels off the floor; < 20 % blended in
+    # and a shuttle flying past the still player is still found
+    hits = 0
+    for i in range(60 + int(2.0 * FPS), 60 + int(2.0 * FPS) + 30):
+        p = np.array([60.0 + 3.0 * (i % 30), 40.0])
+        out = det.detect(scene.render(i, shuttle=(p, (3.0, 0.0)), player=spot), i)
+        hits += nearest(out, p)[0] < 2.0
+    assert hits >= 26
+
+
+def test_flicker_and_lighting_drift_give_no_false_detections():
+    rng = np.random.default_rng(7)
+    scene = Scene(rng, flicker=0.12)
+    det = ShuttleDetector(None, FPS, CONFIG)
+    total = 0
+    for i in range(240):
+        frame = scene.render(i).astype(np.float32)
+        frame *= 1.0 + 0.25 * i / 240  # the hall lights come up by 25 % over 2 s
+        out = det.detect(np.clip(frame, 0, 255).astype(np.uint8), i)
+        total += len(out) if i > 5 else 0
+    assert total / 240 < 0.05
+
+
+def test_threshold_follows_the_noise():
+    for sigma in (1.5, 6.0):
+        rng = np.random.default_rng(8)
+        det = ShuttleDetector(None, FPS, CONFIG)
+        base = np.full((H // 2, W // 2), 100.0)
+        for i in range(480):  # background and noise estimate settle over a few time constants
+            det.detect(np.round(np.clip(base + rng.normal(0, sigma, base.shape), 0, 255))
+                       .astype(np.uint8), i)
+        assert det.sigma == pytest.approx(sigma, rel=0.2)
+
+
+def test_expected_size_map_from_a_camera():
+    w, h = 1280, 720
+    centre = np.array([0.0, -11.0, 5.0])
+    cam = CameraModel((w, h), 1100.0, (w - 1) / 2, (h - 1) / 2,
+                      look_at(centre, [0.0, 0.0, 0.0]), -look_at(centre, [0, 0, 0]) @ centre)
+    sizes = expected_size_map(cam, (w, h), FPS, DetectorConfig())
+    ok = sizes.valid
+    assert ok.mean() > 0.5
+    assert np.all(sizes.max_px[ok] > sizes.min_px[ok])
+    # the far end of the court is ~20 m away: a 6 cm shuttle is ~3 px there
+    far = sizes.lookup(cam.project([[0.0, 6.7, 0.0]]))[0][0]
+    assert 2.0 < far < 5.0
+    det = ShuttleDetector(cam, FPS)
+    det.detect(np.zeros((h, w, 3), np.uint8), 0)
+    kernels = {size for size, _, _ in det.openings}
+    assert min(kernels) <= 2  # a far shuttle survives the opening
+
+
+def test_connected_components_match_opencv():
+    rng = np.random.default_rng(9)
+    for _ in range(10):
+        h, w = rng.integers(40, 200, 2)
+        mask = ((rng.random((h, w)) < rng.uniform(0.002, 0.2)) * 255).astype(np.uint8)
+        mask = cv2.dilate(mask, np.ones((2, 2), np.uint8))
+        n, labels, stats = connected_components(mask)
+        n_cv, labels_cv, stats_cv, _ = cv2.connectedComponentsWithStats(
+            mask, connectivity=8, ltype=cv2.CV_32S)
+        assert n == n_cv
+        assert sorted(map(tuple, stats[1:].tolist())) == sorted(map(tuple, stats_cv[1:].tolist()))
+        assert np.array_equal(labels > 0, labels_cv > 0)
+
+
+def test_mog2_baseline_finds_the_shuttle():
+    rng = np.random.default_rng(10)
+    scene = Scene(rng, flicker=0.0)
+    det = mog2_detector(FPS, min_area_px=3, max_area_px=400)
+    hits = 0
+    for i in range(120):
+        shuttle = flight(i + 40)
+        out = det.detect(scene.render(i, shuttle), i)
+        hits += i > 30 and nearest(out, shuttle[0])[0] < 3.0
+    assert hits > 60
+
+
+def _nycu_labels(rally: str, camera: int) -> pd.DataFrame:
+    # PROVENANCE.md: the 11-46-46 rally has its two CSV files swapped
+    csv = 3 - camera if rally == "2024-12-19_11-46-46" else camera
+    return pd.read_csv(DATA / rally / f"CameraReader_{csv}.csv")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not DATA.is_dir(), reason="shared NYCU data not present")
+def test_real_rally_recall_floor():
+    rally, camera = "2024-12-19_11-46-04", 1
+    labels = _nycu_labels(rally, camera).set_index("Frame")
+    cap = cv2.VideoCapture(str(DATA / rally / f"CameraReader_{camera}.mp4"))
+    det = ShuttleDetector(None, 119.0, DetectorConfig(downscale=2))
+    visible = hits = 0
+    for i in range(520):
+        ok, frame = cap.read()
+        if not ok:
+            break
+        if i < 360:  # from frame 360 on: the background has settled, the rally is on
+            det.detect(frame, i) if i >= 300 else None
+            continue
+        out = det.detect(frame, i)
+        row = labels.loc[i]
+        if row.Visibility == 1:
+            visible += 1
+            hits += nearest(out, (row.X, row.Y))[0] <= 8.0
+    cap.release()
+    assert visible > 100
+    assert hits / visible > RECALL_FLOOR
+
+
+RECALL_FLOOR = 0.5  # measured below; see the report
