@@ -165,9 +165,10 @@ def is_coplanar(xyz_m: np.ndarray, thickness_ratio: float = 1e-3) -> bool:
 
 
 def min_landmarks(coplanar: bool, fixed_intrinsics: bool = False) -> int:
-    """Landmarks needed: stage-1 unknowns (5 coplanar, 7 non-coplanar) plus one to check."""
-    if fixed_intrinsics:
-        return 6 if coplanar else 8
+    """Landmarks needed: stage-1 unknowns (5 coplanar, 7 non-coplanar) plus one to check.
+
+    Known intrinsics need no more: stage 1 still comes first.
+    """
     return 6 if coplanar else 8
 
 
@@ -521,9 +522,7 @@ def _fit_once(xyz: np.ndarray, uv: np.ndarray, start: Intrinsics, fixed: bool,
         cam = CameraModel(start.image_size, start.f_px, start.cx, start.cy, np.eye(3),
                           np.zeros(3), sx=start.sx, kappa1=start.kappa1)
         uv_s1 = cam.undistort(uv)
-    s1 = _stage1(xyz, uv_s1, start.cx, start.cy, start.sx, coplanar or fixed)
-    if isinstance(s1, str) and fixed and not coplanar:
-        s1 = _stage1(xyz, uv_s1, start.cx, start.cy, start.sx, False)
+    s1 = _stage1(xyz, uv_s1, start.cx, start.cy, start.sx, coplanar)
     if isinstance(s1, str):
         return _Fit(False, s1, model=model)
     R, T, f, sx = s1
@@ -812,6 +811,9 @@ def calibrate_rig(
         lm = rig.read_landmarks(cam)
         lms[cam] = lm
         intr = None if intrinsics is None else intrinsics.get(cam)
+        if intr is not None and size is not None and tuple(intr.image_size) != size:
+            raise InputError(rig.rig_json_path, f"image_size {size[0]}x{size[1]} differs from "
+                             f"the {cam} intrinsics' {intr.image_size[0]}x{intr.image_size[1]}")
         cam_size = size or (intr.image_size if intr else guess_image_size(lm.uv_px))
         res = calibrate_tsai(lm.xyz_m, lm.uv_px, cam_size, names=lm.names,
                              principal_point_px=pp, pixel_pitch_mm=pitch, intrinsics=intr,
