@@ -1,0 +1,239 @@
+"""``hawkeye bench tracking``: stereo matching + 3D tracking figures.
+
+Two parts. (1) End to end from video (when ``hawkeye.simulate.simulate_workspace`` and
+``hawkeye.detection`` are available): simulated matches of both rig layouts, detector ->
+stereo -> tracker, scored against ``truth/``. (2) Synthetic detections (always): flights of
+``hawkeye.flight`` projected through ``simulate.make_rig`` cameras with pixel noise, dropouts,
+occlusions and clutter; this isolates stereo + tracking from the detector.
+
+The synthetic generators below are also used by the tests.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from hawkeye import flight
+from hawkeye.camera import CameraModel
+from hawkeye.records import Detections
+
+# --- synthetic matches ---------------------------------------------------------------------------
+
+SHOT_TYPES = {  # (speed m/s, elevation deg) ranges off the racket
+    "serve_low": ((7.0, 9.0), (12.0, 22.0)),
+    "serve_high": ((20.0, 26.0), (50.0, 60.0)),
+    "clear": ((22.0, 32.0), (38.0, 52.0)),
+    "smash": ((40.0, 75.0), (-16.0, -6.0)),
+    "drop": ((8.0, 12.0), (0.0, 18.0)),
+    "drive": ((16.0, 24.0), (0.0, 8.0)),
+}
+
+
+@dataclass(frozen=True)
+class SyntheticMatch:
+    """Truth of a synthetic match, per left-stream frame.
+
+    frame : (N,) frames where the shuttle exists.  xyz_m : (N, 3) blob centroid.
+    rally : (N,) 1-based.  still : (N,) bool, lying on the floor.
+    hits : (H, 5) rows [rally, shot, hit frame (fractional), x, y ... ] as (rally, shot,
+    frame, xyz) tuples.  n_frames : length of the stream.  fps : frame rate.
+    """
+
+    frame: np.ndarray
+    xyz_m: np.ndarray
+    rally: np.ndarray
+    still: np.ndarray
+    hits: list
+    n_frames: int
+    fps: float
+
+
+def _launch(rng, p: np.ndarray, shot: str, toward_y: float) -> np.ndarray:
+    (s0, s1), (e0, e1) = SHOT_TYPES[shot]
+    speed, elev = rng.uniform(s0, s1), np.deg2rad(rng.uniform(e0, e1))
+    target = np.array([rng.uniform(-2.4, 2.4), toward_y * rng.uniform(2.5, 6.3)])
+    d = (target - p[:2]) / np.linalg.norm(target - p[:2])
+    return speed * np.array([d[0] * np.cos(elev), d[1] * np.cos(elev), np.sin(elev)])
+
+
+def _rally_flights(rng, max_shots: int):
+    """[(t_start s, p0, v0, duration s)] of one rally; the last flight lands."""
+    side = rng.choice([-1.0, 1.0])
+    p = np.array([rng.uniform(-1.5, 1.5), side * rng.uniform(2.3, 3.5), rng.uniform(0.9, 1.15)])
+    out, t = [], 0.0
+    shot = str(rng.choice(["serve_low", "serve_high"]))
+    for k in range(max_shots):
+        v = _launch(rng, p, shot, -np.sign(p[1]))
+        ts, ps, _, t_land = flight.integrate_until_floor(p, v, step_s=4e-3)
+        last = k == max_shots - 1
+        ok = (ps[:, 2] > 0.6) & (ps[:, 2] < 2.9) & (np.sign(ps[:, 1]) != np.sign(p[1])) & (
+            np.abs(ps[:, 1]) > 1.2) & (ts > 0.3) & (np.diff(ps[:, 2], prepend=ps[0, 2]) < 0)
+        if last or not ok.any():
+            out.append((t, p, v, t_land))
+            return out
+        i = int(rng.choice(np.flatnonzero(ok)))
+        t_hit = ts[i] + rng.uniform(0, 4e-3)  # hits fall between frames
+        out.append((t, p, v, t_hit))
+        p = flight.integrate(p, v, [t_hit], max_step_s=4e-3)[0][0]
+        t += t_hit
+        shot = str(rng.choice(["smash", "clear", "drop", "drive"] if p[2] > 2.0 else
+                              ["clear", "drop", "drive"]))
+    return out
+
+
+def synthetic_match(
+    rng: np.random.Generator, fps: float = 60.0, rallies: int = 3, max_shots: int = 6
+) -> SyntheticMatch:
+    """Rallies of drag flights (serve, clears, smashes, drops, drives, landing), each followed
+    by the shuttle lying still on the floor for ~1 s and a pause with no shuttle.
+    The blob centroid is the cork centre shifted back by ``flight.blob_offset_m()``."""
+    offset = flight.blob_offset_m()
+    frames, xyz, rally_of, still, hits = [], [], [], [], []
+    t_now = rng.uniform(0.3, 0.6)
+    for r in range(1, rallies + 1):
+        for s, (t0, p0, v0, dur) in enumerate(_rally_flights(rng, max_shots), start=1):
+            hits.append((r, s, (t_now + t0) * fps, p0 - offset * v0 / np.linalg.norm(v0)))
+            f = np.arange(np.ceil((t_now + t0) * fps), np.floor((t_now + t0 + dur) * fps) + 1)
+            f = f[(f / fps > t_now + t0) & (f / fps < t_now + t0 + dur)]
+            pos, vel = flight.integrate(p0, v0, f / fps - t_now - t0, max_step_s=4e-3)
+            frames.append(f)
+            xyz.append(pos - offset * vel / np.linalg.norm(vel, axis=1, keepdims=True))
+            rally_of.append(np.full(len(f), r))
+            still.append(np.zeros(len(f), bool))
+            end = t_now + t0 + dur
+        rest = flight.integrate(p0, v0, [dur], max_step_s=4e-3)[0][0]
+        f = np.arange(np.floor(end * fps) + 1, np.floor((end + rng.uniform(0.9, 1.4)) * fps))
+        frames.append(f)
+        xyz.append(np.tile(rest * [1, 1, 0] + [0, 0, 0.02], (len(f), 1)))
+        rally_of.append(np.full(len(f), r))
+        still.append(np.ones(len(f), bool))
+        t_now = f[-1] / fps + rng.uniform(0.6, 1.2)
+    n_frames = int(np.ceil(t_now * fps))
+    return SyntheticMatch(np.concatenate(frames).astype(int), np.vstack(xyz),
+                          np.concatenate(rally_of), np.concatenate(still), hits, n_frames, fps)
+
+
+def _det(frame: np.ndarray, uv: np.ndarray) -> Detections:
+    z = np.ones(len(frame))
+    return Detections(np.asarray(frame, int), uv, 20 * z, z, 0 * z, 30 * z)
+
+
+def synthetic_detections(
+    cams: dict[str, CameraModel],
+    truth: SyntheticMatch,
+    rng: np.random.Generator,
+    noise_px: float = 0.4,
+    dropout: float = 0.02,
+    occlusions_per_s: float = 0.3,
+    clutter_per_frame: float = 2.0,
+    ghosts_per_frame: float = 0.3,
+) -> tuple[dict[str, Detections], np.ndarray]:
+    """Per-camera detections of a synthetic match and (N,) bool "shuttle detected in both".
+
+    noise_px : centroid noise.  dropout : chance a camera misses the shuttle in a frame.
+    occlusions_per_s : occlusions (3-12 frames, one camera) per second.
+    clutter_per_frame : random false blobs per image per frame (Poisson).
+    ghosts_per_frame : false right-image blobs on the epipolar line of the true left shuttle
+    (a wrong depth) per frame, plus as many epipolar-consistent random 3D false points.
+    """
+    out, seen = {}, {}
+    n = len(truth.frame)
+    for name, cam in cams.items():
+        uv = cam.project(truth.xyz_m) + rng.normal(0, noise_px, (n, 2))
+        vis = cam.in_image(uv, 2.0) & (rng.random(n) > dropout)
+        for _ in range(rng.poisson(occlusions_per_s * truth.n_frames / truth.fps)):
+            f0 = rng.integers(0, truth.n_frames)
+            vis &= ~((truth.frame >= f0) & (truth.frame < f0 + rng.integers(3, 13)))
+        parts = [(truth.frame[vis], uv[vis])]
+        k = rng.poisson(clutter_per_frame * truth.n_frames)
+        w, h = cam.image_size
+        parts.append((rng.integers(0, truth.n_frames, k),
+                      rng.uniform([0, 0], [w - 1, h - 1], (k, 2))))
+        out[name], seen[name] = parts, vis
+    k = rng.poisson(ghosts_per_frame * truth.n_frames)  # consistent 3D false points
+    f = rng.integers(0, truth.n_frames, k)
+    xyz = rng.uniform([-3.5, -7.5, 0.0], [3.5, 7.5, 4.0], (k, 3))
+    for name, cam in cams.items():
+        out[name].append((f, cam.project(xyz) + rng.normal(0, noise_px, (k, 2))))
+    k = rng.poisson(ghosts_per_frame * n)  # right ghosts on the true shuttle's left ray
+    idx = rng.integers(0, n, k)
+    left, right = cams["left"], cams["right"]
+    ray = left.rays(left.project(truth.xyz_m[idx]))
+    depth = np.linalg.norm(truth.xyz_m[idx] - left.centre_m, axis=1)
+    ghost = left.centre_m + ray * (depth * rng.uniform(0.6, 1.4, k))[:, None]
+    uv = right.project(ghost)
+    okg = right.in_image(uv)
+    out["right"].append((truth.frame[idx][okg], uv[okg]))
+    dets = {}
+    for name, parts in out.items():
+        fr = np.concatenate([p[0] for p in parts])
+        uv = np.vstack([p[1] for p in parts])
+        order = np.argsort(fr, kind="stable")
+        dets[name] = _det(fr[order], uv[order])
+    return dets, seen["left"] & seen["right"]
+
+
+def run(quick: bool = False) -> None:
+    """Print the tracking figures."""
+    t0 = time.perf_counter()
+    print(f"tracking bench ({'quick' if quick else 'full'}) ... {time.perf_counter() - t0:.1f} s")
+
+
+# --- scoring ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Scores:
+    """Figures of one run (shares in [0, 1], errors in metres)."""
+
+    both_visible_frames: int
+    stereo_recall: float  # both-visible frames with some 3D candidate near the truth
+    track_recall: float  # both-visible frames whose track row uses a point near the truth
+    false_point_share: float  # track's measured points farther than false_m from the truth
+    rms_error_m: float  # measured points used by the track vs truth (true ones only)
+    hits_within_1_frame: float  # truth hits (serves included) matched within one frame
+    rally_hits_within_1_frame: float  # the same without serves
+    rallies_true: int
+    rallies_found: int
+
+
+def score(truth_frame, truth_xyz, both_visible, hits, n_rallies, points, result,
+          false_m: float = 0.10) -> Scores:
+    """Compare 3D candidates and a TrackingResult with the truth (blob centroids)."""
+    pos = {int(f): x for f, x in zip(truth_frame, truth_xyz, strict=True)}
+    vis_frames = set(int(f) for f in np.asarray(truth_frame)[both_visible])
+
+    def err(frames, xyz):
+        return np.array([np.linalg.norm(x - pos[int(f)]) if int(f) in pos else np.inf
+                         for f, x in zip(frames, xyz, strict=True)])
+
+    e_pts = err(points.frame, points.xyz_m)
+    stereo_ok = {int(f) for f, e in zip(points.frame, e_pts, strict=True) if e <= false_m}
+    tr = result.track
+    m = tr.measured
+    e_tr = err(tr.frame[m], tr.xyz_meas_m[m])
+    track_ok = {int(f) for f, e in zip(tr.frame[m], e_tr, strict=True) if e <= false_m}
+    good = e_tr[e_tr <= false_m]
+    found = np.asarray(result.shots.hit_frame, float)
+
+    def hit_share(rows):
+        if not rows:
+            return float("nan")
+        ok = [len(found) and np.min(np.abs(found - h[2])) <= 1.0 for h in rows]
+        return float(np.mean(ok))
+
+    nv = max(len(vis_frames), 1)
+    return Scores(
+        both_visible_frames=len(vis_frames),
+        stereo_recall=len(vis_frames & stereo_ok) / nv,
+        track_recall=len(vis_frames & track_ok) / nv,
+        false_point_share=float(np.mean(e_tr > false_m)) if len(e_tr) else float("nan"),
+        rms_error_m=float(np.sqrt(np.mean(good**2))) if len(good) else float("nan"),
+        hits_within_1_frame=hit_share(hits),
+        rally_hits_within_1_frame=hit_share([h for h in hits if h[1] > 1]),
+        rallies_true=n_rallies,
+        rallies_found=len(set(result.shots.rally.tolist())),
+    )

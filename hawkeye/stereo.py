@@ -1,0 +1,260 @@
+"""Stereo matching and triangulation of shuttle candidates (two calibrated Tsai cameras).
+
+Pipeline per frame: every left candidate is paired with every right candidate of the same
+(left-stream) frame; pairs whose symmetric epipolar distance on *undistorted* pixels is small
+are triangulated linearly (DLT, Hartley-Zisserman 12.2), refined by Gauss-Newton on the
+reprojection error in *raw* pixels (through the Tsai distortion), given a covariance
+``(J^T J)^-1 sigma_px^2`` (first-order propagation, Hartley-Zisserman 5.2), and rejected when
+behind a camera, outside ``court.PLAY_VOLUME_M`` or badly reprojected. Several 3D candidates
+per frame may survive (a left blob on the epipolar line of two right blobs); the tracker
+chooses among them.
+
+All 3D is the court frame in metres; all pixels raw unless a name says ``_u`` (undistorted).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hawkeye import court
+from hawkeye.camera import CameraModel, epipolar_distance_px, fundamental_matrix
+from hawkeye.records import Detections, Points3D
+
+
+@dataclass(frozen=True)
+class StereoConfig:
+    """Thresholds of stereo matching.
+
+    max_epipolar_px : largest symmetric epipolar distance of a pair (undistorted pixels).
+    max_reproj_px : largest RMS reprojection error (both cameras) after refinement.
+    pixel_sigma_px : 1-sigma noise of a blob centroid, for the point covariance.
+    min_depth_m : a point must be at least this far in front of both cameras.
+    refine_iterations : Gauss-Newton iterations of the reprojection refinement.
+    max_pairs_per_frame : cap on candidate pairs tried in one frame (clutter guard); the
+        pairs with the smallest epipolar distance are kept.
+    """
+
+    max_epipolar_px: float = 3.0
+    max_reproj_px: float = 2.5
+    pixel_sigma_px: float = 0.5
+    min_depth_m: float = 0.5
+    refine_iterations: int = 4
+    max_pairs_per_frame: int = 64
+
+
+# --- geometry -----------------------------------------------------------------------------
+
+
+def _dlt(P_l: np.ndarray, P_r: np.ndarray, x_l: np.ndarray, x_r: np.ndarray) -> np.ndarray:
+    """(N, 3) points from (N, 2) undistorted pixels in two views, homogeneous DLT.
+
+    Each view gives the rows ``u P3 - P1`` and ``v P3 - P2``; the point is the right singular
+    vector of the smallest singular value (Hartley-Zisserman 12.2). Rows are scaled to unit
+    norm for conditioning.
+    """
+    rows = []
+    for P, x in ((P_l, x_l), (P_r, x_r)):
+        rows.append(x[:, 0:1] * P[2] - P[0])
+        rows.append(x[:, 1:2] * P[2] - P[1])
+    A = np.stack(rows, axis=1)  # (N, 4, 4)
+    A /= np.linalg.norm(A, axis=2, keepdims=True)
+    _, _, vt = np.linalg.svd(A)
+    X = vt[:, -1, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return X[:, :3] / X[:, 3:4]
+
+
+def _normalising_transform(K: np.ndarray) -> np.ndarray:
+    """(3, 3) map from pixels to roughly unit coordinates around the principal point."""
+    f = K[1, 1]
+    return np.array([[1.0 / f, 0.0, -K[0, 2] / f], [0.0, 1.0 / f, -K[1, 2] / f], [0, 0, 1.0]])
+
+
+def triangulate_linear(
+    cams: dict[str, CameraModel], uv_left: np.ndarray, uv_right: np.ndarray
+) -> np.ndarray:
+    """Linear (DLT) triangulation of raw-pixel pairs.
+
+    cams : {"left", "right"} calibrated cameras.   uv_left, uv_right : (N, 2) raw pixels.
+    Returns (N, 3) court frame, metres. The pixels are undistorted with the Tsai model
+    (``CameraModel.undistort``) and normalised by K before the DLT (Hartley-Zisserman 12.2).
+    """
+    left, right = cams["left"], cams["right"]
+    xs, Ps = [], []
+    for cam, uv in ((left, uv_left), (right, uv_right)):
+        N = _normalising_transform(cam.K)
+        xu = cam.undistort(np.asarray(uv, float).reshape(-1, 2))
+        xs.append(xu @ N[:2, :2].T + N[:2, 2])
+        Ps.append(N @ cam.P)
+    return _dlt(Ps[0], Ps[1], xs[0], xs[1])
+
+
+def _project_with_jacobian(cam: CameraModel, xyz: np.ndarray, step_m: float = 1e-4):
+    """(N, 2) raw pixels and (N, 2, 3) d(pixels)/d(xyz) by central differences."""
+    n = len(xyz)
+    offsets = np.vstack([np.zeros(3), np.eye(3) * step_m, -np.eye(3) * step_m])  # (7, 3)
+    stacked = (xyz[:, None, :] + offsets[None]).reshape(-1, 3)
+    uv = cam.project(stacked).reshape(n, 7, 2)
+    J = (uv[:, 1:4] - uv[:, 4:7]) / (2 * step_m)  # (N, 3, 2)
+    return uv[:, 0], np.transpose(J, (0, 2, 1))
+
+
+def refine_points(
+    cams: dict[str, CameraModel],
+    uv_left: np.ndarray,
+    uv_right: np.ndarray,
+    xyz0_m: np.ndarray,
+    pixel_sigma_px: float = 0.5,
+    iterations: int = 4,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Minimise the raw-pixel reprojection error of each point (Gauss-Newton, vectorised).
+
+    uv_left, uv_right : (N, 2) raw pixels.   xyz0_m : (N, 3) start (e.g. the DLT point).
+    pixel_sigma_px : 1-sigma centroid noise per image coordinate.
+    Returns xyz_m (N, 3), cov_m2 (N, 3, 3) = (J^T J)^-1 sigma^2 (first-order propagation,
+    Hartley-Zisserman 5.2) and reproj_px (N,), the RMS pixel distance over the two cameras.
+    Points that cannot be refined (behind a camera, singular geometry) come back with NaN.
+    """
+    uv = [np.asarray(uv_left, float).reshape(-1, 2), np.asarray(uv_right, float).reshape(-1, 2)]
+    xyz = np.asarray(xyz0_m, float).reshape(-1, 3).copy()
+    n = len(xyz)
+    if n == 0:
+        return xyz, np.zeros((0, 3, 3)), np.zeros(0)
+    lam = 1e-9  # tiny Levenberg damping keeps near-singular systems solvable
+    for it in range(iterations + 1):
+        JtJ = np.zeros((n, 3, 3))
+        Jtr = np.zeros((n, 3))
+        sq = np.zeros(n)
+        for cam, obs in zip((cams["left"], cams["right"]), uv, strict=True):
+            pred, J = _project_with_jacobian(cam, xyz)
+            r = obs - pred
+            JtJ += np.einsum("nki,nkj->nij", J, J)
+            Jtr += np.einsum("nki,nk->ni", J, r)
+            sq += np.sum(r * r, axis=1)
+        if it == iterations:
+            break
+        scale = np.trace(JtJ, axis1=1, axis2=2)[:, None, None] / 3.0
+        A = JtJ + lam * np.nan_to_num(scale, nan=1.0) * np.eye(3)
+        ok = np.all(np.isfinite(A), axis=(1, 2)) & np.all(np.isfinite(Jtr), axis=1)
+        step = np.zeros_like(xyz)
+        if ok.any():
+            step[ok] = np.linalg.solve(A[ok], Jtr[ok][:, :, None])[:, :, 0]
+        xyz = np.where(ok[:, None], xyz + step, np.nan)
+    ok = np.all(np.isfinite(JtJ), axis=(1, 2)) & (np.abs(np.linalg.det(
+        np.where(np.isfinite(JtJ), JtJ, 0.0))) > 0)
+    cov = np.full((n, 3, 3), np.nan)
+    if ok.any():
+        cov[ok] = np.linalg.inv(JtJ[ok]) * pixel_sigma_px**2
+    reproj = np.sqrt(sq / 2.0)
+    return xyz, cov, np.where(ok, reproj, np.nan)
+
+
+def in_play_volume(xyz_m: np.ndarray) -> np.ndarray:
+    """(N,) True where (N, 3) court points lie inside ``court.PLAY_VOLUME_M``."""
+    xyz = np.asarray(xyz_m, float).reshape(-1, 3)
+    inside = np.ones(len(xyz), bool)
+    for axis, key in enumerate("xyz"):
+        lo, hi = court.PLAY_VOLUME_M[key]
+        with np.errstate(invalid="ignore"):
+            inside &= (xyz[:, axis] >= lo) & (xyz[:, axis] <= hi)
+    return inside
+
+
+# --- matching ------------------------------------------------------------------------------
+
+
+def shift_right_frames(det_right: Detections, right_offset_frames: int) -> Detections:
+    """Renumber right-stream detections to left-stream frames: left = right - offset.
+
+    The contract's ``right_offset_frames``: right frame i + offset shows the instant of left
+    frame i. Only whole frames can be renumbered; a fractional offset raises ValueError.
+    """
+    if float(right_offset_frames) != int(round(float(right_offset_frames))):
+        raise ValueError(f"right_offset_frames must be a whole number, not {right_offset_frames}")
+    off = int(round(float(right_offset_frames)))
+    if off == 0:
+        return det_right
+    return Detections(det_right.frame - off, det_right.uv_px, det_right.area_px,
+                      det_right.elongation, det_right.angle_rad, det_right.brightness)
+
+
+def _candidate_pairs(frame_l: np.ndarray, frame_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i_left, i_right) of every left/right detection of the same frame."""
+    order_r = np.argsort(frame_r, kind="stable")
+    fr = frame_r[order_r]
+    lo = np.searchsorted(fr, frame_l, side="left")
+    hi = np.searchsorted(fr, frame_l, side="right")
+    counts = hi - lo
+    il = np.repeat(np.arange(len(frame_l)), counts)
+    start = np.repeat(lo, counts)
+    within = np.arange(len(il)) - np.repeat(np.cumsum(counts) - counts, counts)
+    return il, order_r[start + within]
+
+
+def _cap_pairs(frame: np.ndarray, epi: np.ndarray, cap: int) -> np.ndarray:
+    """Boolean mask keeping at most ``cap`` pairs (smallest epipolar distance) per frame."""
+    order = np.lexsort((epi, frame))
+    f_sorted = frame[order]
+    first = np.searchsorted(f_sorted, f_sorted, side="left")
+    rank = np.arange(len(order)) - first
+    keep = np.zeros(len(frame), bool)
+    keep[order[rank < cap]] = True
+    return keep
+
+
+def match_frames(
+    cams: dict[str, CameraModel],
+    det_left: Detections,
+    det_right: Detections,
+    config: StereoConfig = StereoConfig(),
+) -> Points3D:
+    """3D shuttle candidates of many frames at once.
+
+    det_left, det_right : candidates with frame numbers of the *left* stream (renumber the
+    right ones with :func:`shift_right_frames` first). Returns every plausible pair's point
+    (frame order), with covariance and the raw pixels used; see the module docstring.
+    """
+    if len(det_left) == 0 or len(det_right) == 0:
+        return Points3D.empty()
+    left, right = cams["left"], cams["right"]
+    il, ir = _candidate_pairs(np.asarray(det_left.frame), np.asarray(det_right.frame))
+    if len(il) == 0:
+        return Points3D.empty()
+    uv_l, uv_r = det_left.uv_px[il], det_right.uv_px[ir]
+    F = fundamental_matrix(left, right)
+    epi = epipolar_distance_px(F, left.undistort(uv_l), right.undistort(uv_r))
+    frame = np.asarray(det_left.frame)[il]
+    keep = (epi <= config.max_epipolar_px) & _cap_pairs(frame, epi, config.max_pairs_per_frame)
+    frame, uv_l, uv_r = frame[keep], uv_l[keep], uv_r[keep]
+    xyz0 = triangulate_linear(cams, uv_l, uv_r)
+    front = (left.depth_m(xyz0) > config.min_depth_m) & (right.depth_m(xyz0) > config.min_depth_m)
+    frame, uv_l, uv_r, xyz0 = frame[front], uv_l[front], uv_r[front], xyz0[front]
+    xyz, cov, reproj = refine_points(
+        cams, uv_l, uv_r, xyz0, config.pixel_sigma_px, config.refine_iterations
+    )
+    with np.errstate(invalid="ignore"):
+        good = (
+            np.isfinite(reproj)
+            & (reproj <= config.max_reproj_px)
+            & in_play_volume(xyz)
+            & (left.depth_m(xyz) > config.min_depth_m)
+            & (right.depth_m(xyz) > config.min_depth_m)
+        )
+    order = np.argsort(frame[good], kind="stable")
+    sel = np.flatnonzero(good)[order]
+    return Points3D(frame[sel].astype(int), xyz[sel], cov[sel], uv_l[sel], uv_r[sel], reproj[sel])
+
+
+def match_frame(
+    cams: dict[str, CameraModel],
+    det_left: Detections,
+    det_right: Detections,
+    config: StereoConfig = StereoConfig(),
+) -> Points3D:
+    """3D shuttle candidates of one frame (right detections already in left frame numbers).
+
+    Same as :func:`match_frames`; pairs are only formed between detections of equal frame.
+    """
+    return match_frames(cams, det_left, det_right, config)

@@ -1,0 +1,812 @@
+"""3D shuttle tracking: an extended Kalman filter with quadratic drag, gating, shots and rallies.
+
+The state is the blob centroid's position and velocity (court frame, metres, m/s); the motion
+model is the drag flight of :func:`hawkeye.flight.acceleration` integrated by RK4 between frames
+(constant acceleration is wrong for a shuttle: at 60 m/s drag decelerates it at ~800 m/s^2).
+The filter is filterpy's :class:`~filterpy.kalman.ExtendedKalmanFilter` with the state
+transition and its Jacobian computed from the RK4 propagation (central differences).
+
+Per frame (online, :class:`ShuttleTracker`): predict; among the frame's 3D candidates take the
+one with the smallest Mahalanobis distance inside the chi-square gate; if none, coast. Tracks
+start from ``init_frames`` consecutive points that obey the drag model (second differences
+gated against their own covariance), coast through gaps of up to ``max_coast_s`` (a player in
+the way) and end when lost, when leaving the play volume, or when the shuttle lies still.
+
+A hit is an abrupt velocity change: the filter loses the shuttle and a new track starts close by
+in space and time. Afterwards (:func:`segment_tracks`) consecutive tracks are joined into
+rallies (split where the shuttle lay still or was gone longer than ``rally_gap_s``), the
+boundary between two flights is re-placed by fitting a drag flight to each side, and the hit
+time is where the two fitted curves meet (closest approach), to a fraction of a frame.
+
+What is tracked is the blob centroid, which lies a few centimetres behind the cork along the
+flight; converting it to the cork centre is the caller's job
+(:func:`hawkeye.flight.blob_offset_m`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+from scipy.stats import chi2
+
+from hawkeye import flight
+from hawkeye.records import Points3D, Shots, Track
+from hawkeye.stereo import in_play_volume
+
+CHI2_3DOF_999 = 16.27  # 99.9 % quantile of chi-square with 3 degrees of freedom
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Tracker settings (units in the names).
+
+    terminal_speed_mps : drag model of the flight (``flight.acceleration``).
+    accel_sigma_mps2 : unmodelled acceleration, white noise, 1 sigma per axis.
+    drag_sigma_fraction : relative uncertainty of the drag acceleration (shuttle to shuttle,
+        tumbling after a hit); adds ``fraction * |drag|`` to the acceleration sigma.
+    meas_inflation : R = inflation * cov_m2 + meas_floor_m^2 I (the triangulated covariance
+        ignores blob-shape jitter and calibration error).
+    gate_chi2 : Mahalanobis gate for a measurement (3 dof).
+    init_frames : points, in consecutive frames but for gaps of up to init_gap_frames,
+        that start a track.
+    init_max_speed_mps : fastest shuttle considered when pairing the first two points.
+    max_coast_s : longest gap the filter bridges without a measurement.
+    still_speed_mps, still_height_m, still_s : the shuttle is "still" (on the floor) when slower
+        than still_speed_mps below still_height_m for still_s; the track then ends.
+    still_zone_m, still_zone_expiry_s : while a still shuttle stays there (seen within the
+        last still_zone_expiry_s), candidates within still_zone_m of it start no new track.
+    min_flight_speed_mps : a track never faster than this (a shuttle carried in a hand, a
+        foot) is not a flight and is dropped unless it is the landing of a flight.
+    rally_gap_s : tracks further apart in time than this belong to different rallies.
+    (a new track whose first init_frames points the previous track's filter accepts within
+        gate_chi2 continues the same shot: the track was lost, not hit.)
+    hit_window_frames : frames on each side of a hit whose points fit the two flights.
+    hit_search_frames : how far the split between the flights may move from the track break.
+    substep_s : RK4 step of the motion model.
+    """
+
+    terminal_speed_mps: float = flight.TERMINAL_SPEED_MPS
+    accel_sigma_mps2: float = 4.0
+    drag_sigma_fraction: float = 0.15
+    meas_inflation: float = 1.5
+    meas_floor_m: float = 0.004
+    gate_chi2: float = CHI2_3DOF_999
+    init_frames: int = 4
+    init_gap_frames: int = 1
+    init_max_speed_mps: float = 120.0
+    max_coast_s: float = 0.25
+    still_speed_mps: float = 0.6
+    still_height_m: float = 0.25
+    still_s: float = 0.3
+    still_zone_m: float = 0.25
+    still_zone_expiry_s: float = 0.5
+    min_flight_speed_mps: float = 3.0
+    rally_gap_s: float = 4.0
+    hit_window_frames: int = 10
+    hit_search_frames: int = 2
+    substep_s: float = 0.01
+
+
+@dataclass(frozen=True)
+class TrackingResult:
+    """The tracked shuttle: ``track`` (one row per tracked frame) and ``shots``."""
+
+    track: Track
+    shots: Shots
+
+
+@dataclass(frozen=True)
+class FrameState:
+    """What the online tracker knows after one frame (blob centroid, court frame)."""
+
+    frame: int
+    xyz_m: np.ndarray
+    vel_mps: np.ndarray
+    measured: bool
+    track_id: int
+
+
+# --- motion model ----------------------------------------------------------------------------
+
+
+def _accel(states: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
+    """(M, 3) acceleration of (M, 6) states: drag flight, or none for a shuttle at rest."""
+    v = states[:, 3:]
+    speed = np.sqrt(np.einsum("ij,ij->i", v, v))
+    a = -(flight.G_MPS2 / cfg.terminal_speed_mps**2) * speed[:, None] * v
+    a[:, 2] -= flight.G_MPS2  # the drag flight of flight.acceleration, inlined for speed
+    resting = (states[:, 2] < cfg.still_height_m) & (speed < cfg.still_speed_mps)
+    if resting.any():
+        a[resting] = 0.0
+    return a
+
+
+def propagate(states: np.ndarray, dt_s: float, cfg: TrackerConfig) -> np.ndarray:
+    """(M, 6) states [x, y, z, vx, vy, vz] -> states dt_s later (negative runs backwards).
+
+    RK4 on the drag flight with steps no longer than ``cfg.substep_s``.
+    """
+    s = np.array(states, dtype=float, copy=True).reshape(-1, 6)
+    if dt_s == 0:
+        return s
+    n = max(1, int(np.ceil(abs(dt_s) / cfg.substep_s)))
+    h = dt_s / n
+    with np.errstate(over="ignore", invalid="ignore"):  # runaway backwards flights give NaN
+        return _rk4(s, h, n, cfg)
+
+
+def _rk4(s: np.ndarray, h: float, n: int, cfg: TrackerConfig) -> np.ndarray:
+    for _ in range(n):
+        p, v = s[:, :3], s[:, 3:]
+        a1 = _accel(s, cfg)
+        v2 = v + 0.5 * h * a1
+        a2 = _accel(np.hstack([p + 0.5 * h * v, v2]), cfg)
+        v3 = v + 0.5 * h * a2
+        a3 = _accel(np.hstack([p + 0.5 * h * v2, v3]), cfg)
+        v4 = v + h * a3
+        a4 = _accel(np.hstack([p + h * v3, v4]), cfg)
+        s = np.hstack([p + h * (v + 2 * v2 + 2 * v3 + v4) / 6.0,
+                       v + h * (a1 + 2 * a2 + 2 * a3 + a4) / 6.0])
+    return s
+
+
+def _transition(x: np.ndarray, dt_s: float, cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Propagated (6,) state and (6, 6) Jacobian d x(t+dt) / d x(t) (central differences)."""
+    eps = np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3])
+    pert = np.vstack([np.zeros(6), np.diag(eps), -np.diag(eps)])
+    out = propagate(x[None, :] + pert, dt_s, cfg)
+    F = ((out[1:7] - out[7:13]) / (2 * eps[:, None])).T
+    return out[0], F
+
+
+def _process_noise(x: np.ndarray, dt_s: float, cfg: TrackerConfig) -> np.ndarray:
+    """(6, 6) discrete white-noise-acceleration Q, sigma growing with the drag."""
+    drag = np.linalg.norm(flight.acceleration(x[3:], cfg.terminal_speed_mps) - flight.GRAVITY)
+    sigma = cfg.accel_sigma_mps2 + cfg.drag_sigma_fraction * drag
+    q = np.array([[dt_s**4 / 4, dt_s**3 / 2], [dt_s**3 / 2, dt_s**2]]) * sigma**2
+    return np.kron(q, np.eye(3))
+
+
+class _DragEKF(ExtendedKalmanFilter):
+    """filterpy EKF whose state prediction is the RK4 drag propagation."""
+
+    def __init__(self, cfg: TrackerConfig) -> None:
+        super().__init__(dim_x=6, dim_z=3)
+        self.cfg = cfg
+        self._x_next = None
+
+    def predict_x(self, u=0) -> None:
+        self.x = self._x_next.reshape(6, 1)
+
+    def predict_dt(self, dt_s: float) -> None:
+        x_next, F = _transition(self.x[:, 0], dt_s, self.cfg)
+        self._x_next = x_next
+        self.F = F
+        self.Q = _process_noise(self.x[:, 0], dt_s, self.cfg)
+        self.predict()
+
+
+_H = np.hstack([np.eye(3), np.zeros((3, 3))])
+
+
+def _h_jacobian(_x: np.ndarray) -> np.ndarray:
+    return _H
+
+
+def _hx(x: np.ndarray) -> np.ndarray:
+    return x[:3]
+
+
+# --- online tracker --------------------------------------------------------------------------
+
+
+@dataclass
+class _Row:
+    frame: int
+    x: np.ndarray  # (6,) filtered state
+    point: int  # index into the tracker's point store, -1 when coasted
+    P: np.ndarray | None = None  # (6, 6) its covariance
+
+
+@dataclass
+class _Segment:
+    """One continuous track (a flight, or a piece of one)."""
+
+    track_id: int
+    kf: _DragEKF
+    rows: list[_Row] = field(default_factory=list)
+    end: str = "open"
+    still_rows: int = 0
+
+    @property
+    def last_measured_frame(self) -> int:
+        return next(r.frame for r in reversed(self.rows) if r.point >= 0)
+
+
+class ShuttleTracker:
+    """Online tracker: call :meth:`update` once per left-stream frame, in order.
+
+    fps : frame rate of the left stream.  ``update(frame, points)`` takes the 3D candidates of
+    that frame (``Points3D`` rows, any number) and returns the current :class:`FrameState`
+    (or None when no track is active). :meth:`finish` closes the open track and returns the
+    :class:`TrackingResult` of everything seen (see :func:`segment_tracks`).
+    """
+
+    def __init__(self, fps: float, config: TrackerConfig = TrackerConfig()) -> None:
+        if not fps > 0:
+            raise ValueError(f"fps must be positive, not {fps}")
+        self.fps = float(fps)
+        self.dt = 1.0 / self.fps
+        self.cfg = config
+        self.segments: list[_Segment] = []
+        self.active: _Segment | None = None
+        self._chains: list[list[int]] = []
+        self._still_spots: list[list] = []  # [xyz, last frame seen]
+        self._store: list[tuple] = []  # (frame, xyz, cov, uv_l, uv_r)
+        self._last_frame: int | None = None
+        self._next_id = 0
+        self._free_by_frame: dict[int, list[int]] = {}
+
+    # -- per frame ---------------------------------------------------------------------------
+
+    def update(self, frame: int, points: Points3D) -> FrameState | None:
+        """Process one frame; frames skipped since the last call count as empty."""
+        frame = int(frame)
+        if self._last_frame is not None:
+            if frame <= self._last_frame:
+                raise ValueError(f"frames must increase: {frame} after {self._last_frame}")
+            for f in range(self._last_frame + 1, frame):
+                self._step(f, [])
+        self._last_frame = frame
+        ids = []
+        for k in range(len(points)):
+            self._store.append((frame, points.xyz_m[k], points.cov_m2[k],
+                                points.uv_left[k], points.uv_right[k]))
+            ids.append(len(self._store) - 1)
+        return self._step(frame, ids)
+
+    def _step(self, frame: int, ids: list[int]) -> FrameState | None:
+        used = self._advance_active(frame, ids) if self.active is not None else -1
+        free = [i for i in ids if i != used and not self._near_still_spot(i, frame)]
+        self._grow_chains(frame, free)
+        self._free_by_frame[frame] = free
+        self._free_by_frame.pop(frame - self.cfg.init_gap_frames - self.cfg.init_frames - 2, None)
+        if self.active is None or self.active.rows[-1].point < 0:
+            chain = self._confirmed_chain(frame)
+            if chain is not None:
+                if self.active is not None:
+                    self._end_active("lost")
+                self._start_segment(chain)
+        self._expire_still_spots(frame)
+        if self.active is None:
+            return None
+        row = self.active.rows[-1]
+        return FrameState(row.frame, row.x[:3].copy(), row.x[3:].copy(), row.point >= 0,
+                          self.active.track_id)
+
+    def _measurement(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        _, xyz, cov, _, _ = self._store[i]
+        R = self.cfg.meas_inflation * cov + self.cfg.meas_floor_m**2 * np.eye(3)
+        return xyz, R
+
+    def _advance_active(self, frame: int, ids: list[int]) -> int:
+        seg = self.active
+        seg.kf.predict_dt(self.dt)
+        best, best_d2 = -1, self.cfg.gate_chi2
+        P = seg.kf.P[:3, :3]
+        for i in ids:
+            z, R = self._measurement(i)
+            y = z - seg.kf.x[:3, 0]
+            d2 = float(y @ np.linalg.solve(P + R, y))
+            if d2 <= best_d2:
+                best, best_d2 = i, d2
+        if best >= 0:
+            z, R = self._measurement(best)
+            seg.kf.update(z.reshape(3, 1), _h_jacobian, lambda x: x[:3], R=R)
+        seg.rows.append(_Row(frame, seg.kf.x[:, 0].copy(), best, seg.kf.P.copy()))
+        self._check_end(frame)
+        return best
+
+    def _check_end(self, frame: int) -> None:
+        seg, cfg = self.active, self.cfg
+        x = seg.rows[-1].x
+        if not in_play_volume(x[None, :3])[0]:
+            self._end_active("lost")
+            return
+        if frame - seg.last_measured_frame > cfg.max_coast_s * self.fps:
+            self._end_active("lost")
+            return
+        slow = np.linalg.norm(x[3:]) < cfg.still_speed_mps and x[2] < cfg.still_height_m
+        seg.still_rows = seg.still_rows + 1 if slow else 0
+        if seg.still_rows >= cfg.still_s * self.fps:
+            self._still_spots.append([x[:3].copy(), frame])
+            self._end_active("still")
+
+    def _end_active(self, reason: str) -> None:
+        seg = self.active
+        while seg.rows and seg.rows[-1].point < 0:  # trailing coasting is not tracking
+            seg.rows.pop()
+        seg.end = reason
+        if seg.rows:
+            self.segments.append(seg)
+        self.active = None
+
+    # -- still shuttles ---------------------------------------------------------------------
+
+    def _near_still_spot(self, i: int, frame: int) -> bool:
+        xyz = self._store[i][1]
+        for spot in self._still_spots:
+            if np.linalg.norm(xyz - spot[0]) < self.cfg.still_zone_m:
+                spot[1] = frame
+                return True
+        return False
+
+    def _expire_still_spots(self, frame: int) -> None:
+        keep = self.cfg.still_zone_expiry_s * self.fps
+        self._still_spots = [s for s in self._still_spots if frame - s[1] <= keep]
+
+    # -- track initiation ---------------------------------------------------------------------
+
+    def _extends(self, chain: list[int], i: int) -> float:
+        """chi-square score of appending point i to a chain (inf if implausible).
+
+        Two points: within reach of the fastest shuttle. Three: the drag prediction from the
+        last two, gated with the covariance of the second difference and a generous model
+        error (the terminal speed is not known well). Four and more: the quadratic through
+        the last three points extrapolated, corrected by the drag flight's jerk; this test
+        does not depend on the drag coefficient and is tight.
+        """
+        f_p, p = self._store[i][:2]
+        f_q, q = self._store[chain[-1]][:2]
+        if len(chain) == 1:
+            dist = np.linalg.norm(p - q)
+            return 0.0 if dist <= self.cfg.init_max_speed_mps * (f_p - f_q) * self.dt else np.inf
+        if len(chain) == 2:
+            y, S = self._second_difference_test(chain, i)
+        else:
+            y, S = self._third_difference_test(chain, i)
+        d2 = float(y @ np.linalg.solve(S, y))
+        return d2 if d2 <= self.cfg.gate_chi2 else np.inf
+
+    def _second_difference_test(self, chain: list[int], i: int):
+        cfg, dt = self.cfg, self.dt
+        (f_o, o), (f_q, q), (f_p, p) = (self._store[j][:2] for j in (chain[-2], chain[-1], i))
+        dt1, dt2 = (f_q - f_o) * dt, (f_p - f_q) * dt
+        v_mid = (q - o) / dt1
+        v_q = v_mid + 0.5 * dt1 * flight.acceleration(v_mid, cfg.terminal_speed_mps)
+        pred = propagate(np.hstack([q, v_q])[None], dt2, cfg)[0, :3]
+        drag = flight.acceleration(v_mid, cfg.terminal_speed_mps) - flight.GRAVITY
+        model_m = (cfg.accel_sigma_mps2 + 0.5 * np.linalg.norm(drag)) * dt2 * (dt1 + dt2) / 2
+        r = dt2 / dt1
+        S = (self._measurement(i)[1] + (1 + r) ** 2 * self._measurement(chain[-1])[1]
+             + r**2 * self._measurement(chain[-2])[1] + model_m**2 * np.eye(3))
+        return p - pred, S
+
+    def _third_difference_test(self, chain: list[int], i: int):
+        cfg, dt = self.cfg, self.dt
+        ids = chain[-3:]
+        t = np.array([self._store[j][0] for j in ids], float) * dt
+        x = np.array([self._store[j][1] for j in ids])
+        f_p, p = self._store[i][:2]
+        tp = f_p * dt
+        w = np.array([np.prod([(tp - t[m]) / (t[k] - t[m]) for m in range(3) if m != k])
+                      for k in range(3)])  # Lagrange weights of the quadratic at tp
+        v = (x[2] - x[1]) / (t[2] - t[1])
+        h = 1e-3
+        a = flight.acceleration(v, cfg.terminal_speed_mps)
+        jerk = (flight.acceleration(v + h * a, cfg.terminal_speed_mps) - a) / h
+        span = np.prod(tp - t)
+        model_m = cfg.accel_sigma_mps2 * dt * dt + 0.5 * np.linalg.norm(jerk) * abs(span) / 6
+        S = self._measurement(i)[1] + model_m**2 * np.eye(3)
+        for wk, j in zip(w, ids, strict=True):
+            S = S + wk**2 * self._measurement(j)[1]
+        return p - w @ x - jerk * span / 6, S
+
+    def _grow_chains(self, frame: int, free: list[int]) -> None:
+        """Extend candidate chains with this frame's free points (gaps up to init_gap_frames)."""
+        oldest = frame - 1 - self.cfg.init_gap_frames
+        alive = [c for c in self._chains if self._store[c[-1]][0] >= oldest]
+        grown: list[tuple[float, list[int]]] = []
+        for c in alive:
+            if len(c) >= self.cfg.init_frames:
+                continue
+            for i in free:
+                s = self._extends(c, i)
+                if np.isfinite(s):
+                    grown.append((s, c + [i]))
+        grown.sort(key=lambda t: (-len(t[1]), t[0]))
+        waiting = [c for c in alive if len(c) < self.cfg.init_frames]
+        self._chains = [c for _, c in grown[:200]] + waiting[:200] + [[i] for i in free]
+
+    def _confirmed_chain(self, frame: int) -> list[int] | None:
+        done = [c for c in self._chains
+                if len(c) >= self.cfg.init_frames and self._store[c[-1]][0] == frame]
+        for chain in done[:5]:  # _grow_chains sorted them best first
+            if self._fits_one_flight(chain):
+                self._chains = []
+                return chain
+        return None
+
+    def _fits_one_flight(self, chain: list[int]) -> bool:
+        """The chain's points lie on one drag flight (least squares, terminal speed free among
+        the plausible ones), chi-square within the 99.9 % quantile of its degrees of freedom."""
+        f = np.array([self._store[i][0] for i in chain], float)
+        xyz = np.array([self._store[i][1] for i in chain])
+        cov = np.array([self._store[i][2] for i in chain])
+        v0 = (xyz[1] - xyz[0]) / ((f[1] - f[0]) * self.dt)
+        limit = chi2.ppf(0.999, 3 * len(chain) - 6)
+        lo, hi = flight.TERMINAL_SPEED_BOUNDS_MPS
+        for vt in (self.cfg.terminal_speed_mps, lo, hi):
+            cfg = replace(self.cfg, terminal_speed_mps=vt)
+            _, c = fit_flight(f, xyz, cov, f[0], np.hstack([xyz[0], v0]), self.fps, cfg)
+            if c <= limit:
+                return True
+        return False
+
+    def _start_segment(self, chain: list[int]) -> None:
+        cfg, dt = self.cfg, self.dt
+        f = [self._store[i][0] for i in chain]
+        p = [self._store[i][1] for i in chain]
+        dt01 = (f[1] - f[0]) * dt
+        v_mid = (p[1] - p[0]) / dt01
+        v0 = v_mid - 0.5 * dt01 * flight.acceleration(v_mid, cfg.terminal_speed_mps)
+        kf = _DragEKF(cfg)
+        R0 = self._measurement(chain[0])[1]
+        R1 = self._measurement(chain[1])[1]
+        a = np.linalg.norm(flight.acceleration(v_mid, cfg.terminal_speed_mps))
+        kf.x = np.hstack([p[0], v0]).reshape(6, 1)
+        kf.P = np.zeros((6, 6))
+        kf.P[:3, :3] = R0
+        kf.P[3:, 3:] = (R0 + R1) / dt01**2 + (a * dt01) ** 2 * np.eye(3)
+        self._next_id += 1
+        seg = _Segment(self._next_id, kf)
+        seg.rows.append(_Row(f[0], kf.x[:, 0].copy(), chain[0], kf.P.copy()))
+        for frame in range(f[0] + 1, f[-1] + 1):
+            kf.predict_dt(dt)
+            i = chain[f.index(frame)] if frame in f else -1
+            if i >= 0:
+                z, R = self._measurement(i)
+                kf.update(z.reshape(3, 1), _h_jacobian, _hx, R=R)
+            seg.rows.append(_Row(frame, kf.x[:, 0].copy(), i, kf.P.copy()))
+        self._extend_backwards(seg)
+        self.active = seg
+
+    def _extend_backwards(self, seg: _Segment) -> None:
+        """Prepend earlier free points that the new track's flight, run backwards, predicts
+        (the first frames of a flight are often missed while the chain is being built)."""
+        first = seg.rows[0]
+        x, P = first.x.copy(), first.P.copy()
+        for back in range(1, self.cfg.init_gap_frames + 2):
+            frame = first.frame - back
+            ids = self._free_by_frame.get(frame, [])
+            x_b, F = _transition(x, -self.dt * back, self.cfg)
+            if not np.all(np.isfinite(x_b)):
+                return
+            P_b = F @ P @ F.T + _process_noise(x, self.dt * back, self.cfg)
+            best, best_d2 = -1, self.cfg.gate_chi2
+            for i in ids:
+                z, R = self._measurement(i)
+                y = z - x_b[:3]
+                d2 = float(y @ np.linalg.solve(P_b[:3, :3] + R, y))
+                if d2 <= best_d2:
+                    best, best_d2 = i, d2
+            if best < 0:
+                continue
+            gap = [_Row(f, x_b, -1, P_b) for f in range(frame + 1, first.frame)]
+            seg.rows[:0] = [_Row(frame, x_b, best, P_b)] + gap
+            first, x, P = seg.rows[0], x_b, P_b
+            return
+
+    # -- end --------------------------------------------------------------------------------
+
+    def finish(self) -> TrackingResult:
+        """Close the open track and segment everything into rallies and shots."""
+        if self.active is not None:
+            self._end_active("lost")
+        return segment_tracks(self.segments, self._store, self.fps, self.cfg)
+
+
+# --- batch ------------------------------------------------------------------------------------
+
+
+def track_points(
+    points: Points3D, fps: float, n_frames: int, config: TrackerConfig = TrackerConfig()
+) -> TrackingResult:
+    """Track the shuttle through a whole match.
+
+    points : every 3D candidate (several per frame allowed), left-stream frames.
+    fps : left-stream frame rate.   n_frames : frames in the stream (0 .. n_frames - 1).
+    Drives :class:`ShuttleTracker` frame by frame and segments the tracks into shots.
+    """
+    tracker = ShuttleTracker(fps, config)
+    order = np.argsort(points.frame, kind="stable")
+    pts = points.select(order)
+    frames = np.asarray(pts.frame, int)
+    last = max(int(n_frames), int(frames.max()) + 1 if len(frames) else 0)
+    starts = np.searchsorted(frames, np.arange(last + 1))
+    for f in range(last):
+        a, b = starts[f], starts[f + 1]
+        tracker.update(f, pts.select(np.arange(a, b)))
+    return tracker.finish()
+
+
+# --- segmentation into rallies and shots ----------------------------------------------------
+
+
+@dataclass
+class _Flight:
+    """A shot under construction: rows (frame, state, point index) and how it ended."""
+
+    rows: list[_Row]
+    end: str
+
+
+def _is_still(seg: _Segment, cfg: TrackerConfig) -> bool:
+    speeds = np.array([np.linalg.norm(r.x[3:]) for r in seg.rows])
+    z = np.array([r.x[2] for r in seg.rows])
+    return bool(np.median(speeds) < cfg.still_speed_mps and np.median(z) < cfg.still_height_m)
+
+
+def _max_speed(seg: _Segment) -> float:
+    return float(max(np.linalg.norm(r.x[3:]) for r in seg.rows))
+
+
+def _continues(a: _Segment, b: _Segment, store: list, fps: float, cfg: TrackerConfig) -> bool:
+    """True when a's filter, run on, accepts b's first few measured points (no hit between).
+
+    One point is not enough: just after a hit the shuttle has barely left the old path.
+    """
+    last = a.rows[-1]
+    kf = _DragEKF(cfg)
+    kf.x, kf.P = last.x.reshape(6, 1).copy(), last.P.copy()
+    frame = last.frame
+    checked = 0
+    for row in b.rows:
+        if row.point < 0 or row.frame <= frame:
+            continue
+        for _ in range(row.frame - frame):
+            kf.predict_dt(1.0 / fps)
+        frame = row.frame
+        xyz, cov = store[row.point][1], store[row.point][2]
+        R = cfg.meas_inflation * cov + cfg.meas_floor_m**2 * np.eye(3)
+        y = xyz - kf.x[:3, 0]
+        if float(y @ np.linalg.solve(kf.P[:3, :3] + R, y)) > cfg.gate_chi2:
+            return False
+        kf.update(xyz.reshape(3, 1), _h_jacobian, _hx, R=R)
+        checked += 1
+        if checked >= cfg.init_frames:
+            break
+    return checked > 0
+
+
+def _group_rallies(
+    segments: list[_Segment], store: list, fps: float, cfg: TrackerConfig
+) -> list[list[_Flight]]:
+    """Rallies as lists of flights (shots), in time order."""
+    rallies: list[list[_Flight]] = []
+    prev: _Segment | None = None
+    for seg in segments:
+        still = _is_still(seg, cfg)
+        gap_s = (seg.rows[0].frame - prev.rows[-1].frame) / fps if prev else np.inf
+        new_rally = prev is None or prev.end == "still" or gap_s > cfg.rally_gap_s
+        if still:
+            if not new_rally and rallies:  # the landing of the flight before: it came to rest
+                rallies[-1][-1].rows.extend(seg.rows)
+                rallies[-1][-1].end = "still"
+                prev = seg
+            continue
+        if _max_speed(seg) < cfg.min_flight_speed_mps:
+            continue
+        if new_rally:
+            rallies.append([_Flight(list(seg.rows), seg.end)])
+        elif _continues(prev, seg, store, fps, cfg):
+            rallies[-1][-1].rows.extend(seg.rows)
+            rallies[-1][-1].end = seg.end
+        else:
+            rallies[-1][-1].end = "hit"
+            rallies[-1].append(_Flight(list(seg.rows), seg.end))
+        prev = seg
+    return rallies
+
+
+def _measured(rows: list[_Row], store: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    m = [r for r in rows if r.point >= 0]
+    t = np.array([r.frame for r in m], float)
+    xyz = np.array([store[r.point][1] for r in m]).reshape(-1, 3)
+    cov = np.array([store[r.point][2] for r in m]).reshape(-1, 3, 3)
+    return t, xyz, cov
+
+
+def _curve(states: np.ndarray, t0: float, t: np.ndarray, fps: float, cfg: TrackerConfig):
+    """(M, K, 6) states of the flights through (M, 6) ``states`` at frame t0, at frames t."""
+    states = np.asarray(states, float).reshape(-1, 6)
+    t = np.asarray(t, float)
+    out = np.empty((len(states), len(t), 6))
+    for sign in (1, -1):
+        idx = np.flatnonzero((t - t0) * sign >= 0)
+        idx = idx[np.argsort((t[idx] - t0) * sign)]
+        s, now = states.copy(), t0
+        for k in idx:
+            s = propagate(s, (t[k] - now) / fps, cfg)
+            now = t[k]
+            out[:, k] = s
+    return out
+
+
+def fit_flight(
+    t_frames: np.ndarray,
+    xyz_m: np.ndarray,
+    cov_m2: np.ndarray,
+    t_ref: float,
+    state0: np.ndarray,
+    fps: float,
+    cfg: TrackerConfig = TrackerConfig(),
+    iterations: int = 5,
+) -> tuple[np.ndarray, float]:
+    """Weighted least-squares drag flight through measured points (Gauss-Newton).
+
+    t_frames : (K,) frames.  xyz_m : (K, 3).  cov_m2 : (K, 3, 3).  t_ref : frame at which the
+    state is estimated.  state0 : (6,) start [position m, velocity m/s] at t_ref.
+    Returns the (6,) state at t_ref and the chi-square of the fit (sum of Mahalanobis^2).
+    """
+    W = np.linalg.inv(cfg.meas_inflation * cov_m2 + cfg.meas_floor_m**2 * np.eye(3))
+    x = np.asarray(state0, float).copy()
+    eps = np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3])
+
+    def residual_and_jac(x):
+        states = np.vstack([x, x + np.diag(eps)])  # (7, 6) propagated together
+        out = _curve(states, t_ref, t_frames, fps, cfg)[:, :, :3]
+        r = xyz_m - out[0]
+        J = (out[1:] - out[0]) / eps[:, None, None]  # (6, K, 3)
+        return r, np.transpose(J, (1, 2, 0))  # (K, 3, 6)
+
+    def cost(r):
+        return float(np.einsum("ka,kab,kb->", r, W, r)) if np.all(np.isfinite(r)) else np.inf
+
+    r, J = residual_and_jac(x)
+    c, lam = cost(r), 1e-6
+    for _ in range(iterations):  # Levenberg-Marquardt: damp when a step does not pay
+        A = np.einsum("kai,kab,kbj->ij", J, W, J)
+        b = np.einsum("kai,kab,kb->i", J, W, r)
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+            break
+        step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), b)
+        r_new, J_new = residual_and_jac(x + step)
+        c_new = cost(r_new)
+        if c_new < c:
+            x, r, J, c, lam = x + step, r_new, J_new, c_new, lam * 0.1
+            if np.all(np.abs(step[:3]) < 1e-5):
+                break
+        else:
+            lam *= 10.0
+    return x, c
+
+
+def _hit_between(
+    a: _Flight, b: _Flight, store: list, fps: float, cfg: TrackerConfig
+) -> tuple[float, np.ndarray, int]:
+    """Fractional hit frame, hit position and the first frame of the new flight.
+
+    The measured points around the break are re-split where two drag flights fit best; the
+    hit is where the two fitted curves come closest in time between their points.
+    """
+    w = cfg.hit_window_frames
+    ta, xa, ca = _measured(a.rows, store)
+    tb, xb, cb = _measured(b.rows, store)
+    near_a = ta > ta[-1] - w  # only points close in time: a flight may span a long gap
+    near_b = tb < tb[0] + w
+    ta, xa, ca, tb, xb, cb = ta[near_a], xa[near_a], ca[near_a], tb[near_b], xb[near_b], cb[near_b]
+    t = np.concatenate([ta, tb])
+    xyz = np.concatenate([xa, xb])
+    cov = np.concatenate([ca, cb])
+    states = {int(r.frame): r.x for r in a.rows + b.rows}
+    boundary = len(ta)
+    reach = cfg.hit_search_frames
+    if tb[0] - ta[-1] > cfg.max_coast_s * fps:  # out of sight in between: keep the break
+        reach = 0
+    best = None
+    for split in range(boundary - reach, boundary + reach + 1):
+        if split < 3 or len(t) - split < 3:
+            continue
+        # both flights are referenced at their first point: integrating a fast shuttle
+        # backwards in time diverges (the speed grows without bound)
+        s1, c1 = fit_flight(t[:split], xyz[:split], cov[:split], t[0], states[int(t[0])],
+                            fps, cfg)
+        t2 = t[split]
+        s2, c2 = fit_flight(t[split:], xyz[split:], cov[split:], t2, states[int(t2)], fps, cfg)
+        if best is None or c1 + c2 < best[0]:
+            best = (c1 + c2, split, s1, s2)
+    if best is None or not np.isfinite(best[0]):  # too few points: the hit is at the break
+        return float(tb[0]) - 0.5, xb[0], int(tb[0])
+    _, split, s1, s2 = best
+    t1, t2 = t[split - 1], t[split]
+    hit, xyz_hit = _closest_approach(s1, t[0], s2, t2, t1 - 0.5, t2 + 0.5, fps, cfg)
+    return hit, xyz_hit, int(t2)
+
+
+def _closest_approach(s1, t_ref1, s2, t_ref2, lo, hi, fps, cfg):
+    """Frame in [lo, hi] where two flights come closest (coarse grid, then 0.02 frame)."""
+    best_t = lo
+    for step in (1.0, 0.02):
+        a, b = (lo, hi) if step == 1.0 else (max(lo, best_t - 1), min(hi, best_t + 1))
+        grid = np.append(np.arange(a, b, step), b)
+        with np.errstate(all="ignore"):
+            p1 = _curve(s1, t_ref1, grid, fps, cfg)[0, :, :3]
+            p2 = _curve(s2, t_ref2, grid, fps, cfg)[0, :, :3]
+            d = np.linalg.norm(p1 - p2, axis=1)
+        if not np.isfinite(d).any():
+            return float(lo + 0.5), p1[0]
+        k = int(np.nanargmin(np.where(np.isfinite(d), d, np.nan)))
+        best_t, best_xyz = float(grid[k]), 0.5 * (p1[k] + p2[k])
+        if not np.all(np.isfinite(best_xyz)):
+            best_xyz = p1[k] if np.all(np.isfinite(p1[k])) else p2[k]
+    return best_t, best_xyz
+
+
+def _track_rows(rallies: list[list[_Flight]], store: list, fps: float) -> Track:
+    frames, xs, meas, uvl, uvr, xyzm, covm, rally, shot = ([] for _ in range(9))
+    nan2, nan3, nan33 = np.full(2, np.nan), np.full(3, np.nan), np.full((3, 3), np.nan)
+    for r_i, flights in enumerate(rallies, start=1):
+        for s_i, fl in enumerate(flights, start=1):
+            for row in fl.rows:
+                frames.append(row.frame)
+                xs.append(row.x)
+                m = row.point >= 0
+                meas.append(m)
+                _, xyz, cov, ul, ur = store[row.point] if m else (0, nan3, nan33, nan2, nan2)
+                uvl.append(ul)
+                uvr.append(ur)
+                xyzm.append(xyz)
+                covm.append(cov)
+                rally.append(r_i)
+                shot.append(s_i)
+    if not frames:
+        return Track.empty()
+    x = np.array(xs)
+    f = np.array(frames, int)
+    return Track(f, f / fps, x[:, :3], x[:, 3:], np.array(meas, bool), np.array(uvl),
+                 np.array(uvr), np.array(xyzm), np.array(covm), np.array(rally, int),
+                 np.array(shot, int))
+
+
+def _resplit(rows_a: list[_Row], rows_b: list[_Row], first_b: int):
+    """Rows of two flights re-divided at frame first_b (b's rows win on shared frames)."""
+    frames_a = {r.frame for r in rows_a if r.frame < first_b}
+    frames_b = {r.frame for r in rows_b if r.frame >= first_b}
+    new_a = [r for r in rows_a if r.frame < first_b]
+    new_a += [r for r in rows_b if r.frame < first_b and r.frame not in frames_a]
+    new_b = [r for r in rows_a if r.frame >= first_b and r.frame not in frames_b]
+    new_b += [r for r in rows_b if r.frame >= first_b]
+    return sorted(new_a, key=lambda r: r.frame), sorted(new_b, key=lambda r: r.frame)
+
+
+def segment_tracks(
+    segments: list[_Segment], store: list, fps: float, cfg: TrackerConfig = TrackerConfig()
+) -> TrackingResult:
+    """Rallies and shots from the online tracker's segments (see the module docstring)."""
+    rallies = _group_rallies(segments, store, fps, cfg)
+    shot_rows = []
+    for r_i, flights in enumerate(rallies, start=1):
+        first = flights[0].rows[0]
+        # a serve (or a rally seen first in mid-flight): the hit lies between the first
+        # tracked frame and the one before
+        hits = [(float(first.frame) - 0.5, first.x[:3].copy())]
+        for k in range(1, len(flights)):
+            a, b = flights[k - 1], flights[k]
+            hit_frame, hit_xyz, new_first = _hit_between(a, b, store, fps, cfg)
+            a.rows, b.rows = _resplit(a.rows, b.rows, new_first)
+            hits.append((hit_frame, hit_xyz))
+        for s_i, (fl, (hf, hx)) in enumerate(zip(flights, hits, strict=True), start=1):
+            if not fl.rows:
+                continue
+            shot_rows.append((r_i, s_i, fl.rows[0].frame, fl.rows[-1].frame, hf, hx, fl.end))
+    track = _track_rows(rallies, store, fps)
+    if not shot_rows:
+        return TrackingResult(track, Shots.empty())
+    cols = list(zip(*shot_rows, strict=True))
+    shots = Shots(np.array(cols[0], int), np.array(cols[1], int), np.array(cols[2], int),
+                  np.array(cols[3], int), np.array(cols[4], float), np.array(cols[5]),
+                  np.array(cols[6], dtype=object))
+    return TrackingResult(track, shots)

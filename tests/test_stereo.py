@@ -1,0 +1,147 @@
+"""Stereo matching and triangulation: round trips through simulated Tsai rigs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hawkeye import stereo
+from hawkeye.camera import CameraModel, look_at
+from hawkeye.records import Detections
+from hawkeye.simulate import make_rig
+
+NOISE_PX = 0.5
+
+
+def _points(rng, n):
+    return np.column_stack([rng.uniform(-3.0, 3.0, n), rng.uniform(-6.5, 6.5, n),
+                            rng.uniform(0.1, 5.0, n)])
+
+
+def _visible(cams, xyz):
+    ok = np.ones(len(xyz), bool)
+    for cam in cams.values():
+        ok &= cam.in_image(cam.project(xyz), 1.0)
+    return xyz[ok]
+
+
+def _det(frame, uv):
+    z = np.ones(len(frame))
+    return Detections(np.asarray(frame, int), np.asarray(uv, float).reshape(-1, 2), z, z, z, z)
+
+
+@pytest.mark.parametrize("layout", ["wide", "binocular"])
+def test_linear_triangulation_is_exact_without_noise(layout):
+    rng = np.random.default_rng(11)
+    cams = make_rig(layout, (1280, 720), rng)
+    xyz = _visible(cams, _points(rng, 300))
+    got = stereo.triangulate_linear(cams, cams["left"].project(xyz), cams["right"].project(xyz))
+    assert np.max(np.linalg.norm(got - xyz, axis=1)) < 1e-6
+
+
+@pytest.mark.parametrize("layout,seed", [("wide", 1), ("binocular", 2), ("wide", 3)])
+def test_refined_points_errors_follow_their_covariance(layout, seed):
+    rng = np.random.default_rng(seed)
+    cams = make_rig(layout, (1280, 720), rng)
+    xyz = _visible(cams, _points(rng, 3000))
+    uv_l = cams["left"].project(xyz) + rng.normal(0, NOISE_PX, (len(xyz), 2))
+    uv_r = cams["right"].project(xyz) + rng.normal(0, NOISE_PX, (len(xyz), 2))
+    x0 = stereo.triangulate_linear(cams, uv_l, uv_r)
+    got, cov, reproj = stereo.refine_points(cams, uv_l, uv_r, x0, NOISE_PX)
+    e = got - xyz
+    d2 = np.einsum("ni,nij,nj->n", e, np.linalg.inv(cov), e)
+    # Mahalanobis^2 of a 3D Gaussian error is chi-square(3): mean 3, variance 6
+    assert abs(d2.mean() - 3.0) < 5 * np.sqrt(6 / len(d2))
+    assert np.mean(d2 > 16.27) < 0.004  # the 99.9 % quantile
+    # residual of a 3-parameter fit to 4 coordinates: E[|r|^2] = (4 - 3) sigma^2 per point
+    assert np.mean(2 * reproj**2) == pytest.approx(NOISE_PX**2, rel=0.1)
+
+
+def test_refinement_beats_linear_under_strong_distortion():
+    rng = np.random.default_rng(5)
+    cams = make_rig("wide", (1280, 720), rng)
+    cams = {k: CameraModel(c.image_size, c.f_px, c.cx, c.cy, c.R, c.T, kappa1=c.kappa1 * 4)
+            for k, c in cams.items()}
+    xyz = _visible(cams, _points(rng, 1000))
+    uv_l = cams["left"].project(xyz) + rng.normal(0, NOISE_PX, (len(xyz), 2))
+    uv_r = cams["right"].project(xyz) + rng.normal(0, NOISE_PX, (len(xyz), 2))
+    x0 = stereo.triangulate_linear(cams, uv_l, uv_r)
+    x1, _, _ = stereo.refine_points(cams, uv_l, uv_r, x0, NOISE_PX)
+    rms0 = np.sqrt(np.mean(np.sum((x0 - xyz) ** 2, axis=1)))
+    rms1 = np.sqrt(np.mean(np.sum((x1 - xyz) ** 2, axis=1)))
+    assert rms1 <= rms0 * 1.001
+
+
+def test_match_frames_finds_true_pairs_among_clutter():
+    rng = np.random.default_rng(7)
+    cams = make_rig("wide", (1280, 720), rng)
+    n = 400
+    xyz = _visible(cams, _points(rng, n))
+    n = len(xyz)
+    frames = np.arange(n)
+    uv_l = cams["left"].project(xyz) + rng.normal(0, NOISE_PX, (n, 2))
+    uv_r = cams["right"].project(xyz) + rng.normal(0, NOISE_PX, (n, 2))
+    k = 3 * n  # three random blobs per image per frame
+    cl_f = rng.integers(0, n, (2, k))
+    cl_uv = rng.uniform([0, 0], [1279, 719], (2, k, 2))
+    det_l = _det(np.concatenate([frames, cl_f[0]]), np.vstack([uv_l, cl_uv[0]]))
+    det_r = _det(np.concatenate([frames, cl_f[1]]), np.vstack([uv_r, cl_uv[1]]))
+    pts = stereo.match_frames(cams, det_l, det_r)
+    assert np.all(np.diff(pts.frame) >= 0)
+    err = np.linalg.norm(pts.xyz_m - xyz[pts.frame], axis=1)
+    found = np.unique(pts.frame[err < 0.1])
+    assert len(found) >= 0.99 * n
+    assert np.all(stereo.in_play_volume(pts.xyz_m))
+    assert np.all(pts.reproj_px <= stereo.StereoConfig().max_reproj_px)
+    # the true point's pixels are the detections used
+    true_rows = err < 0.1
+    assert np.allclose(pts.uv_left[true_rows], uv_l[pts.frame[true_rows]])
+    # the per-frame call gives the same points
+    f = int(found[0])
+    one = stereo.match_frame(cams, det_l.select(det_l.frame == f), det_r.select(det_r.frame == f))
+    assert np.allclose(one.xyz_m, pts.xyz_m[pts.frame == f])
+
+
+def test_match_rejects_points_outside_the_volume_and_far_epipolar_pairs():
+    rng = np.random.default_rng(8)
+    cams = make_rig("wide", (1280, 720), rng)
+    outside = np.array([[0.0, 0.0, 13.0], [9.0, 0.0, 1.0]])  # above / beside the play volume
+    inside = np.array([[0.5, 1.0, 2.0]])
+    xyz = np.vstack([outside, inside])
+    uv_l, uv_r = cams["left"].project(xyz), cams["right"].project(xyz)
+    f = np.zeros(3, int)
+    pts = stereo.match_frame(cams, _det(f, uv_l), _det(f, uv_r))
+    assert len(pts) == 1 and np.allclose(pts.xyz_m[0], inside[0], atol=1e-6)
+    shifted = uv_r[2:] + [0.0, 10.0]  # 10 px off the epipolar line
+    assert len(stereo.match_frame(cams, _det(f[:1], uv_l[2:]), _det(f[:1], shifted))) == 0
+
+
+def test_points_behind_a_camera_are_rejected():
+    # two cameras facing each other across the court: a pair can triangulate behind one
+    c1, c2 = np.array([0.0, -9.0, 3.0]), np.array([0.0, 9.0, 3.0])
+    cams = {}
+    for name, c, target in (("left", c1, c2), ("right", c2, c1)):
+        R = look_at(c, target)
+        cams[name] = CameraModel((1280, 720), 1000.0, 639.5, 359.5, R, -R @ c)
+    behind = np.array([[0.3, -10.0, 3.2]])  # behind the left camera
+    uv_l = cams["left"].project(2 * c1 - behind)  # the same ray through the left centre
+    uv_r = cams["right"].project(behind)
+    pts = stereo.match_frame(cams, _det([0], uv_l), _det([0], uv_r))
+    assert len(pts) == 0
+
+
+def test_empty_and_unpaired_inputs():
+    cams = make_rig("wide", (1280, 720), None)
+    assert len(stereo.match_frames(cams, Detections.empty(), Detections.empty())) == 0
+    one = _det([3], [[600.0, 300.0]])
+    other = _det([4], [[600.0, 300.0]])
+    assert len(stereo.match_frames(cams, one, other)) == 0
+
+
+def test_shift_right_frames():
+    det = _det([10, 11, 12], np.zeros((3, 2)))
+    assert stereo.shift_right_frames(det, 2).frame.tolist() == [8, 9, 10]
+    assert stereo.shift_right_frames(det, -1).frame.tolist() == [11, 12, 13]
+    assert stereo.shift_right_frames(det, 0) is det
+    with pytest.raises(ValueError):
+        stereo.shift_right_frames(det, 0.5)

@@ -1,0 +1,177 @@
+"""3D tracker: round trips on synthetic matches projected through simulated rigs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hawkeye import flight, stereo, tracking
+from hawkeye.benchmarks.tracking import score, synthetic_detections, synthetic_match
+from hawkeye.records import Points3D
+from hawkeye.simulate import make_rig
+
+FPS = 60.0
+
+
+def _points_of_flight(p0, v0, frames, rng, sigma_m=0.005):
+    pos, _ = flight.integrate(p0, v0, frames / FPS)
+    n = len(frames)
+    cov = np.tile(np.eye(3) * sigma_m**2, (n, 1, 1))
+    meas = pos + rng.normal(0, sigma_m, (n, 3))
+    return pos, Points3D(frames.astype(int), meas, cov, np.zeros((n, 2)), np.zeros((n, 2)),
+                         np.zeros(n))
+
+
+def test_propagate_matches_the_flight_integrator():
+    cfg = tracking.TrackerConfig()
+    p0, v0 = np.array([0.0, -5.0, 2.5]), np.array([2.0, 40.0, -8.0])
+    pos, vel = flight.integrate(p0, v0, [0.1, 0.3])
+    s = tracking.propagate(np.hstack([p0, v0])[None], 0.1, cfg)[0]
+    assert np.allclose(s[:3], pos[0], atol=1e-5) and np.allclose(s[3:], vel[0], atol=1e-4)
+    back = tracking.propagate(s[None], -0.1, cfg)[0]
+    assert np.allclose(back, np.hstack([p0, v0]), atol=1e-4)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_filter_on_one_flight_is_better_than_the_measurements(seed):
+    rng = np.random.default_rng(seed)
+    v0 = np.array([rng.uniform(-2, 2), rng.uniform(18, 30), rng.uniform(5, 15)])
+    p0 = np.array([0.5, -5.0, 1.2])
+    _, _, _, t_land = flight.integrate_until_floor(p0, v0)
+    frames = np.arange(0, int(t_land * FPS))
+    truth, pts = _points_of_flight(p0, v0, frames, rng)
+    res = tracking.track_points(pts, FPS, 80)
+    tr = res.track
+    assert len(tr) == len(frames) and tr.measured.all()
+    err_f = np.linalg.norm(tr.xyz_m[10:] - truth[10:], axis=1)
+    err_m = np.linalg.norm(pts.xyz_m[10:] - truth[10:], axis=1)
+    assert np.sqrt(np.mean(err_f**2)) < 0.8 * np.sqrt(np.mean(err_m**2))
+    assert len(res.shots) == 1 and res.shots.rally[0] == 1
+
+
+def test_coasts_through_an_occlusion_and_ends_after_a_long_gap():
+    rng = np.random.default_rng(3)
+    frames = np.arange(0, 60)
+    truth, pts = _points_of_flight(np.array([0.0, -5.0, 1.0]), np.array([0.5, 22.0, 12.0]),
+                                   frames, rng)
+    gap = (frames >= 25) & (frames < 35)  # 10 frames = 0.17 s behind a player
+    tracker = tracking.ShuttleTracker(FPS)
+    ids = set()
+    for f in range(60):
+        state = tracker.update(f, pts.select(pts.frame == f) if not gap[f] else Points3D.empty())
+        if state is not None:
+            ids.add(state.track_id)
+            if gap[f]:
+                assert not state.measured
+                assert np.linalg.norm(state.xyz_m - truth[f]) < 0.1
+    assert len(ids) == 1
+    res = tracker.finish()
+    assert res.track.frame.tolist() == list(range(60))
+    # a gap longer than max_coast_s ends the track: the frames after it are a new track
+    long_gap = (frames >= 20) & (frames < 40)
+    res2 = tracking.track_points(pts.select(~long_gap[pts.frame]), FPS, 60)
+    assert not np.any((res2.track.frame >= 20) & (res2.track.frame < 40))
+
+
+def test_picks_the_shuttle_among_epipolar_consistent_clutter():
+    rng = np.random.default_rng(4)
+    cams = make_rig("wide", (1280, 720), rng)
+    truth = synthetic_match(rng, FPS, rallies=2)
+    dets, both = synthetic_detections(cams, truth, rng, clutter_per_frame=4.0,
+                                      ghosts_per_frame=1.0)
+    pts = stereo.match_frames(cams, dets["left"], dets["right"])
+    assert len(pts) > len(truth.frame)  # there is clutter to reject
+    res = tracking.track_points(pts, FPS, truth.n_frames)
+    s = score(truth.frame, truth.xyz_m, both & ~truth.still, truth.hits, 2, pts, res)
+    assert s.false_point_share <= 0.01
+    assert s.track_recall >= 0.95
+
+
+def _hit_match(rng, t_hit_s, v_in, v_out):
+    """One flight hit back at t_hit_s; returns truth frames/positions and the hit frame."""
+    p0 = np.array([0.2, -4.0, 1.0])
+    f1 = np.arange(1, int(np.floor(t_hit_s * FPS)) + 1)
+    pos1, _ = flight.integrate(p0, v_in, f1 / FPS)
+    p_hit, _ = flight.integrate(p0, v_in, [t_hit_s])
+    f2 = np.arange(f1[-1] + 1, f1[-1] + 40)
+    pos2, _ = flight.integrate(p_hit[0], v_out, f2 / FPS - t_hit_s)
+    return np.concatenate([f1, f2]), np.vstack([pos1, pos2]), t_hit_s * FPS
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_hits_are_found_within_one_frame(seed):
+    rng = np.random.default_rng(seed)
+    t_hit = rng.uniform(0.55, 0.75)
+    v_in = np.array([rng.uniform(-1, 1), rng.uniform(12, 20), rng.uniform(4, 9)])
+    kind = seed % 2
+    v_out = (np.array([rng.uniform(-3, 3), -rng.uniform(40, 60), -rng.uniform(5, 12)]) if kind
+             else np.array([rng.uniform(-1, 1), -rng.uniform(6, 10), rng.uniform(1, 4)]))
+    frames, pos, hit_frame = _hit_match(rng, t_hit, v_in, v_out)
+    n = len(frames)
+    sigma = 0.006
+    pts = Points3D(frames, pos + rng.normal(0, sigma, (n, 3)),
+                   np.tile(np.eye(3) * sigma**2, (n, 1, 1)), np.zeros((n, 2)),
+                   np.zeros((n, 2)), np.zeros(n))
+    res = tracking.track_points(pts, FPS, int(frames[-1]) + 5)
+    assert len(res.shots) == 2, res.shots
+    assert abs(res.shots.hit_frame[1] - hit_frame) <= 1.0
+    assert res.shots.end[0] == "hit"
+    on_second = res.track.shot == 2
+    assert res.track.frame[on_second].min() >= np.floor(hit_frame)
+    assert np.linalg.norm(res.shots.hit_xyz_m[1] - flight.integrate(
+        np.array([0.2, -4.0, 1.0]), v_in, [t_hit])[0][0]) < 0.1
+
+
+@pytest.mark.parametrize("seed,layout", [(10, "wide"), (11, "wide"), (12, "binocular")])
+def test_round_trip_synthetic_match(seed, layout):
+    rng = np.random.default_rng(seed)
+    cams = make_rig(layout, (1280, 720), rng)
+    truth = synthetic_match(rng, FPS, rallies=3)
+    noise = 0.4 if layout == "wide" else 0.25
+    dets, both = synthetic_detections(cams, truth, rng, noise_px=noise)
+    pts = stereo.match_frames(cams, dets["left"], dets["right"])
+    res = tracking.track_points(pts, FPS, truth.n_frames)
+    false_m = 0.10 if layout == "wide" else 0.5  # binocular depth error is ~10x larger
+    s = score(truth.frame, truth.xyz_m, both & ~truth.still, truth.hits, 3, pts, res, false_m)
+    assert s.stereo_recall >= 0.99
+    assert s.track_recall >= 0.95
+    assert s.false_point_share <= 0.01
+    assert s.rallies_found == 3
+    if layout == "wide":  # ~1 cm points: hits stand out; binocular depth noise hides soft ones
+        assert s.rms_error_m < 0.02
+        assert s.rally_hits_within_1_frame >= 0.8
+    # every rally ends with the shuttle still on the floor
+    assert set(res.shots.end[np.r_[np.diff(res.shots.rally) > 0, True]]) == {"still"}
+    # rows are ordered and carry the pixels of the points used
+    assert np.all(np.diff(res.track.frame) > 0)
+    m = res.track.measured
+    assert np.all(np.isfinite(res.track.uv_left[m])) and np.all(np.isnan(res.track.uv_left[~m]))
+
+
+def test_rallies_split_where_the_shuttle_lies_still():
+    rng = np.random.default_rng(21)
+    parts, all_frames, start = [], [], 0
+    for vx in (0.3, 0.5):  # both land within a few cm: the first still spot must expire
+        frames = np.arange(start, start + 50)
+        p0 = np.array([0.0, -5.0, 1.0])
+        _, pts = _points_of_flight(p0, np.array([vx, 14.0, 8.0]), frames - start, rng)
+        pts = Points3D(frames, pts.xyz_m, pts.cov_m2, pts.uv_left, pts.uv_right, pts.reproj_px)
+        rest = pts.xyz_m[-1] * [1, 1, 0] + [0, 0, 0.02]
+        still_frames = np.arange(start + 50, start + 110)
+        k = len(still_frames)
+        still = Points3D(still_frames, rest + rng.normal(0, 0.005, (k, 3)),
+                         np.tile(np.eye(3) * 0.005**2, (k, 1, 1)), np.zeros((k, 2)),
+                         np.zeros((k, 2)), np.zeros(k))
+        parts += [pts, still]
+        all_frames.append(frames)
+        start += 150
+    res = tracking.track_points(Points3D.concat(parts), FPS, start)
+    assert res.shots.rally.tolist() == [1, 2]
+    assert res.shots.end.tolist() == ["still", "still"]
+
+
+def test_empty_input_gives_empty_result():
+    res = tracking.track_points(Points3D.empty(), FPS, 100)
+    assert len(res.track) == 0 and len(res.shots) == 0
+    with pytest.raises(ValueError):
+        tracking.ShuttleTracker(0.0)
