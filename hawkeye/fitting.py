@@ -200,9 +200,10 @@ def _rk4_run(p: np.ndarray, v: np.ndarray, vt: np.ndarray, h: float, n: int,
     floats (an order of magnitude less overhead than numpy on 3-vectors), large ones
     vectorised across the batch.
     """
-    if len(p) <= 16:
-        return _rk4_run_scalar(p, v, vt, h, n, stop_z)
-    return _rk4_run_numpy(p, v, vt, h, n, stop_z)
+    with np.errstate(over="ignore", invalid="ignore"):  # a wild trial step: inf, rejected
+        if len(p) <= 16:
+            return _rk4_run_scalar(p, v, vt, h, n, stop_z)
+        return _rk4_run_numpy(p, v, vt, h, n, stop_z)
 
 
 def _rk4_run_scalar(p: np.ndarray, v: np.ndarray, vt: np.ndarray, h: float, n: int,

@@ -46,6 +46,7 @@ class CallConfig:
     max_landing_gap_s: float = 0.15  # a landing may be extrapolated this far past the data
     max_landing_height_m: float = 0.8  # ... from a last point no higher than this
     serve_horizon_s: float = 3.0  # how far a returned serve may be extrapolated
+    centre_ambiguity_m: float = 0.25  # serve hit this close to the centre line: side from vx
 
 
 @dataclass(frozen=True)
@@ -271,13 +272,29 @@ def _shot_basics(sf: _ShotFit, land_contact: Contact | None) -> dict:
     return row
 
 
+def _server_position(sf: _ShotFit, config: CallConfig) -> np.ndarray:
+    """(3,) where the serve starts, standing in for the server: the tracker's hit point
+    (else the fit's first point). A hit within ``centre_ambiguity_m`` of the centre line
+    says little about the server's half (the racket reaches across it), so there the side
+    comes from the flight: serves go cross-court, so the server's side is opposite to the
+    shuttle's sideways velocity."""
+    fit = sf.fit
+    p = np.asarray(sf.hit_xyz, dtype=float).copy()
+    if not np.all(np.isfinite(p[:2])) and fit.ok:
+        p = fit.position(np.array([fit.t_first_s]))[0]
+    if fit.ok and np.isfinite(p[0]) and abs(p[0]) < config.centre_ambiguity_m:
+        vx = fit.velocity(np.array([fit.t_first_s]))[0, 0]
+        if abs(vx) > 0.1:
+            p[0] = -np.sign(vx) * config.centre_ambiguity_m
+    return p
+
+
 def _serve_call(sf: _ShotFit, is_last: bool, landing: dict, land_contact: Contact | None,
                 discipline: str, fps: float, frame0: float, config: CallConfig) -> dict:
     """Judge the serve against the receiving service court: at its landing if the rally
     ended with it, else at the floor contact of its flight extrapolated past the return."""
     fit = sf.fit
-    server = sf.hit_xyz if np.all(np.isfinite(sf.hit_xyz[:2])) else (
-        fit.position(np.array([fit.t_first_s]))[0] if fit.ok else np.full(3, np.nan))
+    server = _server_position(sf, config)
     if not np.all(np.isfinite(server[:2])):
         return {"serve_call": "NONE"}
     area = court.receiving_service_court(discipline, float(server[0]), float(server[1]))
@@ -286,7 +303,7 @@ def _serve_call(sf: _ShotFit, is_last: bool, landing: dict, land_contact: Contac
             return {"serve_call": "NONE"}
         c, extrapolated = land_contact, False
     else:
-        if not fit.ok:
+        if not fit.ok or fit.model != "drag":  # only physics may be extrapolated that far
             return {"serve_call": "NONE"}
         c = contact(fit, fps, frame0, horizon_s=config.serve_horizon_s,
                     floor_z_m=config.fit.floor_z_m)

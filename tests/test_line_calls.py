@@ -181,3 +181,45 @@ def test_shuttle_into_the_net_is_not_called(rig):
     row = calls.landings.iloc[0]
     assert row.status == "net" and row.call == "NONE"
     assert calls.shots.iloc[0].end == "net" and calls.shots.iloc[0].serve_call == "NONE"
+
+
+def test_confidence_of_fitted_landings_is_calibrated():
+    """Seeded trials of whole fits landing within millimetres of a line (binocular rig: the
+    worst depth): of the calls made with confidence >= 0.95, at least ~95 % are right."""
+    rng = np.random.default_rng(8)
+    cams = make_rig("binocular", (1280, 720), rng)
+    area = court.rally_area("doubles")
+    # clear and smash to the back line, drop and smash to a side line
+    bases = [([0.5, -5.2, 2.6], [-0.3, 30.0, 20.0]), ([0.3, 2.0, 2.8], [0.5, -40.0, -6.0]),
+             ([-1.0, -3.0, 2.7], [0.8, 12.0, 1.5]), ([0.5, -4.0, 2.9], [1.5, 45.0, -10.0])]
+    right, conf, inside = [], [], []
+    for trial in range(32):
+        p0, v0 = bases[trial % len(bases)]
+        p0, v0 = np.asarray(p0, float), np.asarray(v0, float)
+        _, ps, _, tc = flight.integrate_until_floor(p0, v0, step_s=1e-3)
+        landing = ps[-1, :2]
+        # move the flight (translation invariant) to land near the side or back line
+        if trial % 4 >= 2:
+            edge = np.array([np.sign(landing[0] + 1e-9) * area.x_max, landing[1]])
+        else:
+            edge = np.array([landing[0], np.sign(landing[1]) * area.y_max])
+        shift = edge - landing + rng.uniform(-0.05, 0.05, 2)
+        p0 = p0 + np.r_[shift, 0.0]
+        f = ShotFlight(1.0, p0, v0, 1.0 + tc, 1.0 + tc, landing + shift)
+        part = measure_flight(rng, cams, f, 1, 1, True, Sim3DConfig())
+        shots = records.Shots(np.array([1]), np.array([1]), np.array([part.frame.min()]),
+                              np.array([part.frame.max()]), np.array([FPS]), p0[None],
+                              np.array(["still"], dtype=object))
+        row = judge_match(part, shots, "doubles", FPS).landings.iloc[0]
+        assert row.status == "landed", row.reason
+        true_call = court.call_for(court.margin_m(*f.landing_xy_m, area))
+        right.append(row.call == true_call)
+        conf.append(row.confidence)
+        e = np.array([row.x_m, row.y_m]) - f.landing_xy_m
+        cov = np.array([[row.cov_xx_m2, row.cov_xy_m2], [row.cov_xy_m2, row.cov_yy_m2]])
+        inside.append(e @ np.linalg.solve(cov, e) < 5.991)  # the 95 % error ellipse
+    right, conf = np.array(right), np.array(conf)
+    sure = conf >= 0.95
+    assert sure.sum() >= 12 and (~sure).sum() >= 6  # the trials do probe the close calls
+    assert right[sure].mean() >= 0.9  # ~95 %, with the slack a few dozen trials need
+    assert np.mean(inside) >= 0.85

@@ -431,6 +431,8 @@ def print_figures(title: str, s: pd.DataFrame) -> None:
           f"({int(judged.serve_extrapolated.sum())} extrapolated past the return), "
           f"{len(s) - len(judged)} not judged")
     b = s.base_err_m.to_numpy() * 1000
+    if not np.isfinite(b).any():
+        return
     print(f"baseline (first point < 5 cm): error median {np.nanmedian(b):6.1f} mm   "
           f"p95 {np.nanpercentile(b, 95):6.1f} mm   calls {int(s.base_right.sum())}/{len(s)} "
           "right")
@@ -466,27 +468,32 @@ def run_3d(quick: bool, seed: int = 7) -> pd.DataFrame:
 # --- end to end ----------------------------------------------------------------------
 
 
-def run_end_to_end(quick: bool) -> pd.DataFrame | None:
-    """Rendered matches through the full pipeline, when the simulator and pipeline exist."""
+def run_end_to_end(quick: bool, seed: int = 11) -> pd.DataFrame | None:
+    """Rendered matches through the full pipeline (simulate, calibrate from the landmarks,
+    process), scored against the simulator's truth; skipped while a stage is missing."""
     try:
-        from hawkeye import pipeline, simulate
-        simulate_workspace = simulate.simulate_workspace
-        SimConfig = simulate.SimConfig
-        process_match = pipeline.process_match
+        from hawkeye import calibration, pipeline, simulate
+        simulate_workspace, SimConfig = simulate.simulate_workspace, simulate.SimConfig
+        process_match, run_calibration = pipeline.process_match, calibration.run_calibration
     except (ImportError, AttributeError) as e:
         print(f"\nend to end: skipped ({e})")
         return None
     rows = []
+    rallies = 3 if quick else 16
     for layout in ("wide", "binocular"):
-        with tempfile.TemporaryDirectory() as tmp:
-            ws = Path(tmp)
-            simulate_workspace(ws, SimConfig(rallies=4 if quick else 16, layout=layout,
-                                             near_line_fraction=0.5))
-            for mdir in sorted((ws / "matches").iterdir()):
-                process_match(mdir)
-                rows.append(_score_e2e(ws, mdir).assign(layout=layout))
-    if not rows:
-        return None
+        for discipline in ("singles", "doubles"):
+            with tempfile.TemporaryDirectory() as tmp:
+                ws = Path(tmp)
+                t0 = time.perf_counter()
+                simulate_workspace(ws, SimConfig(rallies=rallies // 2, seed=seed, layout=layout,
+                                                 discipline=discipline, near_line_fraction=0.5),
+                                   rig_name="bench", match_name="bench", force=True)
+                run_calibration(ws / "calibration" / "bench")
+                config = pipeline.PipelineConfig(write_report=False, replay_video=False)
+                process_match(ws / "matches" / "bench", config=config)
+                print(f"[end to end {layout}/{discipline}] {time.perf_counter() - t0:.0f} s")
+                rows.append(_score_e2e(ws, ws / "matches" / "bench").assign(
+                    layout=layout, discipline=discipline))
     s = pd.concat(rows, ignore_index=True)
     for layout, part in s.groupby("layout"):
         print_figures(f"end to end, {layout} rig", part)
