@@ -40,6 +40,7 @@ from hawkeye.camera import CameraModel, epipolar_distance_px, fundamental_matrix
 from hawkeye.errors import InputError
 from hawkeye.workspace import CAMERAS, Landmarks, Rig, read_json, write_json
 
+MIN_OFF_PLANE = 3  # landmarks off the main plane that non-coplanar stage 1 needs
 RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))  # median of |N(0, I_2)|
 COMMON_IMAGE_SIZES = ((640, 360), (640, 480), (800, 600), (1280, 720), (1280, 960),
                       (1920, 1080), (2560, 1440), (3840, 2160))
@@ -69,7 +70,7 @@ class TsaiConfig:
     fit_principal_point_px: bool = True
     fit_sx: bool = True
     min_sigma_px: float = 0.05
-    max_nfev: int = 400
+    max_nfev: int = 100
     robust_scale_px: float = 1.0
     sx_max_sigma: float = 2e-4
     optimiser: str = "converged"  # or "willson-lmdif", see _refine_willson
@@ -286,6 +287,13 @@ def rac_noncoplanar(xyz_n: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, floa
     return R, float(tx), float(ty), sx
 
 
+def _main_plane(xyz: np.ndarray) -> np.ndarray:
+    """(N,) mask of the landmarks at the most common height Z (the floor, for a court)."""
+    z = np.round(xyz[:, 2] / max(float(np.ptp(xyz)), 1e-12), 6)
+    values, counts = np.unique(z, return_counts=True)
+    return z == values[np.argmax(counts)]
+
+
 def rac_coplanar(xy_n: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, float, float]:
     """Tsai's stage 1 for points on the plane Z = 0.
 
@@ -414,12 +422,14 @@ def _refine(p: _Params, xyz: np.ndarray, uv: np.ndarray, free: Sequence[str], r0
         uv_hat = unpack(x).project(xyz)
         return np.full(uv.size, PENALTY_PX) if uv_hat is None else (uv_hat - uv).ravel()
 
-    if robust_px > 0:
-        sol = least_squares(residuals, x0, method="trf", loss="soft_l1", f_scale=robust_px,
-                            x_scale="jac", max_nfev=max_nfev * (len(x0) + 1))
+    # max_nfev: trf counts residual evaluations only, lm also those of its Jacobian
+    if robust_px > 0 or uv.size <= len(x0):
+        sol = least_squares(residuals, x0, method="trf", x_scale="jac", max_nfev=max_nfev,
+                            loss="soft_l1" if robust_px > 0 else "linear",
+                            f_scale=robust_px if robust_px > 0 else 1.0)
     else:
-        sol = least_squares(residuals, x0, method="lm" if uv.size > len(x0) else "trf",
-                            x_scale="jac", max_nfev=max_nfev * (len(x0) + 1))
+        sol = least_squares(residuals, x0, method="lm", x_scale="jac",
+                            max_nfev=max_nfev * (len(x0) + 1))
     if not with_cov:
         return unpack(sol.x)
     dof = max(uv.size - len(x0), 1)
@@ -500,6 +510,12 @@ def _stage1(xyz: np.ndarray, uv: np.ndarray, cx: float, cy: float, sx0: float,
         if f < 0:
             R_n = _flip_branch(R_n)
             f, tz = linear_f_tz(R_n, tx, ty, xyz_n, xy)
+    elif (~_main_plane(xyz)).sum() < MIN_OFF_PLANE and \
+            _main_plane(xyz).sum() >= min_landmarks(True):
+        # one or two off-floor landmarks (e.g. a post top) leave the 7-unknown system nearly
+        # undetermined: start from the main plane; the later stages use every landmark
+        plane = _main_plane(xyz)
+        return _stage1(xyz[plane], uv[plane], cx, cy, sx0, True)
     else:
         R_n, tx, ty, sx = rac_noncoplanar(xyz_n, xy)
         xy[:, 0] /= sx
@@ -693,15 +709,24 @@ def _outlier_candidates(res: np.ndarray, keep: np.ndarray, config: TsaiConfig) -
 
 
 def _leave_one_out(xyz, uv, start, fixed, config, failed: _Fit) -> tuple[_Fit, np.ndarray]:
-    """When the fit on all landmarks fails, try each one left out; keep the best that works."""
-    best, best_keep, best_rms = failed, np.ones(len(xyz), bool), np.inf
+    """When the fit on all landmarks fails, leave each one out of the (cheap, linear) stage 1;
+    fully fit the few removals whose stage 1 works best and keep the best fit."""
+    coplanar = is_coplanar(xyz, config.coplanar_thickness_ratio)
+    scored = []
     for i in range(len(xyz)):
-        keep = np.ones(len(xyz), bool)
-        keep[i] = False
+        keep = np.arange(len(xyz)) != i
+        s1 = _stage1(xyz[keep], uv[keep], start.cx, start.cy, start.sx, coplanar)
+        if not isinstance(s1, str):
+            R, T, f, sx = s1
+            p = _Params(R, T, f, start.cx, start.cy, sx, 0.0).project(xyz[keep])
+            if p is not None:
+                scored.append((float(np.median(np.abs(p - uv[keep]))), i))
+    best, best_keep, best_rms = failed, np.ones(len(xyz), bool), np.inf
+    for _, i in sorted(scored)[:3]:
+        keep = np.arange(len(xyz)) != i
         fit = _fit_once(xyz[keep], uv[keep], start, fixed, config, robust=True)
         if fit.ok:
-            uv_hat = fit.params.project(xyz[keep])
-            rms = np.inf if uv_hat is None else float(np.sqrt(((uv_hat - uv[keep]) ** 2).mean()))
+            rms = float(np.sqrt(np.mean((_residuals(fit, xyz[keep], uv[keep])) ** 2)))
             if rms < best_rms:
                 best, best_keep, best_rms = fit, keep, rms
     return best, best_keep

@@ -194,6 +194,17 @@ def test_floor_only_landmarks_use_the_coplanar_model():
     assert np.median(held_out_error_px(r.camera, cam)) < 1.0
 
 
+@pytest.mark.parametrize("extra", [["net_tape_centre"], ["left_post_top", "right_post_top"]])
+def test_floor_plus_one_or_two_raised_landmarks(extra):
+    rng = np.random.default_rng(6)
+    cam = make_rig("wide", (1280, 720), rng)["left"]
+    floor = [lm.name for lm in court.LANDMARKS if lm.on_floor]
+    names, xyz, uv = noisy_landmarks(cam, rng, floor + extra)
+    r = calibrate_tsai(xyz, uv, cam.image_size, names=names)
+    assert r.success and r.model == "non-coplanar" and r.outliers == ()
+    assert np.median(held_out_error_px(r.camera, cam)) < 0.5
+
+
 def test_fixed_intrinsics_fit_only_the_pose():
     rng = np.random.default_rng(5)
     cam = make_rig("wide", (1280, 720), rng)["right"]
