@@ -411,3 +411,17 @@ def test_board_calibration_and_single_view_tsai(tmp_path):
     r = calibrate_tsai(board_points_m((9, 6), 0.025), corners, size)
     assert r.success and r.model == "coplanar"
     assert abs(r.camera.f_px / 535.9157 - 1) < 0.1 and r.camera.rms_px < 1.0
+
+
+def test_bad_rig_json_and_bad_board_images_exit_2(tmp_path):
+    rig = write_rig(tmp_path / "r")
+    rig.write_rig_info({"image_size": ["wide", 720]})
+    res = CliRunner().invoke(app, ["calibrate", str(rig.path)])
+    assert res.exit_code == 2 and "rig.json" in res.output and "image_size" in res.output
+    assert not rig.cameras_path.exists()
+    junk = tmp_path / "not_an_image.jpg"
+    junk.write_text("hello")
+    res = CliRunner().invoke(app, ["calibrate-board", str(junk), "--square-mm", "25"])
+    assert res.exit_code == 2 and "not_an_image.jpg" in res.output and "cannot read" in res.output
+    res = CliRunner().invoke(app, ["calibrate-board", str(junk), "--board", "nine"])
+    assert res.exit_code == 2 and "--board" in res.output
