@@ -16,14 +16,19 @@ Per camera:
    works where Tsai's inhomogeneous form divides by Ty ~ 0, i.e. when the world origin lies near
    the image's centre row). Coplanar landmarks (one plane, rotated to Z = 0): 5 unknowns with sx
    known, full R recovered from the 2x2 block as Tsai does (|Ty| = 1 / largest singular value of
-   the block, which is Tsai's closed form). Non-coplanar: 7 unknowns, which also give sx.
+   the block, which is Tsai's closed form). Non-coplanar: 7 unknowns, which also give sx (with
+   fewer than 3 landmarks off the main plane, e.g. floor + one post top, stage 1 uses the plane).
    The sign of Ty from the landmark farthest from the image centre; R orthonormalised by SVD.
 2. f and Tz linearly (kappa1 = 0); if f < 0 the coplanar solution is on the wrong branch and
-   r3, r6, r7, r8 change sign (Tsai sec. IV-B). Then f, Tz, kappa1 by non-linear least squares
-   (Willson's "basic" calibration), then all parameters (R as a rotation vector, T, f, kappa1,
-   cx, cy, and sx for non-coplanar landmarks) minimising the raw-pixel reprojection error.
-3. Outliers (a wrongly clicked landmark): fit, normalise the residuals by a robust scale
-   (median norm), drop the worst one above the threshold, refit from stage 1, repeat.
+   r3, r6, r7, r8 change sign (as in Tsai's paper and Willson's code). Then f, Tz, kappa1 by
+   non-linear least squares (Willson's "basic" calibration), then all parameters (R as a
+   rotation vector, T, f, kappa1, cx, cy, and sx for non-coplanar landmarks where they
+   determine it) minimising the raw-pixel reprojection error, converged
+   (``TsaiConfig.optimiser = "willson-lmdif"`` reproduces Willson's own optimiser instead).
+3. Outliers (a wrongly clicked landmark): fit with a soft-L1 loss, normalise the residuals by a
+   robust scale (median norm), leave out the worst one above the threshold, refit from stage 1,
+   repeat; the final fit on the kept landmarks is plain least squares. If even the first fit
+   fails, each landmark is left out of stage 1 in turn (leave-one-out).
 """
 
 from __future__ import annotations
