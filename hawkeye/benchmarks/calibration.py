@@ -255,6 +255,30 @@ def _opencv_pnp_true_k(xyz, uv, truth: CameraModel) -> CameraModel | None:
                        cv2.Rodrigues(rv)[0], tv.ravel(), sx=truth.sx, kappa1=truth.kappa1)
 
 
+class _BrownTruth:
+    """A true camera whose lens is Brown-Conrady (OpenCV k1, k2, p1, p2), not Tsai's model:
+    barrel of 2-4 % at the image corner, a small k2, decentring of a few 1e-4."""
+
+    def __init__(self, cam: CameraModel, rng: np.random.Generator):
+        w, h = cam.image_size
+        rc2 = ((w / 2) ** 2 + (h / 2) ** 2) / cam.f_px**2
+        k1 = -rng.uniform(0.02, 0.04) / rc2
+        k2 = rng.uniform(-0.3, 0.3) * abs(k1) / rc2
+        self.dist = np.array([k1, k2, *rng.uniform(-4e-4, 4e-4, 2), 0.0])
+        self.cam, self.image_size, self.centre_m = cam, cam.image_size, cam.centre_m
+        self.rv = cv2.Rodrigues(cam.R)[0]
+
+    def project(self, xyz: np.ndarray) -> np.ndarray:
+        return cv2.projectPoints(np.asarray(xyz, float), self.rv, self.cam.T, self.cam.K,
+                                 self.dist)[0].reshape(-1, 2)
+
+    def depth_m(self, xyz):
+        return self.cam.depth_m(xyz)
+
+    def in_image(self, uv):
+        return self.cam.in_image(uv)
+
+
 def _score(cam, truth: CameraModel, pts: np.ndarray) -> tuple[float, float, float]:
     """Held-out raw-pixel error median, max (px) and camera-centre error (mm)."""
     if cam is None:
@@ -272,7 +296,8 @@ def _simulated(seeds) -> None:
     pts = _held_out_points()
     print(f"\n== simulated rigs, 1280x720, {len(names)} court landmarks, {NOISE_PX} px noise, "
           f"seeds {seeds.start}..{seeds.stop - 1}; held-out: floor grid + points to 3 m ==")
-    print("per camera: held-out reprojection median / max px, camera centre error mm")
+    print("per camera: held-out reprojection median / max px, camera centre error mm; OpenCV "
+          "fits k1 only, seeded with f = image width; 'Brown lens': true lens not Tsai's model")
     stats: dict[str, list] = {}
     named = total = 0
     for layout in ("wide", "binocular"):
@@ -301,6 +326,13 @@ def _simulated(seeds) -> None:
                 }
                 for lab, cam in rows.items():
                     stats.setdefault((layout, lab), []).append(_score(cam, truth, pts))
+                brown = _BrownTruth(truth, rng)
+                uv_b = brown.project(xyz) + rng.normal(0.0, NOISE_PX, (len(xyz), 2))
+                rb = calibrate_tsai(xyz, uv_b, truth.image_size, names=names)
+                stats.setdefault((layout, "Tsai, Brown-Conrady lens"), []).append(
+                    _score(rb.camera, brown, pts))
+                stats.setdefault((layout, "OpenCV calib., Brown lens"), []).append(
+                    _score(_opencv_calibrate(xyz, uv_b, truth.image_size), brown, pts))
                 stats.setdefault((layout, "centre sigma"), []).append(
                     1e3 * float(np.linalg.norm(r.centre_sigma_m)))
     print(f"{'layout':10s}{'method':26s}{'median px':>22s}{'max px':>22s}{'centre mm':>22s}"
