@@ -747,6 +747,8 @@ def _result(fit: _Fit, res, keep, names, size, pixel_pitch_mm) -> CalibrationRes
     }}
     if pixel_pitch_mm is not None:
         extra["calibration"]["f_mm"] = float(fit.params.f * pixel_pitch_mm[1])
+    if fit.centre_sigma_m is not None:
+        extra["calibration"]["centre_sigma_m"] = [float(v) for v in fit.centre_sigma_m]
     return CalibrationResult(
         True, "", fit.params.camera(size, rms, extra), fit.model, tuple(names), res, outliers,
         fit.linear.camera(size) if fit.linear else None,
@@ -878,6 +880,11 @@ def format_report(rc: RigCalibration, worst: int = 3) -> list[str]:
                      f"sx {c.sx:.5f}, kappa1 {c.kappa1:.3e}/px^2, centre "
                      f"({c.centre_m[0]:+.3f}, {c.centre_m[1]:+.3f}, {c.centre_m[2]:+.3f}) m")
         lines.append("  worst: " + ", ".join(f"{n} {e:.2f} px" for n, e in r.worst(worst)))
+        if r.centre_sigma_m is not None:
+            sig = 1e3 * float(np.linalg.norm(r.centre_sigma_m))
+            hint = " (a chessboard calibration, --intrinsics, would pin f and cx, cy)" \
+                if sig > 20.0 and r.model != "fixed-intrinsics" else ""
+            lines.append(f"  camera centre uncertainty (1 sigma): {sig:.0f} mm{hint}")
         for i in r.outliers:
             lines.append(f"  OUTLIER left out: {r.names[i]} ({r.residual_norm_px[i]:.1f} px off)")
     info = rc.info
