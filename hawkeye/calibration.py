@@ -646,6 +646,9 @@ def calibrate_tsai(
     uv = np.asarray(uv_px, dtype=float)
     names = tuple(names) if names is not None else tuple(f"#{i}" for i in range(len(xyz)))
     w, h = int(image_size[0]), int(image_size[1])
+    if len(names) != len(xyz) or w <= 0 or h <= 0:
+        return _fail(f"{len(names)} names for {len(xyz)} landmarks, image {w}x{h}",
+                     names[:len(xyz)])
     problem = check_landmarks(xyz, uv, (w, h), names, config.coplanar_thickness_ratio)
     if problem:
         return _fail(problem, names)
