@@ -91,18 +91,21 @@ class ShotRules:
     """Thresholds of the shot-type rules (coaching conventions, not court dimensions).
 
     Front court means |y| below ``front_max_abs_y_m``, rear court |y| above
-    ``rear_min_abs_y_m``; heights are of the cork centre.
+    ``rear_min_abs_y_m``; heights are of the cork centre; speeds off the racket.
     """
 
     front_max_abs_y_m: float = 2.6
     rear_min_abs_y_m: float = 4.0
     overhead_min_z_m: float = 1.8
     high_apex_min_z_m: float = 3.5
-    smash_min_speed_mps: float = 18.0
-    smash_max_rise_m: float = 0.25
-    net_shot_max_apex_m: float = 2.4
-    drive_max_rise_m: float = 0.6
-    drive_min_speed_mps: float = 10.0
+    smash_min_speed_mps: float = 30.0
+    smash_max_rise_m: float = 0.25  # used when the launch angle is unknown
+    net_shot_max_speed_mps: float = 10.0
+    net_shot_max_apex_m: float = 2.8
+    drop_max_speed_mps: float = 20.0
+    drive_min_speed_mps: float = 15.0
+    drive_max_apex_m: float = 3.0
+    drive_max_launch_deg: float = 25.0
 
 
 # --- formatting -------------------------------------------------------------------------
@@ -207,6 +210,7 @@ def classify_shot(
     end_y_m: float,
     speed_mps: float,
     apex_z_m: float,
+    launch_deg: float = math.nan,
     is_serve: bool = False,
     rules: ShotRules = ShotRules(),
 ) -> str:
@@ -214,37 +218,39 @@ def classify_shot(
 
     hit_y_m, hit_z_m : hit point's court y and height (m).   end_y_m : where the flight ended
     (landing, or the next hit), court y (m).   speed_mps : speed off the racket.
-    apex_z_m : highest cork-centre height of the flight.
+    apex_z_m : highest cork-centre height of the flight.   launch_deg : elevation of the
+    velocity off the racket (positive up; NaN if unknown).
     Returns one of ``short serve``, ``long serve``, ``smash``, ``net shot``, ``drop``,
     ``clear``, ``lift``, ``drive``, ``other``, or ``unknown`` if the inputs are missing.
 
-    Simple rules in the usual coaching terms: a smash is hit overhead, fast and straight
-    down (it never rises); a net shot goes from front court to front court, low; a drop is
-    hit overhead into the front court; a clear is hit overhead, high, to the rear court; a lift
-    is the same flight hit from below; a drive is flat and fast.
+    Simple rules in the usual coaching terms, first match wins: a smash is hit overhead,
+    fast and downward; a net shot is a slow, low shot from front court to front court; a drop
+    is a slow shot into the front court; a clear (hit overhead) or a lift (hit from below)
+    flies high; a drive is fast and flat.
     """
     values = (hit_y_m, hit_z_m, end_y_m, apex_z_m)
     if any(v is None or not np.isfinite(v) for v in values):
         return "unknown"
+    if is_serve:
+        return "long serve" if abs(end_y_m) >= rules.rear_min_abs_y_m else "short serve"
+    speed = speed_mps if speed_mps is not None and np.isfinite(speed_mps) else math.nan
+    launch = launch_deg if launch_deg is not None and np.isfinite(launch_deg) else math.nan
+    downward = launch < 0 if np.isfinite(launch) else apex_z_m - hit_z_m <= rules.smash_max_rise_m
+    flat = abs(launch) <= rules.drive_max_launch_deg if np.isfinite(launch) else True
     hit_front = abs(hit_y_m) <= rules.front_max_abs_y_m
     end_front = abs(end_y_m) <= rules.front_max_abs_y_m
-    end_rear = abs(end_y_m) >= rules.rear_min_abs_y_m
-    rise = apex_z_m - hit_z_m
     overhead = hit_z_m >= rules.overhead_min_z_m
-    fast = np.isfinite(speed_mps) and speed_mps >= rules.smash_min_speed_mps
-    if is_serve:
-        return "long serve" if end_rear else "short serve"
-    if overhead and fast and rise <= rules.smash_max_rise_m:
+    if overhead and downward and speed >= rules.smash_min_speed_mps:
         return "smash"
-    if hit_front and end_front and apex_z_m <= rules.net_shot_max_apex_m:
+    if (hit_front and end_front and apex_z_m <= rules.net_shot_max_apex_m
+            and speed <= rules.net_shot_max_speed_mps):
         return "net shot"
-    if overhead and end_front:
+    if end_front and speed <= rules.drop_max_speed_mps:
         return "drop"
-    if end_rear and apex_z_m >= rules.high_apex_min_z_m:
+    if apex_z_m >= rules.high_apex_min_z_m:
         return "clear" if overhead else "lift"
-    if rise <= rules.drive_max_rise_m and np.isfinite(speed_mps):
-        if speed_mps >= rules.drive_min_speed_mps:
-            return "drive"
+    if speed >= rules.drive_min_speed_mps and apex_z_m <= rules.drive_max_apex_m and flat:
+        return "drive"
     return "other"
 
 
@@ -265,7 +271,8 @@ def rally_shot_table(
     for its speed, the highest row for its apex).
     Columns: shot, hit_time_s, hit_x_m, hit_y_m, hit_z_m, from, speed_mps, apex_z_m,
     apex_y_m (where the flight peaks, NaN without a trajectory), net_clearance_m, net_z_m
-    (cork-centre height over the net), end_y_m, type, call (the serve's call, if any).
+    (cork-centre height over the net), end_y_m, launch_deg (elevation of the first step of
+    the flight), type, call (the serve's and the landing's calls).
     """
     ids = set()
     if "shot" in trajectory.columns:
@@ -278,7 +285,8 @@ def rally_shot_table(
         rows.append(_shot_row(shot_id, trajectory, speed, shots))
     table = pd.DataFrame(rows, columns=[
         "shot", "hit_time_s", "hit_x_m", "hit_y_m", "hit_z_m", "from", "speed_mps",
-        "apex_z_m", "apex_y_m", "net_clearance_m", "net_z_m", "end_y_m", "type", "call",
+        "apex_z_m", "apex_y_m", "net_clearance_m", "net_z_m", "end_y_m", "launch_deg", "type",
+        "call",
     ])
     if table.empty:
         return table
@@ -289,7 +297,7 @@ def rally_shot_table(
             table.loc[i, "end_y_m"] = end
     table["type"] = [
         classify_shot(r.hit_y_m, r.hit_z_m, r.end_y_m, r.speed_mps, r.apex_z_m,
-                      is_serve=(r.shot == 1))
+                      r.launch_deg, is_serve=(r.shot == 1))
         for r in table.itertuples()
     ]
     if landing is not None and np.isfinite(land_y):
@@ -332,12 +340,16 @@ def _shot_row(shot_id: int, trajectory: pd.DataFrame, speed: np.ndarray,
         serve = f"serve {serve} {format_margin_mm(_num(first.get('serve_margin_m')))}"
     end_y = float(xyz[-1, 1]) if len(xyz) else math.nan
     apex_y = float(xyz[np.nanargmax(xyz[:, 2]), 1]) if len(xyz) else math.nan
+    launch = math.nan
+    if len(xyz) >= 2 and np.isfinite(xyz[:2]).all():
+        d = xyz[1] - xyz[0]
+        launch = math.degrees(math.atan2(d[2], math.hypot(d[0], d[1])))
     _, net_z, clearance = net_crossing(xyz)
     return {
         "shot": shot_id, "hit_time_s": hit_t, "hit_x_m": hit[0], "hit_y_m": hit[1],
         "hit_z_m": hit[2], "from": hitting_side(-hit[1]) if np.isfinite(hit[1]) else "—",
         "speed_mps": v0, "apex_z_m": apex, "apex_y_m": apex_y, "net_clearance_m": clearance,
-        "net_z_m": net_z, "end_y_m": end_y, "type": "", "call": serve,
+        "net_z_m": net_z, "end_y_m": end_y, "launch_deg": launch, "type": "", "call": serve,
     }
 
 

@@ -64,7 +64,7 @@ def _synthetic_match(rng):
     rallies = []
     # rally 1: serve from the near half, smashed back from the far rear court
     f1, x1, _ = _flight([0.4, -3.0, 1.0], [-1.342, 18.795, 26.85], 10, until_z=2.6)
-    f2, x2, c2 = _flight(x1[-1], [1.627, -32.547, -3.906], f1[-1] + 1)
+    f2, x2, c2 = _flight(x1[-1], [2.351, -47.027, -10.346], f1[-1] + 1)
     rallies.append([(f1, x1), (f2, x2), c2])
     # rally 2: a clear from the far half landing just beyond the near back boundary
     f3, x3, c3 = _flight([0.3, 5.0, 2.4], [-0.7861, -39.3041, 31.4433], f2[-1] + 30)
@@ -168,13 +168,16 @@ def _info(n_frames, traj):
 
 
 @pytest.mark.parametrize("args, expected", [
-    ((-5.5, 2.6, 3.0, 30.0, 2.7), "smash"),  # overhead, fast, never rises
-    ((-5.5, 2.5, 5.8, 15.0, 6.0), "clear"),  # overhead, high, to the rear court
-    ((-1.5, 0.4, 5.5, 12.0, 5.5), "lift"),  # from below, high, deep
-    ((-5.0, 2.3, 1.8, 9.0, 2.6), "drop"),  # overhead into the front court
-    ((-1.2, 0.6, 1.0, 4.0, 1.7), "net shot"),  # front court to front court, low
-    ((-3.5, 1.2, 4.5, 16.0, 1.5), "drive"),  # flat and fast, mid court
-    ((-3.5, 1.2, 2.2, 2.0, 3.0), "other"),
+    ((-5.5, 2.6, 3.0, 45.0, 2.7), "smash"),  # overhead, fast, never rises
+    ((-5.0, 2.4, 3.5, 45.0, 2.4, -8.0), "smash"),  # ... launched downward
+    ((-5.0, 2.4, 3.5, 28.0, 2.5, 5.0), "drive"),  # overhead but flat, upward: a drive
+    ((-5.5, 2.5, 5.8, 40.0, 6.0), "clear"),  # overhead, high
+    ((-1.5, 0.4, 5.5, 30.0, 5.5), "lift"),  # from below, high
+    ((-1.5, 0.4, 3.2, 30.0, 5.5), "lift"),  # ... met early, mid court
+    ((-5.0, 2.3, 1.8, 14.0, 2.6), "drop"),  # slow into the front court
+    ((-1.2, 0.6, 1.0, 6.0, 1.7), "net shot"),  # front court to front court, slow, low
+    ((-3.5, 1.2, 4.5, 25.0, 1.5), "drive"),  # flat and fast, mid court
+    ((-3.5, 1.2, 3.5, 12.0, 3.2), "other"),
     ((math.nan, 1.2, 2.2, 2.0, 3.0), "unknown"),
 ])
 def test_classify_shot(args, expected):
