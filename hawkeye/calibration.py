@@ -66,6 +66,8 @@ class TsaiConfig:
     fit_principal_point_px / fit_sx : let the full optimisation move cx, cy / sx (sx only ever
         for non-coplanar landmarks, as in Willson's code, and only where the landmarks
         determine it: its 1-sigma from the fit must be at most ``sx_max_sigma``).
+    fit_kappa2 : the wide-angle extension, a second radial term kappa2 (1/px^4) in the final
+        refinement: "auto" keeps it where it exceeds ``kappa2_min_sigma`` of its uncertainty.
     """
 
     outlier_threshold_sigma: float = 5.0
@@ -79,6 +81,8 @@ class TsaiConfig:
     robust_scale_px: float = 1.0
     sx_max_sigma: float = 2e-4
     optimiser: str = "converged"  # or "willson-lmdif", see _refine_willson
+    fit_kappa2: str = "auto"  # "auto" (where significant), "always" or "never"
+    kappa2_min_sigma: float = 4.0
 
 
 @dataclass(frozen=True)
@@ -341,31 +345,37 @@ def _flip_branch(R: np.ndarray) -> np.ndarray:
 # --- projection and least squares -----------------------------------------------------------
 
 
-def distort_px(xy_u: np.ndarray, kappa1: float) -> np.ndarray | None:
-    """(N, 2) ideal pixels -> distorted, solving r_u = r_d (1 + kappa1 r_d^2) (Newton).
+def distort_px(xy_u: np.ndarray, kappa1: float, kappa2: float = 0.0) -> np.ndarray | None:
+    """(N, 2) ideal pixels -> distorted, solving r_u = r_d (1 + k1 r_d^2 + k2 r_d^4) (Newton).
 
-    None if some r_u lies beyond the largest r_u the model reaches (pincushion fold).
+    None if some r_u lies beyond the largest r_u the model reaches (the curve folds).
     """
     ru = np.hypot(xy_u[:, 0], xy_u[:, 1])
-    if kappa1 < 0 and ru.max() ** 2 * -kappa1 * 27.0 / 4.0 >= 1.0:
+    if kappa2 == 0.0 and kappa1 < 0 and ru.max() ** 2 * -kappa1 * 27.0 / 4.0 >= 1.0:
         return None  # max of r (1 + k r^2) is 2 / (3 sqrt(-3k)); ru^2 >= 4 / (-27 k) folds
     rd = ru.copy()
     for _ in range(50):
-        step = (rd + kappa1 * rd**3 - ru) / (1.0 + 3.0 * kappa1 * rd * rd)
+        r2 = rd * rd
+        slope = 1.0 + 3.0 * kappa1 * r2 + 5.0 * kappa2 * r2 * r2
+        if (slope <= 0).any():
+            return None
+        step = (rd * (1.0 + kappa1 * r2 + kappa2 * r2 * r2) - ru) / slope
         rd -= step
         if np.abs(step).max() < 1e-10:
             break
+    else:
+        return None
     scale = np.where(ru > 0, rd / np.where(ru > 0, ru, 1.0), 1.0)
     return xy_u * scale[:, None]
 
 
 def project_px(xyz: np.ndarray, R: np.ndarray, T: np.ndarray, f: float, cx: float, cy: float,
-               sx: float, kappa1: float) -> np.ndarray | None:
+               sx: float, kappa1: float, kappa2: float = 0.0) -> np.ndarray | None:
     """(N, 3) -> (N, 2) raw pixels with Tsai's model; None if a point is behind the camera."""
     pc = xyz @ R.T + T
     if (pc[:, 2] <= 0).any():
         return None
-    xy_d = distort_px(f * pc[:, :2] / pc[:, 2:3], kappa1)
+    xy_d = distort_px(f * pc[:, :2] / pc[:, 2:3], kappa1, kappa2)
     if xy_d is None:
         return None
     return np.column_stack([sx * xy_d[:, 0] + cx, xy_d[:, 1] + cy])
@@ -380,14 +390,17 @@ class _Params:
     cy: float
     sx: float
     kappa1: float
+    kappa2: float = 0.0
 
     def project(self, xyz: np.ndarray) -> np.ndarray | None:
-        return project_px(xyz, self.R, self.T, self.f, self.cx, self.cy, self.sx, self.kappa1)
+        return project_px(xyz, self.R, self.T, self.f, self.cx, self.cy, self.sx, self.kappa1,
+                          self.kappa2)
 
     def camera(self, image_size: tuple[int, int], rms: float = float("nan"),
                extra: dict | None = None) -> CameraModel:
         return CameraModel(image_size, self.f, self.cx, self.cy, self.R, self.T, sx=self.sx,
-                           kappa1=self.kappa1, rms_px=rms, extra=extra or {})
+                           kappa1=self.kappa1, kappa2=self.kappa2, rms_px=rms,
+                           extra=extra or {})
 
 
 PENALTY_PX = 1e4  # residual for a parameter vector that puts a landmark behind the camera
@@ -404,9 +417,10 @@ def _refine(p: _Params, xyz: np.ndarray, uv: np.ndarray, free: Sequence[str], r0
     landmark barely pulls the fit while the outliers are being looked for.
     """
     rv0 = Rotation.from_matrix(p.R).as_rotvec()
-    layout = {"rvec": 3, "T": 3, "tz": 1, "f": 1, "kappa1": 1, "cx": 1, "cy": 1, "sx": 1}
+    layout = {"rvec": 3, "T": 3, "tz": 1, "f": 1, "kappa1": 1, "cx": 1, "cy": 1, "sx": 1,
+              "kappa2": 1}
     start = {"rvec": rv0, "T": p.T, "tz": p.T[2:3], "f": [p.f], "kappa1": [p.kappa1 * r0**2],
-             "cx": [p.cx], "cy": [p.cy], "sx": [p.sx]}
+             "cx": [p.cx], "cy": [p.cy], "sx": [p.sx], "kappa2": [p.kappa2 * r0**4]}
     x0 = np.concatenate([np.asarray(start[k], float) for k in free])
 
     def unpack(x: np.ndarray) -> _Params:
@@ -421,7 +435,8 @@ def _refine(p: _Params, xyz: np.ndarray, uv: np.ndarray, free: Sequence[str], r0
         return _Params(R, np.asarray(T, float), float(vals.get("f", [p.f])[0]),
                        float(vals.get("cx", [p.cx])[0]), float(vals.get("cy", [p.cy])[0]),
                        float(vals.get("sx", [p.sx])[0]),
-                       float(vals["kappa1"][0]) / r0**2 if "kappa1" in vals else p.kappa1)
+                       float(vals["kappa1"][0]) / r0**2 if "kappa1" in vals else p.kappa1,
+                       float(vals["kappa2"][0]) / r0**4 if "kappa2" in vals else p.kappa2)
 
     def residuals(x: np.ndarray) -> np.ndarray:
         uv_hat = unpack(x).project(xyz)
@@ -579,7 +594,28 @@ def _fit_once(xyz: np.ndarray, uv: np.ndarray, start: Intrinsics, fixed: bool,
         # fit sx only where the landmarks determine it (a few off-plane points do not)
         if np.sqrt(cov_sx[-1, -1]) <= config.sx_max_sigma:
             full, cov = with_sx, cov_sx
+            free = free + ["sx"]
+    full, cov = _maybe_kappa2(full, cov, free, xyz, uv, r0, config, rob)
     return _finish(full, linear, basic, xyz, model, _centre_sigma(full, cov))
+
+
+def _maybe_kappa2(full: _Params, cov: np.ndarray, free: list[str], xyz, uv, r0: float,
+                  config: TsaiConfig, rob: float) -> tuple[_Params, np.ndarray]:
+    """A second radial term for wide-angle lenses, fitted in the final refinement.
+
+    ``fit_kappa2 = "auto"`` keeps it only where the landmarks determine it: its value must
+    exceed ``kappa2_min_sigma`` standard deviations of its own fitted uncertainty, so a lens
+    that one coefficient describes keeps Tsai's original model.
+    """
+    if config.fit_kappa2 == "never":
+        return full, cov
+    with_k2, cov_k2 = _refine(full, xyz, uv, free + ["kappa2"], r0, config.max_nfev, True, rob)
+    value, sigma = with_k2.kappa2 * r0**4, float(np.sqrt(max(cov_k2[-1, -1], 0.0)))
+    if with_k2.project(xyz) is None:
+        return full, cov
+    if config.fit_kappa2 == "always" or abs(value) > config.kappa2_min_sigma * sigma:
+        return with_k2, cov_k2
+    return full, cov
 
 
 def _willson_sequence(linear: _Params, xyz, uv, coplanar: bool, model: str) -> _Fit:
@@ -880,7 +916,9 @@ def format_report(rc: RigCalibration, worst: int = 3) -> list[str]:
         c = r.camera
         lines.append(f"{cam}: {r.model}, {len(r.names) - len(r.outliers)} landmarks, "
                      f"RMS {c.rms_px:.3f} px, f {c.f_px:.1f} px, cx {c.cx:.1f}, cy {c.cy:.1f}, "
-                     f"sx {c.sx:.5f}, kappa1 {c.kappa1:.3e}/px^2, centre "
+                     f"sx {c.sx:.5f}, kappa1 {c.kappa1:.3e}/px^2, "
+                     + (f"kappa2 {c.kappa2:.3e}/px^4 (wide-angle), " if c.kappa2 else "")
+                     + "centre "
                      f"({c.centre_m[0]:+.3f}, {c.centre_m[1]:+.3f}, {c.centre_m[2]:+.3f}) m")
         lines.append("  worst: " + ", ".join(f"{n} {e:.2f} px" for n, e in r.worst(worst)))
         if r.centre_sigma_m is not None:

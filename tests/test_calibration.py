@@ -425,3 +425,24 @@ def test_bad_rig_json_and_bad_board_images_exit_2(tmp_path):
     assert res.exit_code == 2 and "not_an_image.jpg" in res.output and "cannot read" in res.output
     res = CliRunner().invoke(app, ["calibrate-board", str(junk), "--board", "nine"])
     assert res.exit_code == 2 and "--board" in res.output
+
+
+NYCU_CFG = DATA / "nycu-cv2024-badminton-2cam" / "2024-12-19_11-46-04" / "CameraReader_1.cfg"
+
+
+@pytest.mark.skipif(not NYCU_CFG.exists(), reason="shared data not present")
+def test_wide_angle_lens_gets_a_second_radial_term():
+    """A real wide-angle lens (the NYCU rig's, converted to Tsai's model with kappa2): one
+    radial term leaves pixels of error; the auto kappa2 brings the landmark RMS to the noise."""
+    from hawkeye.interop import read_nycu_cfg
+
+    truth = read_nycu_cfg(NYCU_CFG).camera
+    names, xyz = court.landmark_array()
+    uv = truth.project(xyz) + np.random.default_rng(11).normal(0, 0.3, (len(xyz), 2))
+    one = calibrate_tsai(xyz, uv, truth.image_size, names=names,
+                         config=TsaiConfig(fit_kappa2="never"))
+    two = calibrate_tsai(xyz, uv, truth.image_size, names=names)
+    assert one.camera.kappa2 == 0.0 and one.rms_px > 1.0
+    assert two.camera.kappa2 == pytest.approx(truth.kappa2, rel=0.1)
+    assert two.rms_px < 0.6  # 0.3 px noise per axis, 33 landmarks, ~14 parameters
+    assert "kappa2" in two.camera.to_dict()
