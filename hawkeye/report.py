@@ -759,20 +759,26 @@ def _crop_plan(camera_name: str, camera: CameraModel, window: pd.DataFrame,
             "contact": contact_px}
 
 
-def read_video_frames(path: Path, wanted: dict[int, list[Callable[[np.ndarray], None]]]) -> int:
+def read_video_frames(path: Path, wanted: dict[int, list[Callable[[np.ndarray], None]]],
+                      max_skip_frames: int = 90) -> int:
     """Decode the wanted frame indices of a video in order and hand each to its consumers.
 
-    wanted : {frame index: [callback(frame_bgr)]}. Seeks with CAP_PROP_POS_FRAMES and reads
-    forward, so only one frame is held at a time. Returns how many frames were delivered.
+    wanted : {frame index: [callback(frame_bgr)]}. Short gaps are skipped by decoding
+    forward (exact); longer ones seek with CAP_PROP_POS_FRAMES. Only one frame is held at a
+    time. Returns how many frames were delivered.
     """
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         return 0
-    delivered, position = 0, -1
+    delivered, position = 0, 0  # position: the index the next read() returns
     try:
         for index in sorted(i for i in wanted if i >= 0):
-            if index != position:
+            gap = index - position
+            if gap < 0 or gap > max_skip_frames:
                 cap.set(cv2.CAP_PROP_POS_FRAMES, index)
+            else:
+                for _ in range(gap):
+                    cap.grab()
             ok, image = cap.read()
             position = index + 1
             if not ok:

@@ -286,11 +286,13 @@ def test_read_video_frames_seeks_the_right_frames(tmp_path):
     for i in range(60):
         writer.write(np.full((SIZE[1], SIZE[0], 3), 4 * i, np.uint8))
     writer.release()
-    seen = {}
-    wanted = {i: [lambda img, i=i: seen.__setitem__(i, img.mean())] for i in (51, 3, 4, 30)}
-    assert report.read_video_frames(path, wanted) == 4
-    for i, level in seen.items():
-        assert level == pytest.approx(4 * i, abs=3), i
+    for max_skip in (90, 0):  # decoding forward, and seeking every time
+        seen = {}
+        wanted = {i: [lambda img, i=i, seen=seen: seen.__setitem__(i, img.mean())]
+                  for i in (51, 3, 4, 30)}
+        assert report.read_video_frames(path, wanted, max_skip_frames=max_skip) == 4
+        for i, level in seen.items():
+            assert level == pytest.approx(4 * i, abs=3), (i, max_skip)
 
 
 def test_crops_show_the_shuttle_where_it_was_detected(workspace):
