@@ -40,6 +40,7 @@ from hawkeye.records import Detections
 
 _GRID = (32, 18)  # coarse grid of image positions for the expected shuttle size
 _SUBSAMPLE_STEP = 7  # pixels between samples for the gain and noise statistics
+MAX_BLOCK_GROUPS = 40  # above this many block groups, label the whole image at once
 MAD_TO_SIGMA = 1.4826
 MEAN_ABS_TO_SIGMA = 1.2533  # sigma / E|x| for a Gaussian
 
@@ -54,9 +55,14 @@ class DetectorConfig:
     fg_time_constant_s: float = 30.0  # foreground pixels burn in this slowly (ghosts fade)
     noise_time_constant_s: float = 1.0  # per-pixel noise and global MAD tracking
     threshold_sigma: float = 4.0  # foreground if |diff| > threshold_sigma * noise sigma
+    # a candidate's mean |diff| must reach this x the local noise sigma (hysteresis: the
+    # low threshold gives the blob's extent, this one accepts it; compression junk and
+    # flickering edges stay below)
+    min_contrast_sigma: float = 5.0
     min_noise_gray: float = 1.0  # floor on the noise sigma (8-bit quantisation)
     max_false_pixel_frac: float = 2e-3  # of background pixels above the threshold
-    max_measured: int = 80  # components measured per frame (largest first)
+    max_measured: int = 200  # components measured per frame (most compact first)
+    group_gap_px: float = 6.0  # foreground fragments closer than this are one object
     absorb_still_s: float = 1.0  # a small blob that stays put this long becomes background
     shuttle_size_m: tuple[float, float] = (0.06, 0.09)  # smallest / largest silhouette
     max_speed_mps: float = 60.0  # for the longest motion-blur streak expected
@@ -157,27 +163,6 @@ def expected_size_map(camera: CameraModel | None, image_size: tuple[int, int], f
 # --- connected components -> candidates ------------------------------------------------
 
 
-def _moments(weights: np.ndarray) -> tuple[float, float, float, float, float]:
-    """Weighted centroid (x, y) and central second moments (xx, yy, xy) of a small image."""
-    total = float(weights.sum())
-    ys, xs = np.indices(weights.shape)
-    mx = float((weights * xs).sum()) / total
-    my = float((weights * ys).sum()) / total
-    dx, dy = xs - mx, ys - my
-    return (mx, my, float((weights * dx * dx).sum()) / total,
-            float((weights * dy * dy).sum()) / total, float((weights * dx * dy).sum()) / total)
-
-
-def _axes(cxx: float, cyy: float, cxy: float) -> tuple[float, float, float]:
-    """Major / minor variance (px^2, the minor floored at a pixel's 1/12) and the major
-    axis angle (rad) of a 2x2 covariance."""
-    half_tr = 0.5 * (cxx + cyy)
-    root = float(np.hypot(0.5 * (cxx - cyy), cxy))
-    l1 = half_tr + root + 1.0 / 12.0
-    l2 = max(half_tr - root, 0.0) + 1.0 / 12.0
-    return l1, l2, 0.5 * float(np.arctan2(2.0 * cxy, cxx - cyy))
-
-
 @dataclass(frozen=True)
 class _Blob:
     u: float
@@ -191,30 +176,77 @@ class _Blob:
     box: tuple[int, int, int, int] = (0, 0, 0, 0)  # x0, y0, x1, y1 (working px, +1 px rim)
 
 
-def measure_blob(labels: np.ndarray, stat: np.ndarray, label: int, diff: np.ndarray,
-                 floor: float) -> _Blob:
-    """Measure one component in its bounding box (+1 px, so the faint rim counts).
+def measure_components(fg: np.ndarray, labels: np.ndarray, stats: np.ndarray,
+                       ids: np.ndarray, diff: np.ndarray, floor: float) -> list[_Blob]:
+    """Measure the components ``ids`` in one vectorised pass over the foreground pixels.
 
-    The centroid is weighted by ``diff - floor`` over the component dilated by one pixel;
-    box-filter downscaling preserves first moments, so it stays sub-pixel. Positions are
-    working-resolution pixels.
+    Centroid weighted by ``diff - floor`` (box-filter downscaling preserves first moments,
+    so it stays sub-pixel); second moments give the axes (elongation, blur direction).
+    Positions are working-resolution pixels.
     """
-    x, y, w, h, area = (int(s) for s in stat[:5])
-    hgt, wid = labels.shape
-    x0, y0 = max(x - 1, 0), max(y - 1, 0)
-    x1, y1 = min(x + w + 1, wid), min(y + h + 1, hgt)
-    own = (labels[y0:y1, x0:x1] == label).astype(np.uint8)
-    near = cv2.dilate(own, np.ones((3, 3), np.uint8))
-    d = diff[y0:y1, x0:x1].astype(np.float32)
-    weights = np.maximum(d - floor, 0.0) * near
-    if weights.sum() <= 0:
-        weights = near.astype(np.float32)
-    mx, my, cxx, cyy, cxy = _moments(weights)
-    l1, l2, angle = _axes(cxx, cyy, cxy)
-    return _Blob(u=x0 + mx, v=y0 + my, area=float(area), elongation=float(np.sqrt(l1 / l2)),
-                 angle=angle, brightness=float(d[own > 0].mean()),
-                 width=4.0 * float(np.sqrt(l2)), length=4.0 * float(np.sqrt(l1)),
-                 box=(x0, y0, x1, y1))
+    pts = cv2.findNonZero(fg)
+    if pts is None or len(ids) == 0:
+        return []
+    pts = pts.reshape(-1, 2)
+    xs, ys = pts[:, 0], pts[:, 1]
+    lab = labels[ys, xs]
+    # the one-pixel rim around each component counts too (its faint edge, and so that an
+    # opening that clipped one side does not shift the centroid)
+    rim_x, rim_y, rim_lab = _rim_pixels(fg, labels)
+    lut = np.full(len(stats), -1, np.int64)
+    lut[ids] = np.arange(len(ids))
+    xs = np.concatenate([xs, rim_x]).astype(np.intp)
+    ys = np.concatenate([ys, rim_y]).astype(np.intp)
+    sel = lut[np.concatenate([lab, rim_lab])]
+    inner = np.concatenate([np.ones(len(lab), bool), np.zeros(len(rim_lab), bool)])
+    on = sel >= 0
+    xs, ys, sel, inner = xs[on], ys[on], sel[on], inner[on]
+    d = diff[ys, xs].astype(np.float64)
+    xs, ys = xs.astype(np.float64), ys.astype(np.float64)
+    w = np.maximum(d - floor, 0.0) + 1e-6 * inner
+    m = len(ids)
+    sw = np.bincount(sel, w, m)
+    mx, my = np.bincount(sel, w * xs, m) / sw, np.bincount(sel, w * ys, m) / sw
+    dx, dy = xs - mx[sel], ys - my[sel]
+    cxx = np.bincount(sel, w * dx * dx, m) / sw
+    cyy = np.bincount(sel, w * dy * dy, m) / sw
+    cxy = np.bincount(sel, w * dx * dy, m) / sw
+    count = np.bincount(sel, inner, m)
+    brightness = np.bincount(sel, d * inner, m) / np.maximum(count, 1)
+    half_tr = 0.5 * (cxx + cyy)
+    root = np.hypot(0.5 * (cxx - cyy), cxy)
+    l1 = half_tr + root + 1.0 / 12.0  # a pixel's own variance floors the minor axis
+    l2 = np.maximum(half_tr - root, 0.0) + 1.0 / 12.0
+    angle = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
+    h, w_img = labels.shape
+    blobs = []
+    for j, k in enumerate(ids):
+        x, y, bw, bh = (int(v) for v in stats[k, :4])
+        box = (max(x - 1, 0), max(y - 1, 0), min(x + bw + 1, w_img), min(y + bh + 1, h))
+        blobs.append(_Blob(u=float(mx[j]), v=float(my[j]), area=float(count[j]),
+                           elongation=float(np.sqrt(l1[j] / l2[j])), angle=float(angle[j]),
+                           brightness=float(brightness[j]), width=4.0 * float(np.sqrt(l2[j])),
+                           length=4.0 * float(np.sqrt(l1[j])), box=box))
+    return blobs
+
+
+def _rim_pixels(fg: np.ndarray, labels: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixels just outside the foreground (8-neighbours), with the label of a neighbour."""
+    rim = cv2.subtract(cv2.dilate(fg, np.ones((3, 3), np.uint8)), fg)
+    pts = cv2.findNonZero(rim)
+    if pts is None:
+        return np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0, np.int64)
+    pts = pts.reshape(-1, 2)
+    x, y = pts[:, 0], pts[:, 1]
+    h, w = labels.shape
+    best = np.zeros(len(x), np.int64)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dx or dy:
+                nb = labels[np.clip(y + dy, 0, h - 1), np.clip(x + dx, 0, w - 1)]
+                best = np.maximum(best, nb)
+    return x, y, best
 
 
 def connected_components(mask: np.ndarray, block_px: int = 8,
@@ -236,6 +268,10 @@ def connected_components(mask: np.ndarray, block_px: int = 8,
         (coarse > 0).view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
     if labels is None:
         labels = np.zeros((h, w), np.int32)
+    if n_groups > MAX_BLOCK_GROUPS:  # busy frame: one whole-image pass is cheaper
+        n, labels[:], stats_all, _ = cv2.connectedComponentsWithStats(
+            mask, connectivity=8, ltype=cv2.CV_32S)
+        return n, labels, stats_all
     stats = [np.zeros((1, 5), np.int32)]
     n = 1
     for g in range(1, n_groups):
@@ -353,12 +389,14 @@ class ShuttleDetector:
         self.sizes = expected_size_map(self.camera, full_size, self.fps, c)
         h, w = gray.shape
         self.bg = gray.astype(np.float32)
-        self.noise = np.zeros((h, w), np.float32)
+        self.noise = np.zeros((h, w), np.float32)  # mean squared difference, grey^2
         self.labels = np.zeros((h, w), np.int32)
         self.update_mask = np.full((h, w), 255, np.uint8)
         self.absorb_frames = max(int(round(c.absorb_still_s * self.fps)), 1)
         self.ghost_every = max(int(round(c.ghost_check_s * self.fps)), 1)
         self._setup_opening(w, h)
+        k = int(round(c.group_gap_px / self.d))
+        self.group_kernel = np.ones((k, k), np.uint8) if k > 1 else None
         step = max(_SUBSAMPLE_STEP, int(np.sqrt(h * w / 12000.0)))  # ~12k samples
         self.grid = (slice(step // 2, None, step),) * 2
         self.threshold = None
@@ -410,7 +448,7 @@ class ShuttleDetector:
         sigma = max(sigma, tail / c.threshold_sigma)
         if not np.isfinite(self.sigma):
             self.sigma = sigma
-            self.noise[:] = sigma / MEAN_ABS_TO_SIGMA
+            self.noise[:] = sigma * sigma
         else:
             self.sigma += self._alpha(self.config.noise_time_constant_s) * (sigma - self.sigma)
 
@@ -419,7 +457,7 @@ class ShuttleDetector:
         Refreshed every few frames (noise changes slowly)."""
         if self.threshold is None or self.frames_seen % self.SLOW_UPDATE_EVERY == 0:
             k = self.config.threshold_sigma
-            local = cv2.convertScaleAbs(self.noise, alpha=k * MEAN_ABS_TO_SIGMA)
+            local = cv2.convertScaleAbs(cv2.sqrt(self.noise), alpha=k)
             self.threshold = cv2.max(local, int(np.ceil(k * self.sigma)))
         return self.threshold
 
@@ -436,8 +474,10 @@ class ShuttleDetector:
         self._track_noise(diff)
         raw = cv2.compare(diff, self._threshold_map(), cv2.CMP_GT)
         fg = self._open(raw)
-        n, labels, stats = connected_components(fg, labels=self.labels)
-        blobs, big = self._candidates(n, labels, stats, diff)
+        # fragments closer than group_gap_px are one object (a dark-clad player breaks up)
+        grouped = fg if self.group_kernel is None else cv2.dilate(fg, self.group_kernel)
+        n, labels, stats = connected_components(grouped, labels=self.labels)
+        blobs, big = self._candidates(n, fg, labels, stats, diff)
         self._update(gray, diff, self._object_mask(blobs, stats, big))
         self._absorb_still(gray, blobs)
         if big and self.frames_seen % self.ghost_every == 0:
@@ -446,7 +486,7 @@ class ShuttleDetector:
         blobs.sort(key=lambda b: -b.brightness)
         return _detections(blobs[: self.config.max_candidates], frame_index, self.d)
 
-    def _candidates(self, n: int, labels: np.ndarray, stats: np.ndarray,
+    def _candidates(self, n: int, fg: np.ndarray, labels: np.ndarray, stats: np.ndarray,
                     diff: np.ndarray) -> tuple[list[_Blob], list[int]]:
         """Shuttle-like components and the labels too big to be a shuttle (players)."""
         c = self.config
@@ -459,19 +499,22 @@ class ShuttleDetector:
         smax_w, blur_w = smax / self.d, blur / self.d
         max_area = c.max_area_factor * smax_w * (smax_w + blur_w) + 4.0
         max_extent = smax_w + blur_w + 4.0
-        area = st[:, cv2.CC_STAT_AREA]
-        extent = np.maximum(st[:, cv2.CC_STAT_WIDTH], st[:, cv2.CC_STAT_HEIGHT])
-        big = (area > max_area) | (extent > 1.5 * max_extent)
-        keep = ~big & valid & (area >= c.min_area_work_px)
+        grow = 0 if self.group_kernel is None else self.group_kernel.shape[0] - 1
+        extent = np.maximum(st[:, cv2.CC_STAT_WIDTH], st[:, cv2.CC_STAT_HEIGHT]) - grow
+        big = extent > 1.5 * max_extent
+        keep = np.flatnonzero(~big & valid)
+        if len(keep) > c.max_measured:  # a busy frame: measure the most compact only
+            keep = keep[np.argsort(extent[keep], kind="stable")[: c.max_measured]]
+        measured = measure_components(fg, labels, stats, idx[keep], diff, self.sigma)
         blobs = []
         not_shuttle = [int(i) for i in idx[big]]
-        keep = np.flatnonzero(keep)
-        if len(keep) > c.max_measured:  # a noisy frame: measure the largest only
-            keep = keep[np.argsort(-area[keep], kind="stable")[: c.max_measured]]
-        for j in keep:
-            b = measure_blob(labels, stats[idx[j]], int(idx[j]), diff, self.sigma)
-            if b.width > c.max_width_factor * smax_w[j] + 2.0 or b.length > max_extent[j]:
-                not_shuttle.append(int(idx[j]))  # too wide or too long: a limb, a racket
+        for j, b in zip(keep, measured, strict=True):
+            local_sigma = self.threshold[int(b.v + 0.5), int(b.u + 0.5)] / c.threshold_sigma
+            if b.area < c.min_area_work_px or b.brightness < c.min_contrast_sigma * local_sigma:
+                continue
+            if (b.area > max_area[j] or b.width > c.max_width_factor * smax_w[j] + 2.0
+                    or b.length > max_extent[j]):
+                not_shuttle.append(int(idx[j]))  # too big, wide or long: a limb, a racket
                 continue
             blobs.append(b)
         return blobs, not_shuttle
@@ -500,7 +543,8 @@ class ShuttleDetector:
         if self.frames_seen % every == 0:
             cv2.accumulateWeighted(gray, self.bg, self._alpha(c.fg_time_constant_s, every),
                                    mask=busy)
-            cv2.accumulateWeighted(diff, self.noise,
+            # mean squared difference: rare large spikes (compression) weigh in
+            cv2.accumulateWeighted(cv2.multiply(diff, diff, dtype=cv2.CV_32F), self.noise,
                                    self._alpha(c.noise_time_constant_s, every),
                                    mask=self.update_mask)
 
@@ -582,7 +626,7 @@ class Mog2Detector:
         n, labels, stats = connected_components(mask)
         area = stats[1:, cv2.CC_STAT_AREA]
         keep = np.flatnonzero((area >= self.min_area) & (area <= self.max_area)) + 1
-        blobs = [measure_blob(labels, stats[k], int(k), mask, 0.0) for k in keep]
+        blobs = measure_components(mask, labels, stats, keep, mask, 0.0)
         for i, b in enumerate(blobs):  # brightness: the grey level, MOG2 gives no difference
             blobs[i] = replace(b, brightness=float(gray[int(round(b.v)), int(round(b.u))]))
         blobs.sort(key=lambda b: -b.brightness)
