@@ -400,6 +400,7 @@ def score_3d(landings: pd.DataFrame, shots: pd.DataFrame, truths: list[RallyTrut
             serve_call=sr.serve_call, true_serve_call=tr.serve_call,
             serve_right=sr.serve_call == tr.serve_call, serve_true_margin_m=tr.serve_margin_m,
             serve_extrapolated=bool(sr.serve_extrapolated),
+            serve_confidence=sr.serve_confidence,
             base_err_m=float(np.hypot(*(tr.baseline_xy_m - tr.landing_xy_m))),
             base_right=str(court.call_for(bm)) == tr.call))
     return pd.DataFrame(rows)
@@ -430,6 +431,9 @@ def print_figures(title: str, s: pd.DataFrame) -> None:
     print(f"serve calls: {int(judged.serve_right.sum())}/{len(judged)} right "
           f"({int(judged.serve_extrapolated.sum())} extrapolated past the return), "
           f"{len(s) - len(judged)} not judged")
+    if "serve_confidence" in judged.columns:
+        sure = judged[judged.serve_confidence >= 0.95]
+        print(f"serve calls confidence >= 0.95: {int(sure.serve_right.sum())}/{len(sure)} right")
     b = s.base_err_m.to_numpy() * 1000
     if not np.isfinite(b).any():
         return
@@ -479,21 +483,20 @@ def run_end_to_end(quick: bool, seed: int = 11) -> pd.DataFrame | None:
         print(f"\nend to end: skipped ({e})")
         return None
     rows = []
-    rallies = 3 if quick else 16
-    for layout in ("wide", "binocular"):
-        for discipline in ("singles", "doubles"):
-            with tempfile.TemporaryDirectory() as tmp:
-                ws = Path(tmp)
-                t0 = time.perf_counter()
-                simulate_workspace(ws, SimConfig(rallies=rallies // 2, seed=seed, layout=layout,
-                                                 discipline=discipline, near_line_fraction=0.5),
-                                   rig_name="bench", match_name="bench", force=True)
-                run_calibration(ws / "calibration" / "bench")
-                config = pipeline.PipelineConfig(write_report=False, replay_video=False)
-                process_match(ws / "matches" / "bench", config=config)
-                print(f"[end to end {layout}/{discipline}] {time.perf_counter() - t0:.0f} s")
-                rows.append(_score_e2e(ws, ws / "matches" / "bench").assign(
-                    layout=layout, discipline=discipline))
+    rallies = 2 if quick else 16
+    for layout, discipline in (("wide", "singles"), ("binocular", "doubles")):  # a match each
+        with tempfile.TemporaryDirectory() as tmp:
+            ws = Path(tmp)
+            t0 = time.perf_counter()
+            simulate_workspace(ws, SimConfig(rallies=rallies, seed=seed, layout=layout,
+                                             discipline=discipline, near_line_fraction=0.5),
+                               rig_name="bench", match_name="bench", force=True)
+            run_calibration(ws / "calibration" / "bench")
+            config = pipeline.PipelineConfig(write_report=False, replay_video=False)
+            process_match(ws / "matches" / "bench", config=config)
+            print(f"[end to end {layout}/{discipline}] {time.perf_counter() - t0:.0f} s")
+            rows.append(_score_e2e(ws, ws / "matches" / "bench").assign(
+                layout=layout, discipline=discipline))
     s = pd.concat(rows, ignore_index=True)
     for layout, part in s.groupby("layout"):
         print_figures(f"end to end, {layout} rig", part)
@@ -502,43 +505,79 @@ def run_end_to_end(quick: bool, seed: int = 11) -> pd.DataFrame | None:
 
 
 def _score_e2e(ws: Path, mdir: Path) -> pd.DataFrame:
+    """Per truth rally: the report's landing (matched by time, else by rally number), its
+    serve call, and the baseline from the report's trajectory (first measured frame below
+    5 cm around the true landing time)."""
+    report = ws / "reports" / mdir.name
     truth = pd.read_csv(mdir / "truth" / "landings.csv")
-    est = pd.read_csv(ws / "reports" / mdir.name / "landings.csv")
-    tshots_path = mdir / "truth" / "shots.csv"
-    tshots = pd.read_csv(tshots_path) if tshots_path.exists() else None
-    eshots_path = ws / "reports" / mdir.name / "shots.csv"
-    eshots = pd.read_csv(eshots_path) if eshots_path.exists() else None
+    est = pd.read_csv(report / "landings.csv")
+    traj = pd.read_csv(report / "trajectory.csv")
+    tshots = pd.read_csv(mdir / "truth" / "shots.csv")
+    eshots = pd.read_csv(report / "shots.csv")
+    area = court.rally_area(_discipline(mdir))
     rows = []
     for _, t in truth.iterrows():
-        e = est[est.rally == t.rally]
-        row = dict(rally=int(t.rally), status="missing", err_m=np.nan, margin_m=np.nan,
-                   sigma_m=np.nan, confidence=np.nan, call="NONE", true_call=t.call,
-                   true_margin_m=np.nan, right=False, serve_call="", true_serve_call="",
-                   serve_right=False, serve_extrapolated=False, base_err_m=np.nan,
-                   base_right=False)
-        if "margin_m" in truth.columns:
-            row["true_margin_m"] = t.margin_m
-        if len(e):
-            e = e.iloc[0]
+        row = dict(rally=int(t.rally), status="missing", err_m=np.nan, chi2=np.nan,
+                   margin_m=np.nan, sigma_m=np.nan, confidence=np.nan, call="NONE",
+                   true_call=t.call, true_margin_m=t.get("margin_m", np.nan), right=False,
+                   serve_call="", true_serve_call="", serve_right=False,
+                   serve_extrapolated=False, serve_confidence=np.nan)
+        e = _matching_landing(est, t)
+        if e is not None:
             row.update(status=e.status, err_m=float(np.hypot(e.x_m - t.x_m, e.y_m - t.y_m)),
                        margin_m=e.margin_m, sigma_m=e.sigma_m, confidence=e.confidence,
                        call=e.call, right=e.call == t.call)
-        row.update(_serve_e2e(tshots, eshots, int(t.rally)))
+            exy = np.array([e.x_m - t.x_m, e.y_m - t.y_m])
+            cov = np.array([[e.cov_xx_m2, e.cov_xy_m2], [e.cov_xy_m2, e.cov_yy_m2]])
+            if np.all(np.isfinite(cov)) and np.all(np.isfinite(exy)):
+                row["chi2"] = float(exy @ np.linalg.solve(cov, exy))
+            row.update(_serve_e2e(tshots, eshots, int(t.rally), int(e.rally)))
+        base = _baseline_e2e(traj, float(t.time_s))
+        row["base_err_m"] = float(np.hypot(*(base - [t.x_m, t.y_m])))
+        row["base_right"] = bool(np.all(np.isfinite(base))) and str(
+            court.call_for(court.margin_m(*base, area))) == t.call
         rows.append(row)
     return pd.DataFrame(rows)
 
 
-def _serve_e2e(tshots: pd.DataFrame | None, eshots: pd.DataFrame | None, rally: int) -> dict:
-    if tshots is None or eshots is None or "serve_call" not in tshots.columns:
-        return {}
+def _discipline(mdir: Path) -> str:
+    import json
+
+    return json.loads((mdir / "match.json").read_text())["discipline"]
+
+
+def _matching_landing(est: pd.DataFrame, t: pd.Series, gate_s: float = 0.5):
+    landed = est[np.isfinite(est.time_s)]
+    if len(landed):
+        k = int(np.argmin(np.abs(landed.time_s - t.time_s)))
+        if abs(landed.time_s.iloc[k] - t.time_s) < gate_s:
+            return landed.iloc[k]
+    same = est[est.rally == t.rally]
+    return same.iloc[0] if len(same) else None
+
+
+def _baseline_e2e(traj: pd.DataFrame, t_land_s: float) -> np.ndarray:
+    near = traj[(traj.measured == 1) & (traj.time_s > t_land_s - 0.5)
+                & (traj.time_s < t_land_s + 1.0)]
+    low = near[near.z < BASELINE_HEIGHT_M]
+    if len(low):
+        return low[["x", "y"]].to_numpy()[0]
+    if len(near):
+        return near[["x", "y"]].to_numpy()[int(np.argmin(near.z.to_numpy()))]
+    return np.full(2, np.nan)
+
+
+def _serve_e2e(tshots: pd.DataFrame, eshots: pd.DataFrame, rally: int, est_rally: int) -> dict:
     t = tshots[(tshots.rally == rally) & tshots.serve_call.isin(["IN", "OUT"])]
-    e = eshots[(eshots.rally == rally) & (eshots.shot == 1)]
+    e = eshots[(eshots.rally == est_rally) & (eshots.shot == eshots.shot[
+        eshots.rally == est_rally].min())] if (eshots.rally == est_rally).any() else eshots[:0]
     if not len(t) or not len(e):
         return {}
     sc = str(e.iloc[0].serve_call)
     return dict(serve_call=sc, true_serve_call=str(t.iloc[0].serve_call),
                 serve_right=sc == str(t.iloc[0].serve_call),
-                serve_extrapolated=bool(e.iloc[0].get("serve_extrapolated", False)))
+                serve_extrapolated=bool(e.iloc[0].get("serve_extrapolated", False)),
+                serve_confidence=e.iloc[0].get("serve_confidence", np.nan))
 
 
 def run(quick: bool = False) -> None:
