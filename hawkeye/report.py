@@ -1233,13 +1233,15 @@ def write_report(
     ``config.replay_video``). Returns the page's path.
 
     info : ``version``, ``discipline``, ``fps``, ``calibration_rms_px`` ({camera: px}),
-    ``frames_processed``, ``frames_with_point``, optionally ``right_offset_frames``; any other
-    entry is listed in the summary. progress : a Rich ``Progress`` or a callback
-    ``(description, done, total)``.
+    ``frames_processed``, ``frames_with_point``, ``right_offset_frames`` (else read from the
+    match.json beside the left video); any other entry is listed in the summary.
+    progress : a Rich ``Progress`` or a callback ``(description, done, total)``.
     """
     report_dir = Path(report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)
     steps = _Steps(progress)
+    if "right_offset_frames" not in info and (video_paths or {}).get("left") is not None:
+        info = {**info, "right_offset_frames": _offset_beside(Path(video_paths["left"]))}
     replay = None
     left = (video_paths or {}).get("left")
     if config.replay_video and left is not None and "left" in cameras:
@@ -1249,6 +1251,15 @@ def write_report(
                       replay_link=REPLAY_FILE if replay else None, config=config,
                       progress=steps)
     return _write_text(report_dir / REPORT_FILE, page)
+
+
+def _offset_beside(left_video: Path) -> float:
+    """right_offset_frames of the match.json beside the left video (0 if none): which right
+    frame the review crops show."""
+    try:
+        return Match(left_video.parent).read_info().right_offset_frames
+    except InputError:
+        return 0.0
 
 
 def _write_text(path: Path, text: str) -> Path:

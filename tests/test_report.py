@@ -356,19 +356,15 @@ def test_report_tolerates_empty_and_partial_tables(tmp_path, workspace):
     assert "No rallies" in out.read_text()
     landings = workspace["landings"][["rally", "x_m", "y_m", "margin_m"]]  # no call, no sigma
     traj = workspace["traj"][["frame", "time_s", "x", "y", "z"]]  # no rally, no shot
-    out = report.write_report(tmp_path / "partial", match_name="partial", landings=landings,
-                              trajectory=traj, shots=pd.DataFrame(), cameras=cams,
-                              info={"discipline": "doubles"},
-                              video_paths={"left": tmp_path / "missing.mp4"})
-    assert report.format_margin_mm(float(landings["margin_m"].iloc[0])) in out.read_text()
-    # a Rich progress bar is driven too
     console = Console(file=io.StringIO(), force_terminal=False)
-    with Progress(console=console) as bar:
-        report.write_report(tmp_path / "bar", match_name="bar", landings=landings,
-                            trajectory=traj, shots=pd.DataFrame(), cameras=cams, info={},
-                            progress=bar)
+    with Progress(console=console) as bar:  # a Rich progress bar is driven too
+        out = report.write_report(tmp_path / "partial", match_name="partial",
+                                  landings=landings, trajectory=traj, shots=pd.DataFrame(),
+                                  cameras=cams, info={"discipline": "doubles"},
+                                  video_paths={"left": tmp_path / "missing.mp4"}, progress=bar)
         assert {t.description for t in bar.tasks} >= {"camera crops", "rally pages"}
         assert all(t.finished for t in bar.tasks)
+    assert report.format_margin_mm(float(landings["margin_m"].iloc[0])) in out.read_text()
 
 
 # --- the whole page in a browser ----------------------------------------------------------
