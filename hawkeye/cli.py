@@ -163,5 +163,25 @@ def landmarks(
                f"over {r.n_line_points} line points")
 
 
+@app.command()
+@reports_input_errors
+def simulate(
+    workspace: Annotated[Path, typer.Argument(help="workspace to write calibration/ and matches/")],
+    rallies: int = 3, seed: int = 0, width: int = 1280, height: int = 720, fps: float = 120.0,
+    layout: str = "wide", discipline: str = "singles", near_line_fraction: float = 0.3,
+    lens: str = "tsai", right_offset_frames: int = 0, rig_name: str = "sim",
+    match_name: str = "sim", force: bool = False,
+) -> None:
+    """Simulate a rig and a match (videos, landmarks, truth) into WORKSPACE."""
+    from hawkeye.simulate import SimConfig, simulate_workspace
+
+    cfg = SimConfig(rallies=rallies, seed=seed, image_size=(width, height), fps=fps,
+                    layout=layout, discipline=discipline, near_line_fraction=near_line_fraction,
+                    lens=lens, right_offset_frames=right_offset_frames)
+    r = simulate_workspace(workspace, cfg, rig_name, match_name, force)
+    typer.echo(f"{r.rig_dir} and {r.match_dir}: {r.n_frames} frames ({r.duration_s:.1f} s) "
+               f"in {r.elapsed_s:.1f} s")
+
+
 def main() -> None:  # pragma: no cover
     sys.exit(app())

@@ -2,11 +2,20 @@
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
+import dataclasses
+from pathlib import Path
 
-from hawkeye import court
-from hawkeye.simulate import LAYOUTS, make_rig
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from hawkeye import court, flight, render
+from hawkeye.cli import app
+from hawkeye.errors import InputError
+from hawkeye.simulate import LAYOUTS, SimConfig, design_shot, make_rig, simulate_workspace
+from hawkeye.workspace import Match, Rig, read_cameras
 
 
 @pytest.mark.parametrize("layout", LAYOUTS)
@@ -43,3 +52,282 @@ def test_rig_layouts_and_jitter():
     assert not np.allclose(a.centre_m, c.centre_m)
     with pytest.raises(ValueError):
         make_rig("tripod")
+
+
+# --- background: the painted lines are where the true camera puts them ---------------------
+
+
+def _sample(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    mx = uv[:, 0].astype(np.float32).reshape(1, -1)
+    my = uv[:, 1].astype(np.float32).reshape(1, -1)
+    return cv2.remap(img, mx, my, cv2.INTER_LINEAR).reshape(-1)
+
+
+def _line_offsets_m(gray, alpha, lens, X, Y, along_x: bool) -> np.ndarray:
+    """Measured offsets (m) of a line's intensity centre across the line, near (X, Y).
+
+    Profiles across the line are sampled in the image at the pixels of court points (by the
+    true lens, used only to place them); the intensity centroid of each profile gives where
+    the rendered line really is. Profiles crossing another line or the net's edge are skipped.
+    """
+    perp = np.array([0.0, 1.0]) if along_x else np.array([1.0, 0.0])
+    along = np.array([1.0, 0.0]) if along_x else np.array([0.0, 1.0])
+    out = []
+    for s in np.r_[-np.arange(0.2, 0.9, 0.1), np.arange(0.2, 0.9, 0.1)]:
+        base = np.array([X, Y]) + s * along
+        if not court.is_on_line(base[0], base[1]):
+            continue
+        ends = lens.project(np.array([[*base, 0.0], [*(base + 0.01 * perp), 0.0],
+                                      [*(base + 0.01 * along), 0.0]]))
+        m_per_px = 0.01 / np.linalg.norm(ends[1] - ends[0])
+        m_per_px_along = 0.01 / np.linalg.norm(ends[2] - ends[0])
+        q = max(court.LINE_WIDTH_M / 2 + 3.0 * m_per_px, 0.06)
+        tau = np.linspace(-q, q, int(20 * q / m_per_px) + 1)
+        pts = base + tau[:, None] * perp
+        outer = np.abs(tau) > court.LINE_WIDTH_M / 2 + 1e-3
+        # no other line within 3 px of the profile (the pixel response reaches 1 px)
+        guard = base + np.linspace(-1, 1, 61)[:, None, None] * (3.0 * m_per_px_along) * along
+        guard = (guard + (tau[outer, None] * perp)[None]).reshape(-1, 2)
+        if court.is_on_line(guard[:, 0], guard[:, 1]).any():
+            continue
+        uv = lens.project(np.column_stack([pts, np.zeros(len(tau))]))
+        if not lens.camera.in_image(uv, 3).all():
+            continue
+        a = _sample(alpha, uv)
+        if a.max() - a.min() > 1e-3:
+            continue
+        profile = _sample(gray, uv)
+        edge = np.abs(tau) > q - 0.3 * (q - court.LINE_WIDTH_M / 2)
+        profile = np.clip(profile - np.median(profile[edge]), 0.0, None)
+        out.append(np.sum(profile * tau) / np.sum(profile))
+    return np.array(out)
+
+
+def _crossing_errors_px(lens, bg) -> np.ndarray:
+    gray = cv2.cvtColor(bg.image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    errors = []
+    for lm in court.LANDMARKS:
+        if not lm.on_floor:
+            continue
+        X, Y, _ = lm.xyz_m
+        ox = _line_offsets_m(gray, bg.net_alpha, lens, X, Y, along_x=False)
+        oy = _line_offsets_m(gray, bg.net_alpha, lens, X, Y, along_x=True)
+        if len(ox) < 2 or len(oy) < 2:
+            continue
+        found = lens.project(np.array([[X + np.median(ox), Y + np.median(oy), 0.0]]))[0]
+        errors.append(np.linalg.norm(found - lens.project(np.array([lm.xyz_m]))[0]))
+    return np.array(errors)
+
+
+@pytest.mark.parametrize(
+    ("layout", "model", "seed"), [("wide", "tsai", 5), ("binocular", "brown", 6)]
+)
+def test_rendered_line_crossings_fall_on_projected_landmarks(layout, model, seed):
+    rng = np.random.default_rng(seed)
+    cam = make_rig(layout, (640, 360), rng)["left"]
+    lens = render.Lens(cam, model, render.brown_for_camera(cam, rng))
+    # a flat floor so that only the geometry of the lines is measured
+    style = dataclasses.replace(render.make_style(rng), texture=np.zeros((8, 8)))
+    bg = render.render_background(lens, style)
+    err = _crossing_errors_px(lens, bg)
+    assert len(err) >= 16
+    # tent-filtered lines: centroids exact up to the 10x10 ray quadrature and 8-bit rounding
+    assert err.max() < 0.2 and err.mean() < 0.06, err
+
+
+def test_brown_lens_round_trip_and_tsai_fit():
+    rng = np.random.default_rng(3)
+    cam = make_rig("wide", (640, 360), rng)["left"]
+    lens = render.Lens(cam, "brown", render.brown_for_camera(cam, rng))
+    uv = np.column_stack([rng.uniform(0, 639, 50), rng.uniform(0, 359, 50)])
+    back = lens.project(lens.centre_m + 7.0 * lens.rays(uv))
+    assert np.abs(back - uv).max() < 1e-6
+    fit, rms = render.best_tsai_fit(lens)
+    assert fit.kappa1 > 0 and rms < 1.0  # barrel; the decentring terms Tsai cannot express
+
+
+# --- flights ---------------------------------------------------------------------------------
+
+
+def test_long_high_clear_descends_at_terminal_speed_and_clears_net():
+    rng = np.random.default_rng(1)
+    vt = 6.7
+    hit = np.array([0.3, -5.8, 2.6])
+    v0 = design_shot(hit, np.array([-0.5, 6.2]), "clear", vt, rng)
+    assert v0 is not None
+    ts, ps, vs, t_contact = flight.integrate_until_floor(hit, v0, vt)
+    assert np.hypot(*(ps[-1, :2] - [-0.5, 6.2])) < 0.01  # lands where aimed
+    speed = np.linalg.norm(vs[-1])
+    assert 0.93 * vt < speed < 1.001 * vt  # falls from the apex at nearly Vt
+    i = np.flatnonzero(ps[:, 1] >= 0)[0]
+    assert ps[i, 2] > court.net_top_height_m(ps[i, 0]) + 0.05
+
+
+# --- a small simulated workspace -----------------------------------------------------------
+
+SMALL = SimConfig(rallies=2, seed=11, image_size=(320, 180), fps=60.0, near_line_fraction=0.5,
+                  shots_per_rally=(3, 5))
+
+
+@pytest.fixture(scope="module")
+def small_ws(tmp_path_factory):
+    ws = tmp_path_factory.mktemp("sim")
+    result = simulate_workspace(ws, SMALL)
+    return ws, result
+
+
+def test_workspace_layout_and_landmarks(small_ws):
+    ws, result = small_ws
+    rig = Rig(ws / "calibration" / "sim")
+    match = Match(ws / "matches" / "sim")
+    assert result.rig_dir == rig.path and result.match_dir == match.path
+    for name in ("left", "right"):
+        assert match.video_path(name).stat().st_size > 10_000
+        lm = rig.read_landmarks(name)
+        df = pd.read_csv(rig.landmarks_path(name))
+        assert list(df.columns) == ["name", "X", "Y", "Z", "u", "v"]
+        assert len(lm.names) == 33  # all visible: net post tops and tape included
+        for n, xyz in zip(lm.names, lm.xyz_m, strict=True):
+            assert np.allclose(xyz, court.LANDMARKS_BY_NAME[n].xyz_m)
+        cam = result.cameras[name]
+        resid = lm.uv_px - cam.project(lm.xyz_m)
+        assert 0.05 < np.sqrt(np.mean(resid**2)) < 0.6  # the clicking noise, 0.3 px sigma
+    info = rig.read_rig_info()
+    assert info["image_size"] == [320, 180]
+    mi = match.read_info()
+    assert mi.discipline == "singles" and mi.right_offset_frames == 0
+    assert mi.rig_cameras_path == rig.cameras_path.resolve()
+    truth = read_cameras(match.truth_path("cameras.json"))
+    assert np.allclose(truth["left"].R, result.cameras["left"].R)
+    cap = cv2.VideoCapture(str(match.video_path("left")))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == result.n_frames
+    assert (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))) == (
+        320, 180)
+
+
+def test_truth_tables_follow_the_contract_and_physics(small_ws):
+    ws, result = small_ws
+    truth = Match(ws / "matches" / "sim").truth_dir
+    land = pd.read_csv(truth / "landings.csv")
+    traj = pd.read_csv(truth / "trajectory.csv")
+    shots = pd.read_csv(truth / "shots.csv")
+    assert {"rally", "frame", "time_s", "x_m", "y_m", "call", "margin_m"} <= set(land.columns)
+    assert {"frame", "time_s", "x", "y", "z", "rally", "shot"} <= set(traj.columns)
+    assert list(land.rally) == [1, 2]
+    assert np.allclose(land.frame, land.time_s * SMALL.fps)
+    assert np.allclose(traj.time_s, traj.frame / SMALL.fps)
+    assert traj.frame.is_monotonic_increasing and traj.frame.is_unique
+    r = flight.SHUTTLE.cork_radius_m
+    assert (traj.z >= r - 1e-9).all()  # cork bottom never below the floor before contact
+    area = court.rally_area("singles")
+    for _, row in land.iterrows():
+        m = court.margin_m(row.x_m, row.y_m, area)
+        assert row.margin_m == pytest.approx(m, abs=1e-6)
+        assert row.call == ("IN" if m >= 0 else "OUT")
+    for _, sh in shots.iterrows():
+        v0 = sh[["vx", "vy", "vz"]].to_numpy(float)
+        assert np.linalg.norm(v0) == pytest.approx(sh.speed_mps)
+        rows = traj[(traj.rally == sh.rally) & (traj.shot == sh.shot)]
+        y, z, x = rows.y.to_numpy(), rows.z.to_numpy(), rows.x.to_numpy()
+        cross = np.flatnonzero(np.diff(np.sign(y)) != 0)
+        assert len(cross) == 1  # every shot crosses the net once ...
+        i = cross[0]
+        a = -y[i] / (y[i + 1] - y[i])
+        z_net, x_net = z[i] + a * (z[i + 1] - z[i]), x[i] + a * (x[i + 1] - x[i])
+        assert z_net > court.net_top_height_m(x_net) + 0.03  # ... above the tape
+    last = shots.groupby("rally").tail(1)
+    for (_, sh), (_, lr) in zip(last.iterrows(), land.iterrows(), strict=True):
+        assert sh.end == "landed"
+        hit = sh[["x", "y", "z"]].to_numpy(float)
+        v0 = sh[["vx", "vy", "vz"]].to_numpy(float)
+        ts, ps, vs, t_contact = flight.integrate_until_floor(hit, v0, sh.vt_mps)
+        assert lr.time_s == pytest.approx(sh.hit_time_s + t_contact, abs=1e-5)
+        assert np.allclose([lr.x_m, lr.y_m], ps[-1, :2], atol=1e-5)
+    serves = shots[shots.is_serve == 1]
+    assert len(serves) == 2 and set(serves.serve_call) <= {"IN", "OUT"}
+    # the trajectory rows lie on the flights of their shots
+    for _, sh in shots.iterrows():
+        rows = traj[(traj.rally == sh.rally) & (traj.shot == sh.shot)]
+        hit = sh[["x", "y", "z"]].to_numpy(float)
+        v0 = sh[["vx", "vy", "vz"]].to_numpy(float)
+        p, _ = flight.integrate(hit, v0, rows.time_s.to_numpy() - sh.hit_time_s, sh.vt_mps, 1e-3)
+        assert np.abs(p - rows[["x", "y", "z"]].to_numpy()).max() < 1e-4
+
+
+def test_deterministic_for_a_seed_and_refuses_existing_match(tmp_path, small_ws):
+    ws, result = small_ws
+    with pytest.raises(InputError, match="already holds a match"):
+        simulate_workspace(ws, SMALL)
+    tiny = SimConfig(rallies=1, seed=4, image_size=(160, 90), fps=24.0, shots_per_rally=(2, 3))
+    a = simulate_workspace(tmp_path / "a", tiny)
+    b = simulate_workspace(tmp_path / "b", tiny, processes=1)  # same output in one process
+    for rel in ("matches/sim/truth/trajectory.csv", "calibration/sim/left.csv",
+                "matches/sim/left.mp4", "matches/sim/right.mp4"):
+        assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
+    assert a.n_frames == b.n_frames
+    other = pd.read_csv(ws / "matches/sim/truth/trajectory.csv")
+    assert len(other) != len(pd.read_csv(tmp_path / "a/matches/sim/truth/trajectory.csv"))
+    simulate_workspace(tmp_path / "a", tiny, force=True)  # force overwrites
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["--width", "100", "--height", "50"], ["--width", "321", "--height", "180"],
+     ["--fps", "10"], ["--fps", "5000"], ["--rallies", "0"], ["--rallies", "500"],
+     ["--lens", "fisheye"]],
+)
+def test_cli_rejects_bad_settings_with_one_line(tmp_path, args):
+    res = CliRunner().invoke(app, ["simulate", str(tmp_path / "ws"), *args])
+    assert res.exit_code == 2
+    assert len(res.output.strip().splitlines()) == 1 and "error" in res.output
+    assert not (tmp_path / "ws" / "matches" / "sim").exists()
+
+
+def test_cli_refuses_existing_match(small_ws):
+    ws, _ = small_ws
+    res = CliRunner().invoke(app, ["simulate", str(ws), "--width", "320", "--height", "180"])
+    assert res.exit_code == 2 and "already holds a match" in res.output
+
+
+# --- the shuttle in the picture --------------------------------------------------------------
+
+
+def test_rendered_shuttle_is_a_bright_blob_of_the_expected_size():
+    from hawkeye.simulate import CameraJob, _render_frame, plan_match
+
+    cfg = SimConfig(rallies=1, seed=2, image_size=(640, 360), fps=120.0)
+    rng = np.random.default_rng(2)
+    cam = make_rig("wide", cfg.image_size, rng)["left"]
+    lens = render.Lens(cam)
+    style = render.make_style(rng)
+    scene = plan_match(cfg, [render.make_player_look(rng) for _ in range(2)], rng)
+    scene = dataclasses.replace(scene, players=())  # the shuttle alone
+    bg = render.render_background(lens, style)
+    job = CameraJob("left", lens, style, scene, cfg, 1, 0, Path("/dev/null"), rng)
+    checked = 0
+    times = [t for sh in scene.rallies[0].shots
+             for t in np.linspace(sh.hit_time_s + 0.05, sh.end_time_s - 0.05, 4)]
+    for t in times:
+        pos, axis, _ = scene.shuttle_at(np.array([t]))
+        uv = lens.project(pos)[0]
+        if not cam.in_image(uv[None], 12).all() or pos[0, 1] > 0 or checked >= 6:
+            continue
+        frame = _render_frame(job, bg, float(t), 1.0)
+        x, y = np.rint(uv).astype(int)
+        diff = (frame.astype(float) - bg.image)[y - 10 : y + 11, x - 10 : x + 11].mean(axis=2)
+        contrast = render.CORK_BGR.mean() - bg.image[y, x].mean()
+        area_px = diff.clip(0).sum() / contrast  # cover-weighted area of the blob
+        depth = lens.depth_m(pos)[0]
+        scale = cam.f_px / depth
+        g = flight.SHUTTLE
+        side_area_m2 = np.pi * g.cork_radius_m**2 + 0.5 * (
+            g.skirt_base_diameter_m + g.skirt_diameter_m) * g.skirt_length_m
+        # seen at any angle the silhouette is between the end-on disc and the side view,
+        # smeared over the exposure (area conserved by the blur)
+        assert 0.25 * np.pi * (g.skirt_diameter_m / 2) ** 2 * scale**2 < area_px
+        assert area_px < 1.6 * side_area_m2 * scale**2 + 2.0
+        # the blob's brightest pixel lies within a few pixels of the cork's projection
+        iy, ix = np.unravel_index(np.argmax(diff), diff.shape)
+        assert np.hypot(ix - 10, iy - 10) < 4.0
+        checked += 1
+    assert checked >= 2
