@@ -508,26 +508,41 @@ def _court_limits(ax, pad_m: float = 0.6) -> None:
     ax.tick_params(labelsize=7)
 
 
-def render_heatmaps(landings: pd.DataFrame, discipline: str, dpi: int = 100) -> bytes:
-    """Landing density per half that hit: counts on a 10 x 20 grid over the doubles court."""
+def heatmap_edges(pad_m: float = 0.6, cell_m: float = 0.6) -> tuple[np.ndarray, np.ndarray]:
+    """Cell edges (x, y; metres) of the heat-map grid: the doubles court and ``pad_m``
+    around it, cut into cells of about ``cell_m``."""
+    hx, hy = court.HALF_WIDTH_DOUBLES_M + pad_m, court.HALF_LENGTH_M + pad_m
+    return (np.linspace(-hx, hx, int(round(2 * hx / cell_m)) + 1),
+            np.linspace(-hy, hy, int(round(2 * hy / cell_m)) + 1))
+
+
+def render_heatmaps(landings: pd.DataFrame, discipline: str, dpi: int = 100,
+                   pad_m: float = 0.6) -> CourtMap:
+    """Landing counts per half that hit, on a grid of about 0.6 m over the court and
+    ``pad_m`` around it (so that OUT landings count too); each cell is labelled."""
     fig = _figure(8.0, 7.8, dpi)
     landed = _landed(landings)
-    x_edges = np.linspace(-court.HALF_WIDTH_DOUBLES_M, court.HALF_WIDTH_DOUBLES_M, 11)
-    y_edges = np.linspace(-court.HALF_LENGTH_M, court.HALF_LENGTH_M, 21)
+    axes = {}
+    x_edges, y_edges = heatmap_edges(pad_m)
+    hx, hy = x_edges[-1], y_edges[-1]
+    x = landed["x_m"].to_numpy(float) if len(landed) else np.zeros(0)
+    y = landed["y_m"].to_numpy(float) if len(landed) else np.zeros(0)
     for i, side in enumerate(("near", "far")):
         ax = fig.add_axes([0.05 + 0.5 * i, 0.035, 0.43, 0.915])
         _draw_court(ax, discipline)
-        y = landed["y_m"].to_numpy(float) if len(landed) else np.zeros(0)
-        x = landed["x_m"].to_numpy(float) if len(landed) else np.zeros(0)
         mine = np.array([hitting_side(v) == side for v in y], bool)
         counts, _, _ = np.histogram2d(x[mine], y[mine], bins=[x_edges, y_edges])
-        shown = np.where(counts > 0, counts, np.nan)
-        ax.imshow(shown.T, origin="lower", cmap="magma_r", alpha=0.85, zorder=0.5,
-                  extent=(x_edges[0], x_edges[-1], y_edges[0], y_edges[-1]),
-                  vmin=0, vmax=max(1.0, float(counts.max(initial=0))))
-        _court_limits(ax)
+        top = max(1.0, float(counts.max(initial=0)))
+        ax.imshow(np.where(counts > 0, counts, np.nan).T, origin="lower", cmap="YlOrRd",
+                  alpha=0.9, zorder=0.5, extent=(-hx, hx, -hy, hy), vmin=0, vmax=top)
+        for ix, iy in zip(*np.nonzero(counts), strict=True):
+            ax.text(0.5 * (x_edges[ix] + x_edges[ix + 1]), 0.5 * (y_edges[iy] + y_edges[iy + 1]),
+                    str(int(counts[ix, iy])), ha="center", va="center", fontsize=7, zorder=3)
+        _court_limits(ax, pad_m)
         ax.set_title(f"hit from the {side} half: {int(mine.sum())} landing(s)", fontsize=10)
-    return _png(fig)
+        axes[side] = ax
+    png = _png(fig)
+    return CourtMap(png, {side: _png_affine(ax, fig) for side, ax in axes.items()})
 
 
 def render_rally_flight(trajectory: pd.DataFrame, shot_table: pd.DataFrame,
@@ -1202,7 +1217,7 @@ def _map_sections(landings: pd.DataFrame, discipline: str, config: ReportConfig,
            "(|margin| &lt; 2 sigma). Lines drawn to scale (40 mm).</p>",
            _img(render_landing_map(landings, discipline, config.dpi).png, "landing map"),
            "<h2>Landing heat map</h2>",
-           _img(render_heatmaps(landings, discipline, config.dpi), "landing heat map"),
+           _img(render_heatmaps(landings, discipline, config.dpi).png, "landing heat map"),
            "<h2>Rallies</h2>"]
     out.append(_table(rallies_table(landings)) if len(landings)
                else '<p class="muted">No rallies.</p>')

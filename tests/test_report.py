@@ -261,6 +261,19 @@ def test_landing_map_draws_each_landing_at_its_court_position():
         np.testing.assert_allclose(img[row, col], expected, atol=3)
     # a landing in the far half was hit from the near half: it is drawn in the left panel
     assert cmap.pixel_of(1.2, 4.5)[0] < img.shape[1] / 2 < cmap.pixel_of(-2.65, -6.9)[0]
+    # the heat map colours the cells that hold a landing, OUT ones beyond the lines too
+    heat = report.render_heatmaps(landings, "singles", dpi=100)
+    himg = cv2.imdecode(np.frombuffer(heat.png, np.uint8), cv2.IMREAD_COLOR).astype(int)
+    x_edges, y_edges = report.heatmap_edges()
+    for (x, y), hot in (((1.2, 4.5), True), ((-2.65, -6.9), True), ((1.2, -4.5), False),
+                        ((-2.65, 6.9), False)):
+        # a quarter into the landing's cell, clear of the count printed at its centre
+        ix, iy = np.searchsorted(x_edges, x) - 1, np.searchsorted(y_edges, y) - 1
+        corner = (0.75 * x_edges[ix] + 0.25 * x_edges[ix + 1],
+                  0.75 * y_edges[iy] + 0.25 * y_edges[iy + 1])
+        col, row = np.round(heat.pixel(report.hitting_side(y), *corner)).astype(int)
+        b, g, r = himg[row, col]
+        assert (r > g + 40 and r > b + 40) == hot, (x, y, (b, g, r))
 
 
 def test_line_closeup_is_to_millimetre_scale():
