@@ -58,6 +58,7 @@ class FitConfig:
     vt_bounds_mps: tuple[float, float] = flight.TERMINAL_SPEED_BOUNDS_MPS
     still_height_m: float = 0.12  # the shuttle at rest on the floor lies below this
     still_speed_mps: float = 1.0  # ... and moves slower than this
+    still_run_points: int = 6  # ... or stays that low for this many points
     cut_after_contact: bool = True  # drop points after the fitted floor contact
     contact_horizon_s: float = 3.0  # how far past the last point to look for the floor
     floor_z_m: float = CORK_RADIUS_M  # cork centre height at contact
@@ -382,16 +383,20 @@ def _initial_guess(model: str, t: np.ndarray, xyz: np.ndarray, t_ref: float,
 
 
 def _still_points(t: np.ndarray, xyz: np.ndarray, config: FitConfig) -> np.ndarray:
-    """(N,) bool: the shuttle at rest on the floor (low and slow), and everything after
-    the first such point. Speeds from displacements over up to 4 frames (noise-robust)."""
+    """(N,) bool: provisionally the shuttle at rest on the floor, and everything after the
+    first such point: low and slow (speed from the displacement over up to 4 frames, to be
+    robust to noise), or the start of a run of ``still_run_points`` low points (a flight
+    spends only a frame or two that low; with noisy depth the speed test fails)."""
     n = len(t)
     still = np.zeros(n, bool)
-    for i in range(n - 1):
-        if xyz[i, 2] >= config.still_height_m:
-            continue
+    low = xyz[:, 2] < config.still_height_m
+    run = config.still_run_points
+    for i in np.flatnonzero(low):
         j = min(i + 4, n - 1)
+        if j == i:
+            break
         speed = np.linalg.norm(xyz[j] - xyz[i]) / max(t[j] - t[i], 1e-9)
-        if speed < config.still_speed_mps:
+        if speed < config.still_speed_mps or (i + run <= n and low[i:i + run].all()):
             still[i:] = True
             break
     return still
@@ -423,14 +428,17 @@ def fit_flight(time_s: np.ndarray, xyz_m: np.ndarray, cov_m2: np.ndarray | None 
     ts, ps, ok_rows = t[order], xyz[order], finite[order]
     still = np.zeros(n, bool)
     still[ok_rows] = _still_points(ts[ok_rows], ps[ok_rows], config)
-    use = ok_rows & ~still
-    n_use = int(use.sum())
+    first = ok_rows & ~still  # the first pass never sees points that may lie on the floor
+    n_use = int(first.sum())
     if n_use < config.min_points_poly:
         return _failure(f"too few points ({n_use} < {config.min_points_poly})", n)
     models = ["drag", "poly"] if n_use >= config.min_points_drag else ["poly"]
     reasons = []
     for model in models:
-        fit = _fit_model(model, ts, ps, W, use, still, config)
+        # the physics may take provisionally still points back where they fit before
+        # its floor contact; a polynomial would bend to follow them
+        candidates = ok_rows if model == "drag" else first
+        fit = _fit_model(model, ts, ps, W, first, candidates, still, config)
         if fit.ok:
             if reasons:
                 fit = _replace_reason(fit, "; ".join(reasons))
@@ -458,35 +466,34 @@ def _reorder(fit: FlightFit, order: np.ndarray) -> FlightFit:
     return replace(fit, inliers=inl, after_contact=after)
 
 
-def _fit_model(model: str, t: np.ndarray, xyz: np.ndarray, W: np.ndarray, use: np.ndarray,
-               still: np.ndarray, config: FitConfig) -> FlightFit:
-    n_use = int(use.sum())
+def _fit_model(model: str, t: np.ndarray, xyz: np.ndarray, W: np.ndarray, first: np.ndarray,
+               candidates: np.ndarray, still: np.ndarray, config: FitConfig) -> FlightFit:
+    """Robust pass on ``first``, then reject/cut and refit (quadratic loss) over
+    ``candidates`` until the inlier set is stable."""
+    n_use = int(first.sum())
     degree = int(min(config.poly_degree, max(1, n_use // 2 - 1)))
-    t_ref = float(t[use][0])
+    t_ref = float(t[first][0])
     problem = _Problem(model, t, xyz, W, t_ref, config, degree)
-    all_idx = np.flatnonzero(use)
-    x = _initial_guess(model, t[use], xyz[use], t_ref, config, degree)
+    cand_idx = np.flatnonzero(candidates)
+    x = _initial_guess(model, t[first], xyz[first], t_ref, config, degree)
     try:
-        x = problem.solve(x, all_idx, config.loss).x
-        inl = use.copy()
-        after = still.copy()
-        res = None
+        x = problem.solve(x, np.flatnonzero(first), config.loss).x
+        inl, after_fit, res = first.copy(), np.zeros(len(t), bool), None
         for _ in range(config.max_refits):
             d = np.full(len(t), np.inf)
-            d[all_idx] = _mahalanobis(problem, x, all_idx)
-            after_fit = _after_contact(model, x, t, t_ref, config, degree) & use
-            new_inl = use & (d < config.reject_sigma) & ~after_fit
+            d[cand_idx] = _mahalanobis(problem, x, cand_idx)
+            after_fit = _after_contact(model, x, t, t_ref, config, degree) & candidates
+            new_inl = candidates & (d < config.reject_sigma) & ~after_fit
             if res is not None and np.array_equal(new_inl, inl):
                 break
             inl = new_inl
-            after = still | after_fit
             if inl.sum() < config.min_points_poly:
                 return _failure(f"only {int(inl.sum())} inliers", len(t))
             res = problem.solve(x, np.flatnonzero(inl), "linear")
             x = res.x
     except (np.linalg.LinAlgError, ValueError) as e:
         return _failure(f"solver failed: {e}", len(t))
-    return _finish(problem, res, x, inl, after, n_use, config)
+    return _finish(problem, res, x, inl, after_fit | still, n_use, config)
 
 
 def _after_contact(model: str, x: np.ndarray, t: np.ndarray, t_ref: float,

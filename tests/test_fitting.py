@@ -148,3 +148,19 @@ def test_non_physical_path_falls_back_to_polynomial():
     assert fit.ok and fit.model == "poly"
     assert "drag" in fit.reason
     assert fit.rms_m < 0.003
+
+
+def test_long_rest_on_the_floor_with_noisy_depth_is_cut():
+    """Binocular rig (depth sigma of decimetres: the speed test for 'still' fails) and the
+    shuttle lying for 1.5-2 s: the rest points are cut, the landing stays unbiased."""
+    rng = np.random.default_rng(4)
+    cams = make_rig("binocular", (1280, 720), rng)
+    f = _shot([0.5, -5.2, 2.6], [-0.3, 30.0, 20.0])
+    for _ in range(2):
+        t, xyz, cov = _measured(rng, cams, f, Sim3DConfig(still_frames=(180, 240)))
+        fit = fit_flight(t, xyz, cov)
+        assert fit.ok and fit.model == "drag"
+        assert fit.after_contact.sum() >= 170
+        c = contact(fit, FPS)
+        e = c.xy_m - f.landing_xy_m
+        assert e @ np.linalg.solve(c.cov_xy_m2, e) < chi2.ppf(0.999, 2)
