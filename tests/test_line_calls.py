@@ -131,11 +131,12 @@ def test_serves_are_judged_against_the_receiving_service_court(simulated_match):
     assert (calls.shots[calls.shots.shot > 1].serve_call == "").all()
 
 
-def _single_shot_rally(rng, cams, p0, v0, keep=slice(None)):
+def _single_shot_rally(rng, cams, p0, v0, keep=slice(None), occluded=(0, 6)):
     p0, v0 = np.asarray(p0, float), np.asarray(v0, float)
     _, ps, _, tc = flight.integrate_until_floor(p0, v0)
     f = ShotFlight(1.0, p0, v0, 1.0 + tc, 1.0 + tc, ps[-1, :2].copy())
-    part = measure_flight(rng, cams, f, 1, 1, True, Sim3DConfig(outlier_fraction=0.0))
+    config = Sim3DConfig(outlier_fraction=0.0, occluded_frames=occluded)
+    part = measure_flight(rng, cams, f, 1, 1, True, config)
     part = part.select(np.arange(len(part))[keep])
     shots = records.Shots(np.array([1]), np.array([1]), np.array([part.frame.min()]),
                           np.array([part.frame.max()]), np.array([1.0 * FPS]),
@@ -155,7 +156,7 @@ def test_too_few_points_gives_a_row_that_says_why(rig):
 
 def test_polynomial_fallback_is_labelled_in_the_output(rig):
     part, shots = _single_shot_rally(np.random.default_rng(2), rig, [0.5, -5.0, 2.6],
-                                     [0.0, 13.0, 11.0])
+                                     [0.0, 13.0, 11.0], occluded=(0, 0))
     last = np.flatnonzero(part.xyz_meas_m[:, 2] > 0.1)[-1]
     part = part.select(np.arange(last - 5, last + 1))  # six points close to the floor
     calls = judge_match(part, shots, "singles", FPS)
