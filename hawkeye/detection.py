@@ -395,7 +395,10 @@ class ShuttleDetector:
         self.absorb_frames = max(int(round(c.absorb_still_s * self.fps)), 1)
         self.ghost_every = max(int(round(c.ghost_check_s * self.fps)), 1)
         self._setup_opening(w, h)
-        k = int(round(c.group_gap_px / self.d))
+        gap = c.group_gap_px
+        if self.camera is not None:  # no wider than a far shuttle: keep it off a player
+            gap = min(gap, float(np.median(self.sizes.min_px[self.sizes.valid])))
+        k = int(round(gap / self.d))
         self.group_kernel = np.ones((k, k), np.uint8) if k > 1 else None
         step = max(_SUBSAMPLE_STEP, int(np.sqrt(h * w / 12000.0)))  # ~12k samples
         self.grid = (slice(step // 2, None, step),) * 2

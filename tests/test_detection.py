@@ -272,21 +272,20 @@ def _nycu_labels(rally: str, camera: int) -> pd.DataFrame:
 @pytest.mark.slow
 @pytest.mark.skipif(not DATA.is_dir(), reason="shared NYCU data not present")
 def test_real_rally_recall_floor():
-    rally, camera = "2024-12-19_11-46-04", 1
+    """200 frames of a real rally (2048x1536, detected at half resolution, no calibration):
+    share of labelled-visible frames with a candidate within 8 px of the label."""
+    rally, camera = "2024-12-19_11-48-00", 1  # the shuttle is in play from frame 0
     labels = _nycu_labels(rally, camera).set_index("Frame")
-    cap = cv2.VideoCapture(str(DATA / rally / f"CameraReader_{camera}.mp4"))
     det = ShuttleDetector(None, 119.0, DetectorConfig(downscale=2))
     visible = hits = 0
-    for i in range(520):
+    cap = cv2.VideoCapture(str(DATA / rally / f"CameraReader_{camera}.mp4"))
+    for i in range(200):
         ok, frame = cap.read()
         if not ok:
             break
-        if i < 360:  # from frame 360 on: the background has settled, the rally is on
-            det.detect(frame, i) if i >= 300 else None
-            continue
         out = det.detect(frame, i)
         row = labels.loc[i]
-        if row.Visibility == 1:
+        if i >= 40 and row.Visibility == 1:  # after 1/3 s of background learning
             visible += 1
             hits += nearest(out, (row.X, row.Y))[0] <= 8.0
     cap.release()
@@ -294,4 +293,42 @@ def test_real_rally_recall_floor():
     assert hits / visible > RECALL_FLOOR
 
 
-RECALL_FLOOR = 0.5  # measured below; see the report
+RECALL_FLOOR = 0.45  # measured 0.59 (11-48-00 camera 1, frames 40-199); see the report
+
+
+@pytest.mark.slow
+def test_simulated_clip_recall_against_projected_truth(tmp_path):
+    """A short simulated rally (hawkeye.simulate): the detector, given the true camera,
+    finds the projected cork centre in most in-image frames. The blob centroid lies ~3 cm
+    behind the cork along the flight (about 1 px here), so the match radius is 4 px."""
+    from hawkeye.simulate import SimConfig, simulate_workspace
+    from hawkeye.video import open_video
+    from hawkeye.workspace import read_json
+
+    sim = simulate_workspace(tmp_path, SimConfig(rallies=1, seed=3, image_size=(480, 270),
+                                                 shots_per_rally=(1, 2)))
+    truth = sim.match_dir / "truth"
+    cam = CameraModel.from_dict(read_json(truth / "cameras.json")["cameras"]["left"])
+    traj = pd.read_csv(truth / "trajectory.csv").set_index("frame")
+    uv = cam.project(traj[["x", "y", "z"]].to_numpy())
+    inside = cam.in_image(uv, margin_px=2.0)
+    truth_uv = {int(f): p for f, p, ok in zip(traj.index, uv, inside, strict=True) if ok}
+    det = ShuttleDetector(cam, SIM_FPS)
+    visible = hits = false = frames = 0
+    for i, frame in open_video(sim.match_dir / "left.mp4"):
+        out = det.detect(frame, i)
+        if i < 30:
+            continue
+        frames += 1
+        d = np.hypot(*(out.uv_px - truth_uv.get(i, (np.inf, np.inf))).T)
+        false += int(np.sum(d > 4.0))
+        if i in truth_uv:
+            visible += 1
+            hits += bool(len(d) and d.min() <= 4.0)
+    assert visible > 100
+    assert hits / visible > SIM_RECALL_FLOOR
+    assert false / frames < 5.0
+
+
+SIM_FPS = 120.0
+SIM_RECALL_FLOOR = 0.6  # measured 0.84 at 640x360 (seed 1) with the true camera

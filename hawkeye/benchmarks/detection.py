@@ -10,9 +10,10 @@ Per rally and camera:
 - precision: share of all candidates (in labelled frames) within 8 px of a label;
 - top-1 ("the tracker's choice among candidates", in 2D): one candidate per frame chosen by
   a constant-velocity gate on the previous choices; its precision and recall.
-Detectors: ours without calibration (``camera=None``), ours with the rough camera the cfg
-files give (converted by ``hawkeye.interop``: it only sets the expected shuttle size and
-the play volume), and OpenCV's MOG2 followed by the same connected components. All run at
+Detectors: ours without calibration (``camera=None``), in --quick also ours with the rough
+camera the cfg files give (converted by ``hawkeye.interop``: it only sets the expected
+shuttle size and the play volume), and OpenCV's MOG2 followed by the same connected
+components. The full run scores 600 frames (5 s) of every rally and camera. All run at
 half resolution (1024x768; the shuttle is ~6-12 px there). ms/frame is detection only; the
 machine is shared, so timings are indicative.
 """
@@ -37,6 +38,7 @@ WARMUP_FRAMES = 60  # the background is being learnt: not scored
 DOWNSCALE = 2
 QUICK_RALLIES = ("2024-12-19_11-46-04", "2024-12-19_11-47-21")
 QUICK_FRAMES = (200, 500)  # frames scored in --quick (after the warm-up before them)
+FULL_FRAMES = (WARMUP_FRAMES, WARMUP_FRAMES + 600)  # 5 s of every rally (2 h on 2 cores else)
 
 
 def labels_for(rally_dir: Path, camera: int) -> pd.DataFrame:
@@ -150,26 +152,27 @@ class Score:
         }
 
 
-def make_detectors(rally_dir: Path, camera: int, fps: float) -> dict:
+def make_detectors(rally_dir: Path, camera: int, fps: float, with_cfg: bool) -> dict:
     from hawkeye.interop import read_nycu_cfg
 
     config = DetectorConfig(downscale=DOWNSCALE)
-    cfg_camera = read_nycu_cfg(rally_dir / f"CameraReader_{camera}.cfg").camera
-    return {
-        "ours": ShuttleDetector(None, fps, config),
-        "ours+cfg camera": ShuttleDetector(cfg_camera, fps, config),
-        # MOG2 at the same resolution; areas are full-resolution px (a shuttle ~ 30-400 px)
-        "MOG2": mog2_detector(fps, downscale=DOWNSCALE, min_area_px=8, max_area_px=4000),
-    }
+    detectors = {"ours": ShuttleDetector(None, fps, config)}
+    if with_cfg:
+        cfg_camera = read_nycu_cfg(rally_dir / f"CameraReader_{camera}.cfg").camera
+        detectors["ours+cfg camera"] = ShuttleDetector(cfg_camera, fps, config)
+    # MOG2 at the same resolution; areas are full-resolution px (a shuttle ~ 30-400 px)
+    detectors["MOG2"] = mog2_detector(fps, downscale=DOWNSCALE, min_area_px=8, max_area_px=4000)
+    return detectors
 
 
-def run_camera(rally_dir: Path, camera: int, frames: tuple[int, int] | None) -> list[dict]:
+def run_camera(rally_dir: Path, camera: int, frames: tuple[int, int] | None,
+               with_cfg: bool = True) -> list[dict]:
     """Score every detector on one video; ``frames`` = (first, last) scored frames."""
     labels = labels_for(rally_dir, camera)
     stream = open_video(rally_dir / f"CameraReader_{camera}.mp4")
     first, last = frames if frames is not None else (WARMUP_FRAMES, 10**9)
     start = max(first - WARMUP_FRAMES, 0)
-    detectors = make_detectors(rally_dir, camera, stream.fps)
+    detectors = make_detectors(rally_dir, camera, stream.fps, with_cfg)
     scores = {name: Score() for name in detectors}
     decode_s, t = 0.0, time.perf_counter()
     with stream:
@@ -204,9 +207,10 @@ def run(quick: bool = False) -> None:
     rows = []
     for rally_dir in rallies:
         for camera in (1, 2):
-            rows.extend(run_camera(rally_dir, camera, QUICK_FRAMES if quick else None))
-            print(pd.DataFrame(rows[-3:]).to_string(index=False, float_format="%.3f"),
-                  flush=True)
+            new = run_camera(rally_dir, camera, QUICK_FRAMES if quick else FULL_FRAMES,
+                             with_cfg=quick)
+            rows.extend(new)
+            print(pd.DataFrame(new).to_string(index=False, float_format="%.3f"), flush=True)
     table = pd.DataFrame(rows)
     print("\nPer rally and camera (match within 8 px of the label):")
     print(table.to_string(index=False, float_format="%.3f"))
