@@ -39,6 +39,8 @@ from hawkeye.workspace import Landmarks, atomic_file, write_landmarks
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}
 _CLEARANCE_M = 0.10  # sample points this close to a crossing line are skipped (ambiguous profile)
+_X_HALF_M = court.HALF_WIDTH_DOUBLES_M - court.LINE_WIDTH_M / 2  # doubles side centre-line
+_Y_HALF_M = court.HALF_LENGTH_M - court.LINE_WIDTH_M / 2  # back boundary centre-line
 
 
 @dataclass(frozen=True)
@@ -53,7 +55,7 @@ class LandmarkConfig:
     sample_spacing_px: float = 4.0  # spacing of the sample points along the projected lines
     outlier_sigma: float = 3.0  # residuals beyond this many robust sigmas are dropped
     min_peak_contrast: float = 4.0  # profile peak over the evidence's noise level (sigmas)
-    fit_kappa2: bool | None = None  # None: fit kappa2 when kappa1 bends the corner > 8 %
+    fit_kappa2: bool | None = None  # None: fit kappa2 for a wide-angle lens (is_wide_angle)
     principal_point_prior_fraction: float = 0.05  # 1-sigma of (cx, cy) about the start, of w
     min_line_points: int = 40  # fewer accepted line points and the fit fails
     max_rms_px: float = 2.5  # a fit with a larger line RMS is reported as failed
@@ -61,6 +63,8 @@ class LandmarkConfig:
     landmark_margin_px: float = 2.0  # landmarks this close to the border are left out
     local_override_px: float = 1.0  # where the lines are measured to cross farther than this
     # (and 3 line RMS, 4 standard errors) from the model's projection, the crossing is used
+    auto_max_lines: int = 20  # straight lines tried by the automatic start
+    auto_camera_end: str = "near"  # automatic start: the camera stands beyond this end
     local_crossings: bool | None = None  # None: only for a wide-angle lens (kappa2 fitted),
     # whose rim Tsai's two-term model does not follow; a mild lens is followed exactly
 
@@ -258,6 +262,8 @@ def scaled_camera(camera: CameraModel, scale: float) -> CameraModel:
 def _bilinear(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """(N,) values of a float32 image at (N, 2) sub-pixel positions (edge values outside)."""
     n = len(uv)
+    if n == 0:
+        return np.zeros(0, dtype=np.float32)
     cols = 1024  # remap maps must stay below 32767 rows
     pad = np.zeros((-n % cols, 2))
     m = np.vstack([uv, pad]).astype(np.float32).reshape(-1, cols, 2)
@@ -324,6 +330,145 @@ def camera_from_clicks(clicks: dict[str, tuple[float, float]],
     if not np.all(np.isfinite(out.project(xyz))):
         raise ValueError("no camera explains the clicked points")
     return out
+
+
+# --- automatic initial pose: Hough lines and court-line hypotheses ------------------------
+
+
+def _hough_lines(mask: np.ndarray, max_lines: int) -> np.ndarray:
+    """(N, 2) distinct straight lines (rho px, theta rad) of a binary mask, strongest first.
+
+    Sequential Hough transform: take the strongest line, erase the mask pixels along it (a
+    band a few pixels wide, so a thick or slightly bent line is not found twice), repeat.
+    """
+    h, w = mask.shape
+    work = mask.copy()
+    threshold = max(15, int(0.05 * min(w, h)))
+    band = max(3, round(0.008 * max(w, h)))
+    kept = []
+    for _ in range(max_lines):
+        lines = cv2.HoughLines(work, 1, np.pi / 360, threshold)
+        if lines is None or len(lines) == 0:
+            break
+        rho, theta = (float(x) for x in lines[0, 0])
+        kept.append((rho, theta))
+        a, b = np.cos(theta), np.sin(theta)
+        x0, y0, far = a * rho, b * rho, 4.0 * (w + h)
+        p1 = (int(round(x0 - far * b)), int(round(y0 + far * a)))
+        p2 = (int(round(x0 + far * b)), int(round(y0 - far * a)))
+        cv2.line(work, p1, p2, 0, 2 * band + 1)
+    return np.array(kept).reshape(-1, 2)
+
+
+def _homogeneous(rho_theta: np.ndarray) -> np.ndarray:
+    """(N, 3) lines a u + b v = c as homogeneous (cos, sin, -rho)."""
+    return np.column_stack([np.cos(rho_theta[:, 1]), np.sin(rho_theta[:, 1]), -rho_theta[:, 0]])
+
+
+def _court_outline_samples(spacing_m: float) -> np.ndarray:
+    """(N, 2) floor points (metres) along every centre-line, ``spacing_m`` apart."""
+    pts = []
+    for _, a, b in CENTRE_LINES:
+        t = np.linspace(0, 1, max(2, int(np.linalg.norm(b - a) / spacing_m)))
+        pts.append((a + t[:, None] * (b - a))[:, :2])
+    return np.vstack(pts)
+
+
+def auto_clicks(image_bgr: np.ndarray, config: LandmarkConfig) -> dict[str, tuple[float, float]]:
+    """The four doubles corners found without help: a floor -> image homography hypothesis.
+
+    Straight lines of the line evidence (Hough) are split into two directions; every pair
+    of lines of one direction, taken as the back boundaries, with every pair of the other,
+    taken as the doubles side lines, gives a homography; the one whose projected court covers
+    the most line pixels, less the court pixels off the lines, wins (an Hough-and-model
+    search as in Farin et al. 2004). The court is symmetric, so
+    which end is "near" comes from ``config.auto_camera_end`` (the camera stands beyond that
+    end; +x is then to the camera's right). Raises ValueError if no hypothesis fits.
+    """
+    h, w = image_bgr.shape[:2]
+    scale = min(1.0, config.coarse_max_side_px / max(w, h))
+    small = cv2.resize(image_bgr, (round(w * scale), round(h * scale)),
+                       interpolation=cv2.INTER_AREA) if scale < 1 else image_bgr
+    kernel = config.tophat_kernel_px or max(5, round(w / 100))
+    ev = line_evidence(small, max(5, round(kernel * scale)))
+    mask = (ev > np.median(ev) + 4.0 * _noise_level(ev)).astype(np.uint8)
+    lines = _hough_lines(mask, config.auto_max_lines)
+    if len(lines) < 4:
+        raise ValueError(f"only {len(lines)} straight lines found")
+    ang = np.column_stack([np.cos(2 * lines[:, 1]), np.sin(2 * lines[:, 1])]).astype(np.float32)
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
+    _, label, _ = cv2.kmeans(ang, 2, None, crit, 5, cv2.KMEANS_PP_CENTERS)
+    label = label.ravel()
+    fams = [_homogeneous(lines[label == k]) for k in (0, 1)]
+    if min(len(f) for f in fams) < 2:
+        raise ValueError("court lines of only one direction found")
+    dist = cv2.distanceTransform(1 - mask, cv2.DIST_L2, 5)
+    near_line = (dist < 2.0).ravel()  # Hough lines miss the lens's slight bending
+    outline = _court_outline_samples(0.05)
+    floor_pts = np.column_stack([outline, np.ones(len(outline))])
+    X, Y = _X_HALF_M, _Y_HALF_M
+    court_quad = np.array([[-X, -Y], [X, -Y], [X, Y], [-X, Y]], dtype=np.float64)
+    best = (0, None)
+    sh, sw = small.shape[:2]
+    min_area, min_side = 0.04 * sh * sw, 0.05 * np.hypot(sh, sw)
+    for ys, xs in ((fams[0], fams[1]), (fams[1], fams[0])):
+        cross = np.cross(ys[:, None, :], xs[None, :, :])  # (ny, nx, 3) all intersections
+        with np.errstate(divide="ignore", invalid="ignore"):
+            meet = cross[..., :2] / cross[..., 2:3]
+        for i in range(len(ys)):
+            for j in range(i + 1, len(ys)):
+                for k in range(len(xs)):
+                    for m in range(k + 1, len(xs)):
+                        quad = _quad(meet[[i, i, j, j], [k, m, m, k]], min_area, min_side)
+                        if quad is None:
+                            continue
+                        H = cv2.getPerspectiveTransform(court_quad.astype(np.float32),
+                                                        quad.astype(np.float32))
+                        q = floor_pts @ H.T
+                        if np.any(q[:, 2] <= 0):
+                            continue
+                        uv = np.round(q[:, :2] / q[:, 2:3])
+                        inside = (uv[:, 0] >= 0) & (uv[:, 0] < sw) & (uv[:, 1] >= 0) & (
+                            uv[:, 1] < sh)
+                        if inside.mean() < 0.5:
+                            continue
+                        idx = np.unique(uv[inside, 1].astype(int) * sw + uv[inside, 0].astype(int))
+                        hits = int(np.count_nonzero(near_line[idx]))
+                        score = hits - (len(idx) - hits)  # court pixels on lines minus off
+                        if score > best[0]:
+                            best = (score, quad)
+    if best[1] is None or best[0] <= 0:
+        raise ValueError("no court-shaped set of lines found")
+    quad = (best[1] + 0.5) / scale - 0.5
+    names = ["near_left_doubles_corner", "near_right_doubles_corner",
+             "far_right_doubles_corner", "far_left_doubles_corner"]
+    clicks = {n: (float(u), float(v)) for n, (u, v) in zip(names, quad, strict=True)}
+    cam = camera_from_clicks(clicks, (w, h))
+    if (cam.centre_m[1] > 0) != (config.auto_camera_end == "far"):
+        rotated = [names[2], names[3], names[0], names[1]]  # the court turned by 180 degrees
+        clicks = {n: (float(u), float(v)) for n, (u, v) in zip(rotated, quad, strict=True)}
+    return clicks
+
+
+def _quad(quad: np.ndarray, min_area_px2: float, min_side_px: float) -> np.ndarray | None:
+    """(4, 2) image corners of the court quad from the crossings of two 'back' and two
+    'side' lines, ordered as the court corners (-X,-Y), (X,-Y), (X,Y), (-X,Y) with the
+    proper orientation; None for a degenerate or self-crossing quad."""
+    if not np.all(np.isfinite(quad)):
+        return None
+    u, v = quad[:, 0], quad[:, 1]
+    area = 0.5 * np.sum(u * np.roll(v, -1) - np.roll(u, -1) * v)
+    sides = np.linalg.norm(np.roll(quad, -1, axis=0) - quad, axis=1)
+    if abs(area) < min_area_px2 or sides.min() < min_side_px:
+        return None  # a sliver or a speck: not a whole court filling part of the view
+    if area > 0:  # a court seen from above has negative area in (u, v down): mirror it
+        quad = quad[[1, 0, 3, 2]]
+    # reject self-intersecting quads (lines of a pair crossing inside the court)
+    d = np.roll(quad, -1, axis=0) - quad
+    cross = d[:, 0] * np.roll(d, -1, axis=0)[:, 1] - d[:, 1] * np.roll(d, -1, axis=0)[:, 0]
+    if not (np.all(cross < 0) or np.all(cross > 0)):
+        return None
+    return quad
 
 
 # --- coarse stage: chamfer match ------------------------------------------------------------
@@ -455,7 +600,7 @@ def _line_fit(camera: CameraModel, xyz: np.ndarray, direc: np.ndarray, targets: 
 
 
 def _fine_fit(camera: CameraModel, evidence: np.ndarray, config: LandmarkConfig,
-              fit_kappa2: bool | None) -> tuple[CameraModel, dict]:
+              fit_kappa2: bool) -> tuple[CameraModel, dict]:
     """Iterate: sample the lines, find the ridge centres, reject outliers, fit the camera."""
     noise = _noise_level(evidence)
     w = camera.image_size[0]
@@ -473,12 +618,8 @@ def _fine_fit(camera: CameraModel, evidence: np.ndarray, config: LandmarkConfig,
             break
         xyz, direc = s["xyz"][valid], s["dir"][valid]
         targets = uv[valid] + off[valid, None] * n[valid]
-        kappa2 = fit_kappa2
-        if kappa2 is None:
-            r0 = 0.5 * np.hypot(*camera.image_size)
-            kappa2 = abs(camera.kappa1) * r0**2 > 0.08 or camera.kappa2 != 0.0
         free = ("r0", "r1", "r2", "t0", "t1", "t2", "f", "cx", "cy", "k1") + (
-            ("k2",) if kappa2 else ())
+            ("k2",) if fit_kappa2 else ())
         keep = np.ones(len(xyz), dtype=bool)
         for _ in range(3):  # fit, drop outliers, refit
             camera = _line_fit(camera, xyz[keep], direc[keep], targets[keep], free, prior)
@@ -591,7 +732,7 @@ def _measured_intersection(camera: CameraModel, evidence: np.ndarray, p: np.ndar
 
 
 def visible_landmarks(camera: CameraModel, fit: dict, evidence: np.ndarray,
-                      config: LandmarkConfig) -> tuple[Landmarks, np.ndarray]:
+                      config: LandmarkConfig, use_local: bool) -> tuple[Landmarks, np.ndarray]:
     """Floor landmarks inside the image whose two lines both have accepted points nearby.
 
     Each is placed at the fitted camera's projection, unless its two lines are measured
@@ -601,9 +742,6 @@ def visible_landmarks(camera: CameraModel, fit: dict, evidence: np.ndarray,
     """
     names, xyz, uv, gaps = [], [], [], []
     rms = float(np.sqrt(np.mean(fit["resid"] ** 2)))
-    use_local = config.local_crossings
-    if use_local is None:
-        use_local = camera.kappa2 != 0.0
     min_contrast = config.min_peak_contrast * _noise_level(evidence)
     for lm in court.LANDMARKS:
         if not lm.on_floor:
@@ -664,6 +802,13 @@ def draw_overlay(image_bgr: np.ndarray, camera: CameraModel | None,
     return out
 
 
+def is_wide_angle(camera: CameraModel, corner_fraction: float = 0.08) -> bool:
+    """True where radial distortion moves the image corner by more than ``corner_fraction``
+    of its radius: then kappa2 is fitted too, and Tsai's two terms may still miss the rim."""
+    r0 = 0.5 * float(np.hypot(*camera.image_size))
+    return abs(camera.kappa1 * r0**2 + camera.kappa2 * r0**4) > corner_fraction
+
+
 # --- the finder ----------------------------------------------------------------------------
 
 
@@ -703,18 +848,22 @@ def find_landmarks(image_bgr: np.ndarray, config: LandmarkConfig | None = None,
         except ValueError as e:
             return _failure(image_bgr, f"clicks: {e}")
     else:
-        return _failure(image_bgr, "automatic initialisation is not implemented: give 4 clicks "
-                                   "or a rough camera")
+        try:
+            camera = camera_from_clicks(auto_clicks(image_bgr, config), (w, h))
+        except ValueError as e:
+            return _failure(image_bgr, f"automatic start failed ({e}): give 4 clicks")
     kernel = config.tophat_kernel_px or max(5, round(w / 100))
     scale = min(1.0, config.coarse_max_side_px / max(w, h))
     small = cv2.resize(image_bgr, (round(w * scale), round(h * scale)),
                        interpolation=cv2.INTER_AREA) if scale < 1 else image_bgr
     coarse_ev = line_evidence(small, max(5, round(kernel * scale)))
-    coarse = _chamfer_fit(scaled_camera(camera, scale), coarse_ev, config,
-                          bool(config.fit_kappa2) or camera.kappa2 != 0.0)
+    wide = config.fit_kappa2 if config.fit_kappa2 is not None else is_wide_angle(camera)
+    coarse = _chamfer_fit(scaled_camera(camera, scale), coarse_ev, config, wide)
     camera = scaled_camera(coarse, 1.0 / scale)
+    if config.fit_kappa2 is None:
+        wide = is_wide_angle(camera)
     evidence = line_evidence(image_bgr, kernel)
-    camera, fit = _fine_fit(camera, evidence, config, config.fit_kappa2)
+    camera, fit = _fine_fit(camera, evidence, config, wide)
     n = fit.get("n", 0)
     if "resid" not in fit or n < config.min_line_points:
         return _failure(image_bgr, f"only {n} line points found along the court model", camera)
@@ -722,7 +871,10 @@ def find_landmarks(image_bgr: np.ndarray, config: LandmarkConfig | None = None,
     camera = replace(camera, rms_px=rms)
     if rms > config.max_rms_px:
         return _failure(image_bgr, f"court lines fit poorly (RMS {rms:.2f} px)", camera, rms, n)
-    lms, gaps = visible_landmarks(camera, fit, evidence, config)
+    use_local = config.local_crossings
+    if use_local is None:
+        use_local = is_wide_angle(camera)
+    lms, gaps = visible_landmarks(camera, fit, evidence, config, use_local)
     if len(lms.names) < 4:
         return _failure(image_bgr, f"only {len(lms.names)} landmarks verified", camera, rms, n)
     return LandmarkResult(True, "", lms, camera, rms, n, draw_overlay(image_bgr, camera, lms),

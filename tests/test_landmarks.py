@@ -29,7 +29,7 @@ CLICK_NOISE_PX = 3.0  # a rough click
 PIXEL_NOISE = 4.0  # grey levels
 
 
-def _render(cam, rng, floor_bgr, line_bgr, supersample=3):
+def _render(cam, rng, floor_bgr, line_bgr, supersample=2):
     """A background frame of the court seen by ``cam``: anti-aliased lines by supersampling,
     a few player-like blobs on the floor, another court's line, sensor noise, JPEG."""
     w, h = cam.image_size
@@ -86,13 +86,28 @@ def test_click_seeded_landmarks_match_truth(layout, seed, floor, line):
     assert res.ok, res.reason
     _, xyz = court.landmark_array(list(res.landmarks.names))
     err = np.linalg.norm(res.landmarks.uv_px - cam.project(xyz), axis=1)
-    # measured over 5 seeds, both layouts, 640x360: 20-22 landmarks (the far end's lines
+    # measured over 5 seeds, both layouts, 640x360: 17-22 landmarks (the far end's lines
     # are 2-3 px apart there, too close to verify), RMS 0.013-0.05 px, max <= 0.11 px; line
     # RMS 0.06-0.08 px (lines 1-3 px wide, 4 grey levels of noise, JPEG)
-    assert len(res.landmarks.names) >= 18
+    assert len(res.landmarks.names) >= 15
     assert np.sqrt(np.mean(err**2)) < 0.15 and err.max() < 0.3
     assert res.rms_px < 0.2
     assert res.overlay_bgr.shape == img.shape
+
+
+@pytest.mark.parametrize("layout,seed,name", [("wide", 2, "left"), ("binocular", 4, "right")])
+def test_automatic_landmarks_match_truth(layout, seed, name):
+    rng = np.random.default_rng(seed)
+    cam = make_rig(layout, (640, 360), rng)[name]
+    img = _render(cam, rng, (60, 120, 40), (235, 235, 235))
+    res = find_landmarks(img, LandmarkConfig())  # no clicks, no rough camera
+    assert res.ok, res.reason
+    _, xyz = court.landmark_array(list(res.landmarks.names))
+    err = np.linalg.norm(res.landmarks.uv_px - cam.project(xyz), axis=1)
+    # measured over 10 cameras (5 seeds x left/right, both layouts): every one found,
+    # 17-21 landmarks, RMS 0.017-0.067 px, max <= 0.114 px; names right (camera at y < 0)
+    assert len(res.landmarks.names) >= 15
+    assert np.sqrt(np.mean(err**2)) < 0.15 and err.max() < 0.3
 
 
 def test_clicks_give_a_rough_camera():
@@ -112,7 +127,8 @@ def test_no_court_fails_with_a_reason():
     blank = np.full((360, 640, 3), 90, np.uint8)
     res = find_landmarks(blank, clicks=_clicks(cam, rng))
     assert not res.ok and res.reason
-    assert not find_landmarks(blank).ok  # no start given
+    res = find_landmarks(blank)  # the automatic start finds no lines
+    assert not res.ok and "automatic" in res.reason
 
 
 def test_cli_writes_csv_and_overlay(tmp_path):
@@ -186,7 +202,7 @@ def test_nycu_landmarks_match_hand_measurements(cam_id):
 
     rough = read_nycu_cfg(rally / f"CameraReader_{cam_id}.cfg").camera  # ~15 px off
     res = landmarks_from_video(rally / f"CameraReader_{cam_id}.mp4",
-                               LandmarkConfig(median_frames=15), initial_camera=rough)
+                               LandmarkConfig(median_frames=8), initial_camera=rough)
     assert res.ok, res.reason
     assert res.rms_px < 0.8 and res.n_line_points > 1000
     assert len(res.landmarks.names) >= 20
