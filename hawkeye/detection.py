@@ -7,21 +7,27 @@ on an 8-bit grey image at a working resolution (``downscale``):
 1. Global gain against flicker: the median ratio frame / background over background
    pixels (a sparse grid), applied to the background before differencing.
 2. Difference ``|frame - gain * background|``; the threshold is ``threshold_sigma`` times
-   the measured noise: the robust MAD of the difference over background pixels (tracked
-   over time), or the pixel's own mean absolute difference where that is larger (textured
-   or compressed areas), never a constant.
+   the measured noise, never a constant: the robust MAD of the difference over background
+   pixels, or its tail where the video is compressed (at most ``max_false_pixel_frac`` of
+   background pixels above threshold), tracked over time; or the pixel's own RMS
+   difference where that is larger (flickering edges, textured or compressed areas).
 3. Morphological opening sized to the shuttle's expected size in that part of the image,
    known from the calibration (a ray from the camera through the play volume gives the
    nearest and farthest depth at a coarse grid of image positions): small kernels where a
    far shuttle is only 3-4 px so it survives, bigger ones where it is near.
-4. Connected components (``cv2.connectedComponentsWithStats``) become candidates with a
-   sub-pixel centroid weighted by the difference image, area, elongation and the direction
-   of the major axis (second moments: motion blur), brightness. Blobs far bigger or wider
-   than a (motion-blurred) shuttle at that position are players and are rejected.
+4. Connected components (``cv2.connectedComponentsWithStats``, run block-wise where the
+   mask is sparse; fragments closer than ``group_gap_px`` grouped into one object) become
+   candidates with a sub-pixel centroid weighted by the difference image, area,
+   elongation and the direction of the major axis (second moments: motion blur),
+   brightness. Blobs far bigger, wider or longer than a (motion-blurred) shuttle at that
+   position are players and are rejected; a candidate must also stand
+   ``min_contrast_sigma`` above the local noise (hysteresis).
 5. Selective background update (Wren et al. 1997 running average, masked): background
-   pixels follow the frame (lighting drift); foreground pixels only at a very slow rate,
-   so a player standing still does not burn in; small components that stay put (a shuttle
-   lying on the floor) are blended into the background after ``absorb_still_s``.
+   pixels follow the frame (lighting drift); pixels of objects only at a very slow rate,
+   so a player standing still does not burn in; small blobs that stay put (a shuttle
+   lying on the floor) are blended into the background after ``absorb_still_s``; big blobs
+   whose rim has edges in the background but not in the frame are ghosts (something that
+   left) and are blended in.
 
 ``mog2_detector`` is the baseline a user would try first: OpenCV's MOG2 (Zivkovic 2004)
 followed by the same connected components and measurements.
@@ -42,7 +48,6 @@ _GRID = (32, 18)  # coarse grid of image positions for the expected shuttle size
 _SUBSAMPLE_STEP = 7  # pixels between samples for the gain and noise statistics
 MAX_BLOCK_GROUPS = 40  # above this many block groups, label the whole image at once
 MAD_TO_SIGMA = 1.4826
-MEAN_ABS_TO_SIGMA = 1.2533  # sigma / E|x| for a Gaussian
 
 
 @dataclass(frozen=True)

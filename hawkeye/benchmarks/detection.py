@@ -13,7 +13,7 @@ Per rally and camera:
 Detectors: ours without calibration (``camera=None``), in --quick also ours with the rough
 camera the cfg files give (converted by ``hawkeye.interop``: it only sets the expected
 shuttle size and the play volume), and OpenCV's MOG2 followed by the same connected
-components. The full run scores 600 frames (5 s) of every rally and camera. All run at
+components. The full run scores 300 frames (2.5 s) of every rally and camera. All run at
 half resolution (1024x768; the shuttle is ~6-12 px there). ms/frame is detection only; the
 machine is shared, so timings are indicative.
 """
@@ -38,7 +38,7 @@ WARMUP_FRAMES = 60  # the background is being learnt: not scored
 DOWNSCALE = 2
 QUICK_RALLIES = ("2024-12-19_11-46-04", "2024-12-19_11-47-21")
 QUICK_FRAMES = (200, 500)  # frames scored in --quick (after the warm-up before them)
-FULL_FRAMES = (WARMUP_FRAMES, WARMUP_FRAMES + 600)  # 5 s of every rally (2 h on 2 cores else)
+FULL_FRAMES = (WARMUP_FRAMES, WARMUP_FRAMES + 300)  # 2.5 s of every rally (2 h on 2 cores else)
 
 
 def labels_for(rally_dir: Path, camera: int) -> pd.DataFrame:
