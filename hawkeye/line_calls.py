@@ -36,13 +36,20 @@ SHOT_COLUMNS = ["rally", "shot", "hit_frame", "hit_time_s", "hit_x_m", "hit_y_m"
                 "model", "n_points", "rms_m", "status"]
 
 
+NET_APPROACH_MIN_MPS = 1.0  # along-court speed towards the net that means "heading for it"
+
+
 @dataclass(frozen=True)
 class CallConfig:
     """Settings of the line calls (units in the names)."""
 
     fit: FitConfig = field(default_factory=FitConfig)
     close_sigma: float = 2.0  # |margin| below this many sigma: a close call
-    extra_sigma_m: float = 0.0  # added in quadrature to the contact (e.g. calibration)
+    # Added in quadrature to the contact point's covariance: the calibration's error, common
+    # to every point of a flight and absent from the triangulation covariances. About 5 mm
+    # for a landmark calibration (RMS 0.3-0.5 px over ~30 landmarks, 1-2.5 cm per pixel on
+    # the far court); 0 isolates the fit (hawkeye bench landing's 3D level).
+    extra_sigma_m: float = 0.005
     max_landing_gap_s: float = 0.15  # a landing may be extrapolated this far past the data
     max_landing_height_m: float = 0.8  # ... from a last point no higher than this
     serve_horizon_s: float = 3.0  # how far a returned serve may be extrapolated
@@ -178,16 +185,22 @@ def _with_extra_sigma(c: Contact, extra_sigma_m: float) -> np.ndarray:
     return c.cov_xy_m2 + np.eye(2) * extra_sigma_m**2
 
 
-def _crossed_net(fit: FlightFit, hit_xyz: np.ndarray, t_contact: float,
-                 tolerance_m: float = 0.05) -> bool:
-    """True if the flight ends on the other side of the net from where it was hit and,
-    where the net crossing lies within the measured span, passes above the tape."""
-    y_hit = hit_xyz[1] if np.isfinite(hit_xyz[1]) else fit.position(
-        np.array([fit.t_first_s]))[0, 1]
-    side = np.sign(y_hit)
+def _crossed_net(fit: FlightFit, t_contact: float, tolerance_m: float = 0.05) -> bool:
+    """True unless the fitted flight shows the shuttle failing to cross the net.
+
+    Judged from the flight itself, not from the tracker's hit point (a segmentation may
+    start a shot late): heading for the net and coming down on its own side, or crossing
+    the net plane within the measured span below the tape (less ``tolerance_m``), is
+    ``net``; a flight first seen moving away from the net has already crossed it.
+    """
+    p0 = fit.position(np.array([fit.t_first_s]))[0]
+    v0 = fit.velocity(np.array([fit.t_first_s]))[0]
+    side = np.sign(p0[1])
+    if side == 0:
+        return True
     end = fit.position(np.array([t_contact]))[0]
-    if side == 0 or np.sign(end[1]) == side:
-        return False
+    if np.sign(end[1]) == side:  # net only if clearly heading for it (short fits are noisy)
+        return bool(v0[1] * side > -NET_APPROACH_MIN_MPS)
     t = np.linspace(fit.t_first_s, min(fit.t_last_s, t_contact),
                     max(3, int((fit.t_last_s - fit.t_first_s) / 0.004)))
     p = fit.position(t)
@@ -218,7 +231,7 @@ def _landing_row(rally: int, shot_fits: list[_ShotFit], discipline: str, fps: fl
     if not c.ok:
         row.update(status="lost", reason=c.reason)
         return row, None
-    if not _crossed_net(fit, last.hit_xyz, c.t_s):
+    if not _crossed_net(fit, c.t_s):
         row.update(status="net", reason="the flight does not cross over the net")
         return row, None
     gap_ok = c.extrapolated_s <= config.max_landing_gap_s
@@ -307,7 +320,7 @@ def _serve_call(sf: _ShotFit, is_last: bool, landing: dict, land_contact: Contac
             return {"serve_call": "NONE"}
         c = contact(fit, fps, frame0, horizon_s=config.serve_horizon_s,
                     floor_z_m=config.fit.floor_z_m)
-        if not c.ok or not _crossed_net(fit, server, c.t_s):
+        if not c.ok or not _crossed_net(fit, c.t_s):
             return {"serve_call": "NONE"}
         extrapolated = True
     lc = judge_landing(c.xy_m, _with_extra_sigma(c, config.extra_sigma_m), area,

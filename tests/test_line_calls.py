@@ -18,12 +18,14 @@ from hawkeye.benchmarks.landing import (
 from hawkeye.line_calls import (
     LANDING_COLUMNS,
     SHOT_COLUMNS,
+    CallConfig,
     judge_landing,
     judge_match,
 )
 from hawkeye.simulate import make_rig
 
 FPS = 120.0
+FIT_ONLY = CallConfig(extra_sigma_m=0.0)  # the simulations here have no calibration error
 CONTRACT_LANDING = ["rally", "frame", "time_s", "x_m", "y_m", "call", "margin_m", "sigma_m",
                     "confidence"]
 
@@ -88,7 +90,7 @@ def simulated_match(rig):
     rng = np.random.default_rng(21)
     config = Sim3DConfig(near_line_fraction=0.7, max_shots=3)
     track, shots, truths = simulate_match_3d(rng, rig, "doubles", 6, config)
-    calls = judge_match(track, shots, "doubles", FPS)
+    calls = judge_match(track, shots, "doubles", FPS, FIT_ONLY)
     return calls, truths, score_3d(calls.landings, calls.shots, truths, "doubles")
 
 
@@ -142,6 +144,19 @@ def _single_shot_rally(rng, cams, p0, v0, keep=slice(None), occluded=(0, 6)):
                           np.array([part.frame.max()]), np.array([1.0 * FPS]),
                           p0[None].copy(), np.array(["lost"], dtype=object))
     return part, shots
+
+
+def test_calibration_sigma_widens_the_contact_uncertainty(rig):
+    """The default config adds the calibration's error (common to the whole flight, absent
+    from the triangulation covariances) in quadrature to the fit's."""
+    part, shots = _single_shot_rally(np.random.default_rng(6), rig, [0.5, -5.0, 2.6],
+                                     [0.0, 13.0, 11.0])
+    fit_only = judge_match(part, shots, "singles", FPS, FIT_ONLY).landings.iloc[0]
+    default = judge_match(part, shots, "singles", FPS).landings.iloc[0]
+    extra = CallConfig().extra_sigma_m
+    assert extra > 0 and fit_only.sigma_m < extra
+    assert default.sigma_m == pytest.approx(np.hypot(fit_only.sigma_m, extra), rel=1e-6)
+    assert default.x_m == fit_only.x_m and default.call == fit_only.call
 
 
 def test_too_few_points_gives_a_row_that_says_why(rig):
@@ -211,7 +226,7 @@ def test_confidence_of_fitted_landings_is_calibrated():
         shots = records.Shots(np.array([1]), np.array([1]), np.array([part.frame.min()]),
                               np.array([part.frame.max()]), np.array([FPS]), p0[None],
                               np.array(["still"], dtype=object))
-        row = judge_match(part, shots, "doubles", FPS).landings.iloc[0]
+        row = judge_match(part, shots, "doubles", FPS, FIT_ONLY).landings.iloc[0]
         assert row.status == "landed", row.reason
         true_call = court.call_for(court.margin_m(*f.landing_xy_m, area))
         right.append(row.call == true_call)

@@ -443,7 +443,7 @@ def print_figures(title: str, s: pd.DataFrame) -> None:
 
 
 def run_3d(quick: bool, seed: int = 7) -> pd.DataFrame:
-    from hawkeye.line_calls import judge_match
+    from hawkeye.line_calls import CallConfig, judge_match
     from hawkeye.simulate import make_rig
 
     all_scores = []
@@ -455,7 +455,8 @@ def run_3d(quick: bool, seed: int = 7) -> pd.DataFrame:
         for discipline in ("singles", "doubles"):
             track, shots, truths = simulate_match_3d(rng, cams, discipline, rallies // 2)
             t0 = time.perf_counter()
-            calls = judge_match(track, shots, discipline, FPS)
+            # no calibration error is simulated here: judge with the fit's own uncertainty
+            calls = judge_match(track, shots, discipline, FPS, CallConfig(extra_sigma_m=0.0))
             dt = time.perf_counter() - t0
             print(f"[{layout}/{discipline}] judge_match: {len(shots)} shots in {dt:.1f} s "
                   f"({1000 * dt / max(len(shots), 1):.0f} ms per shot)")
