@@ -53,12 +53,15 @@ class TrackerConfig:
         that start a track.
     init_max_speed_mps : fastest shuttle considered when pairing the first two points.
     max_coast_s : longest gap the filter bridges without a measurement.
+    max_tracks : live tracks at once (the shuttle, players' hands and heads, rackets ...);
+        which of them are shuttle flights is decided when they end.
     still_speed_mps, still_height_m, still_s : the shuttle is "still" (on the floor) when slower
         than still_speed_mps below still_height_m for still_s; the track then ends.
     still_zone_m, still_zone_expiry_s : while a still shuttle stays there (seen within the
         last still_zone_expiry_s), candidates within still_zone_m of it start no new track.
     min_flight_speed_mps : a track never faster than this (a shuttle carried in a hand, a
         foot) is not a flight and is dropped unless it is the landing of a flight.
+    flight_check_s : a track's first points over this long must fit one drag flight.
     rally_gap_s : tracks further apart in time than this belong to different rallies.
     (a new track whose first init_frames points the previous track's filter accepts within
         gate_chi2 continues the same shot: the track was lost, not hit.)
@@ -77,12 +80,14 @@ class TrackerConfig:
     init_gap_frames: int = 1
     init_max_speed_mps: float = 120.0
     max_coast_s: float = 0.25
+    max_tracks: int = 8
     still_speed_mps: float = 0.6
     still_height_m: float = 0.25
     still_s: float = 0.3
     still_zone_m: float = 0.25
     still_zone_expiry_s: float = 0.5
     min_flight_speed_mps: float = 3.0
+    flight_check_s: float = 0.25
     rally_gap_s: float = 4.0
     hit_window_frames: int = 10
     hit_search_frames: int = 2
@@ -219,6 +224,7 @@ class _Segment:
     rows: list[_Row] = field(default_factory=list)
     end: str = "open"
     still_rows: int = 0
+    n_measured: int = 0
 
     @property
     def last_measured_frame(self) -> int:
@@ -241,7 +247,7 @@ class ShuttleTracker:
         self.dt = 1.0 / self.fps
         self.cfg = config
         self.segments: list[_Segment] = []
-        self.active: _Segment | None = None
+        self.tracks: list[_Segment] = []  # live tracks
         self._chains: list[list[int]] = []
         self._still_spots: list[list] = []  # [xyz, last frame seen]
         self._store: list[tuple] = []  # (frame, xyz, cov, uv_l, uv_r)
@@ -267,71 +273,94 @@ class ShuttleTracker:
             ids.append(len(self._store) - 1)
         return self._step(frame, ids)
 
+    @property
+    def active(self) -> _Segment | None:
+        """The most established live track (most measured rows), or None."""
+        if not self.tracks:
+            return None
+        return max(self.tracks, key=lambda s: (s.rows[-1].point >= 0, s.n_measured))
+
     def _step(self, frame: int, ids: list[int]) -> FrameState | None:
-        used = self._advance_active(frame, ids) if self.active is not None else -1
-        free = [i for i in ids if i != used and not self._near_still_spot(i, frame)]
+        used = self._advance_tracks(frame, ids)
+        free = [i for i in ids if i not in used and not self._near_still_spot(i, frame)]
         self._grow_chains(frame, free)
         self._free_by_frame[frame] = free
         self._free_by_frame.pop(frame - self.cfg.init_gap_frames - self.cfg.init_frames - 2, None)
-        if self.active is None or self.active.rows[-1].point < 0:
-            chain = self._confirmed_chain(frame)
-            if chain is not None:
-                if self.active is not None:
-                    self._end_active("lost")
-                self._start_segment(chain)
+        chain = self._confirmed_chain(frame) if len(self.tracks) < self.cfg.max_tracks else None
+        if chain is not None:
+            self._end_coasting_near(self._store[chain[-1]][1])
+            self._start_segment(chain)
         self._expire_still_spots(frame)
-        if self.active is None:
+        best = self.active
+        if best is None:
             return None
-        row = self.active.rows[-1]
+        row = best.rows[-1]
         return FrameState(row.frame, row.x[:3].copy(), row.x[3:].copy(), row.point >= 0,
-                          self.active.track_id)
+                          best.track_id)
 
     def _measurement(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         _, xyz, cov, _, _ = self._store[i]
         R = self.cfg.meas_inflation * cov + self.cfg.meas_floor_m**2 * np.eye(3)
         return xyz, R
 
-    def _advance_active(self, frame: int, ids: list[int]) -> int:
-        seg = self.active
-        seg.kf.predict_dt(self.dt)
-        best, best_d2 = -1, self.cfg.gate_chi2
-        P = seg.kf.P[:3, :3]
-        for i in ids:
-            z, R = self._measurement(i)
-            y = z - seg.kf.x[:3, 0]
-            d2 = float(y @ np.linalg.solve(P + R, y))
-            if d2 <= best_d2:
-                best, best_d2 = i, d2
-        if best >= 0:
-            z, R = self._measurement(best)
-            seg.kf.update(z.reshape(3, 1), _h_jacobian, lambda x: x[:3], R=R)
-        seg.rows.append(_Row(frame, seg.kf.x[:, 0].copy(), best, seg.kf.P.copy()))
-        self._check_end(frame)
-        return best
+    def _advance_tracks(self, frame: int, ids: list[int]) -> set[int]:
+        """Predict every live track, give each at most one candidate (greedy on the
+        Mahalanobis distance inside the gate, each candidate to one track), update."""
+        pairs = []
+        for t, seg in enumerate(self.tracks):
+            seg.kf.predict_dt(self.dt)
+            P = seg.kf.P[:3, :3]
+            for i in ids:
+                z, R = self._measurement(i)
+                y = z - seg.kf.x[:3, 0]
+                d2 = float(y @ np.linalg.solve(P + R, y))
+                if d2 <= self.cfg.gate_chi2:
+                    pairs.append((d2, t, i))
+        pairs.sort()
+        taken_t, used = set(), set()
+        choice = {}
+        for _, t, i in pairs:
+            if t not in taken_t and i not in used:
+                taken_t.add(t)
+                used.add(i)
+                choice[t] = i
+        for t, seg in enumerate(list(self.tracks)):
+            i = choice.get(t, -1)
+            if i >= 0:
+                z, R = self._measurement(i)
+                seg.kf.update(z.reshape(3, 1), _h_jacobian, _hx, R=R)
+                seg.n_measured += 1
+            seg.rows.append(_Row(frame, seg.kf.x[:, 0].copy(), i, seg.kf.P.copy()))
+            self._check_end(seg, frame)
+        return used
 
-    def _check_end(self, frame: int) -> None:
-        seg, cfg = self.active, self.cfg
+    def _end_coasting_near(self, xyz: np.ndarray) -> None:
+        """A new track starting where a coasting one is: the old flight was hit (or lost)."""
+        for seg in list(self.tracks):
+            if seg.rows[-1].point < 0 and np.linalg.norm(seg.rows[-1].x[:3] - xyz) < 1.5:
+                self._end(seg, "lost")
+
+    def _check_end(self, seg: _Segment, frame: int) -> None:
+        cfg = self.cfg
         x = seg.rows[-1].x
         if not in_play_volume(x[None, :3])[0]:
-            self._end_active("lost")
+            self._end(seg, "lost")
             return
         if frame - seg.last_measured_frame > cfg.max_coast_s * self.fps:
-            self._end_active("lost")
+            self._end(seg, "lost")
             return
-        slow = np.linalg.norm(x[3:]) < cfg.still_speed_mps and x[2] < cfg.still_height_m
-        seg.still_rows = seg.still_rows + 1 if slow else 0
-        if seg.still_rows >= cfg.still_s * self.fps:
+        span = int(np.ceil(cfg.still_s * self.fps))
+        if len(seg.rows) >= span and _rows_still(seg.rows[-span:], self._store, self.fps, cfg):
             self._still_spots.append([x[:3].copy(), frame])
-            self._end_active("still")
+            self._end(seg, "still")
 
-    def _end_active(self, reason: str) -> None:
-        seg = self.active
+    def _end(self, seg: _Segment, reason: str) -> None:
         while seg.rows and seg.rows[-1].point < 0:  # trailing coasting is not tracking
             seg.rows.pop()
         seg.end = reason
         if seg.rows:
             self.segments.append(seg)
-        self.active = None
+        self.tracks.remove(seg)
 
     # -- still shuttles ---------------------------------------------------------------------
 
@@ -436,14 +465,7 @@ class ShuttleTracker:
         xyz = np.array([self._store[i][1] for i in chain])
         cov = np.array([self._store[i][2] for i in chain])
         v0 = (xyz[1] - xyz[0]) / ((f[1] - f[0]) * self.dt)
-        limit = chi2.ppf(0.999, 3 * len(chain) - 6)
-        lo, hi = flight.TERMINAL_SPEED_BOUNDS_MPS
-        for vt in (self.cfg.terminal_speed_mps, lo, hi):
-            cfg = replace(self.cfg, terminal_speed_mps=vt)
-            _, c = fit_flight(f, xyz, cov, f[0], np.hstack([xyz[0], v0]), self.fps, cfg)
-            if c <= limit:
-                return True
-        return False
+        return _one_flight(f, xyz, cov, np.hstack([xyz[0], v0]), self.fps, self.cfg)
 
     def _start_segment(self, chain: list[int]) -> None:
         cfg, dt = self.cfg, self.dt
@@ -471,7 +493,8 @@ class ShuttleTracker:
                 kf.update(z.reshape(3, 1), _h_jacobian, _hx, R=R)
             seg.rows.append(_Row(frame, kf.x[:, 0].copy(), i, kf.P.copy()))
         self._extend_backwards(seg)
-        self.active = seg
+        seg.n_measured = sum(r.point >= 0 for r in seg.rows)
+        self.tracks.append(seg)
 
     def _extend_backwards(self, seg: _Segment) -> None:
         """Prepend earlier free points that the new track's flight, run backwards, predicts
@@ -503,8 +526,9 @@ class ShuttleTracker:
 
     def finish(self) -> TrackingResult:
         """Close the open track and segment everything into rallies and shots."""
-        if self.active is not None:
-            self._end_active("lost")
+        for seg in list(self.tracks):
+            self._end(seg, "lost")
+        self.segments.sort(key=lambda s: s.rows[0].frame)
         return segment_tracks(self.segments, self._store, self.fps, self.cfg)
 
 
@@ -543,10 +567,23 @@ class _Flight:
     end: str
 
 
-def _is_still(seg: _Segment, cfg: TrackerConfig) -> bool:
-    speeds = np.array([np.linalg.norm(r.x[3:]) for r in seg.rows])
-    z = np.array([r.x[2] for r in seg.rows])
-    return bool(np.median(speeds) < cfg.still_speed_mps and np.median(z) < cfg.still_height_m)
+def _rows_still(rows: list[_Row], store: list, fps: float, cfg: TrackerConfig) -> bool:
+    """The measured points of these rows stay low and move slower than still_speed_mps:
+    the displacement between the means of the first and the last third, over the time
+    between them (robust to the depth noise that makes filtered speeds jitter)."""
+    m = [r for r in rows if r.point >= 0]
+    if len(m) < 6:
+        return False
+    xyz = np.array([store[r.point][1] for r in m])
+    t = np.array([r.frame for r in m], float) / fps
+    k = len(m) // 3
+    dt_s = t[-k:].mean() - t[:k].mean()
+    moved = np.linalg.norm(xyz[-k:].mean(axis=0) - xyz[:k].mean(axis=0))
+    return bool(np.median(xyz[:, 2]) < cfg.still_height_m and moved < cfg.still_speed_mps * dt_s)
+
+
+def _is_still(seg: _Segment, store: list, fps: float, cfg: TrackerConfig) -> bool:
+    return _rows_still(seg.rows, store, fps, cfg)
 
 
 def _max_speed(seg: _Segment) -> float:
@@ -581,33 +618,106 @@ def _continues(a: _Segment, b: _Segment, store: list, fps: float, cfg: TrackerCo
     return checked > 0
 
 
+def _one_flight(t_frames, xyz_m, cov_m2, state0, fps: float, cfg: TrackerConfig) -> bool:
+    """Measured points lie on one drag flight: the least-squares chi-square, for the nominal
+    or an extreme terminal speed, within the 99.9 % quantile of its degrees of freedom."""
+    limit = chi2.ppf(0.999, 3 * len(t_frames) - 6)
+    lo, hi = flight.TERMINAL_SPEED_BOUNDS_MPS
+    for vt in (cfg.terminal_speed_mps, lo, hi):
+        c = fit_flight(t_frames, xyz_m, cov_m2, t_frames[0], state0, fps,
+                       replace(cfg, terminal_speed_mps=vt))[1]
+        if c <= limit:
+            return True
+    return False
+
+
+def _is_flight(seg: _Segment, store: list, fps: float, cfg: TrackerConfig) -> bool:
+    """A shuttle flight (not a hand, head or racket): fast enough somewhere, and its first
+    flight_check_s of points on one drag flight (a player's body does not fall like one).
+    The first point or two may belong to the flight before a hit: then they are dropped."""
+    if _max_speed(seg) < cfg.min_flight_speed_mps:
+        return False
+    t, xyz, cov = _measured(seg.rows, store)
+    states = {r.frame: r.x for r in seg.rows}
+    for k0 in range(min(3, len(t))):
+        window = (t >= t[k0]) & (t <= t[k0] + cfg.flight_check_s * fps)
+        if window.sum() < cfg.init_frames:
+            window = t >= t[k0]
+        if window.sum() < 3:
+            return False
+        if _one_flight(t[window], xyz[window], cov[window], states[int(t[k0])], fps, cfg):
+            seg.rows = [r for r in seg.rows if r.frame >= t[k0]]
+            return True
+    return False
+
+
+def _measured_frames(seg: _Segment) -> set[int]:
+    return {r.frame for r in seg.rows if r.point >= 0}
+
+
+def _select_flights(segments: list[_Segment], store: list, fps: float,
+                    cfg: TrackerConfig) -> tuple[list[_Segment], list[_Segment]]:
+    """Shuttle flights (overlaps resolved in favour of the longer track) and still segments."""
+    stills = [s for s in segments if _is_still(s, store, fps, cfg)]
+    flights = [s for s in segments
+               if s not in stills and _is_flight(s, store, fps, cfg)]
+    kept: list[_Segment] = []
+    taken: set[int] = set()
+    for seg in sorted(flights, key=lambda s: -s.n_measured):
+        mine = _measured_frames(seg)
+        shared = mine & taken
+        if len(shared) > 0.5 * len(mine):
+            continue
+        if shared:  # trim the frames a longer track already explains
+            seg.rows = [r for r in seg.rows if r.frame not in shared]
+            while seg.rows and seg.rows[-1].point < 0:
+                seg.rows.pop()
+            while seg.rows and seg.rows[0].point < 0:
+                seg.rows.pop(0)
+        if seg.rows:
+            kept.append(seg)
+            taken |= _measured_frames(seg)
+    kept.sort(key=lambda s: s.rows[0].frame)
+    return kept, stills
+
+
+def _rest_after(seg: _Segment, stills: list[_Segment], fps: float, cfg: TrackerConfig):
+    """The still segment where this flight came to rest (starts soon after, close by)."""
+    end = seg.rows[-1]
+    for st in stills:
+        first = st.rows[0]
+        dt_s = (first.frame - end.frame) / fps
+        if -cfg.max_coast_s <= dt_s <= 1.0 and np.linalg.norm(first.x[:3] - end.x[:3]) < 1.0:
+            stills.remove(st)  # a rest ends one flight only
+            return st
+    return None
+
+
 def _group_rallies(
     segments: list[_Segment], store: list, fps: float, cfg: TrackerConfig
 ) -> list[list[_Flight]]:
     """Rallies as lists of flights (shots), in time order."""
+    flights, stills = _select_flights(segments, store, fps, cfg)
     rallies: list[list[_Flight]] = []
     prev: _Segment | None = None
-    for seg in segments:
-        still = _is_still(seg, cfg)
+    prev_still = False
+    for seg in flights:
         gap_s = (seg.rows[0].frame - prev.rows[-1].frame) / fps if prev else np.inf
-        new_rally = prev is None or prev.end == "still" or gap_s > cfg.rally_gap_s
-        if still:
-            if not new_rally and rallies:  # the landing of the flight before: it came to rest
-                rallies[-1][-1].rows.extend(seg.rows)
-                rallies[-1][-1].end = "still"
-                prev = seg
-            continue
-        if _max_speed(seg) < cfg.min_flight_speed_mps:
-            continue
-        if new_rally:
+        if prev is None or prev_still or gap_s > cfg.rally_gap_s:
             rallies.append([_Flight(list(seg.rows), seg.end)])
         elif _continues(prev, seg, store, fps, cfg):
-            rallies[-1][-1].rows.extend(seg.rows)
+            rallies[-1][-1].rows.extend(r for r in seg.rows if r.frame > prev.rows[-1].frame)
             rallies[-1][-1].end = seg.end
         else:
             rallies[-1][-1].end = "hit"
             rallies[-1].append(_Flight(list(seg.rows), seg.end))
-        prev = seg
+        prev, prev_still = seg, seg.end == "still"
+        rest = _rest_after(seg, stills, fps, cfg)
+        if rest is not None:  # the landing: it came to rest
+            last = rallies[-1][-1]
+            last.rows.extend(r for r in rest.rows if r.frame > last.rows[-1].frame)
+            last.end = "still"
+            prev, prev_still = rest, True
     return rallies
 
 

@@ -150,20 +150,20 @@ def test_round_trip_synthetic_match(seed, layout):
 
 def test_rallies_split_where_the_shuttle_lies_still():
     rng = np.random.default_rng(21)
-    parts, all_frames, start = [], [], 0
+    parts, start = [], 0
     for vx in (0.3, 0.5):  # both land within a few cm: the first still spot must expire
-        frames = np.arange(start, start + 50)
-        p0 = np.array([0.0, -5.0, 1.0])
-        _, pts = _points_of_flight(p0, np.array([vx, 14.0, 8.0]), frames - start, rng)
+        p0, v0 = np.array([0.0, -5.0, 1.0]), np.array([vx, 14.0, 8.0])
+        n_fly = int(flight.integrate_until_floor(p0, v0)[3] * FPS)
+        frames = np.arange(start, start + n_fly)
+        _, pts = _points_of_flight(p0, v0, frames - start, rng)
         pts = Points3D(frames, pts.xyz_m, pts.cov_m2, pts.uv_left, pts.uv_right, pts.reproj_px)
         rest = pts.xyz_m[-1] * [1, 1, 0] + [0, 0, 0.02]
-        still_frames = np.arange(start + 50, start + 110)
+        still_frames = np.arange(start + n_fly, start + n_fly + 60)
         k = len(still_frames)
         still = Points3D(still_frames, rest + rng.normal(0, 0.005, (k, 3)),
                          np.tile(np.eye(3) * 0.005**2, (k, 1, 1)), np.zeros((k, 2)),
                          np.zeros((k, 2)), np.zeros(k))
         parts += [pts, still]
-        all_frames.append(frames)
         start += 150
     res = tracking.track_points(Points3D.concat(parts), FPS, start)
     assert res.shots.rally.tolist() == [1, 2]

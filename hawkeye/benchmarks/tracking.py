@@ -176,12 +176,6 @@ def synthetic_detections(
     return dets, seen["left"] & seen["right"]
 
 
-def run(quick: bool = False) -> None:
-    """Print the tracking figures."""
-    t0 = time.perf_counter()
-    print(f"tracking bench ({'quick' if quick else 'full'}) ... {time.perf_counter() - t0:.1f} s")
-
-
 # --- scoring ------------------------------------------------------------------------------
 
 
@@ -237,3 +231,194 @@ def score(truth_frame, truth_xyz, both_visible, hits, n_rallies, points, result,
         rallies_true=n_rallies,
         rallies_found=len(set(result.shots.rally.tolist())),
     )
+
+
+# --- end to end from video -------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class VideoTruth:
+    """Truth of a simulated match, per left frame in flight: the cork centre and the blob
+    centroid (cork shifted back by ``flight.blob_offset_m`` along the velocity)."""
+
+    frame: np.ndarray
+    cork_m: np.ndarray
+    centroid_m: np.ndarray
+    both_visible: np.ndarray
+    hits: list
+    rallies: int
+    landings: np.ndarray  # (R, 3) [frame, x, y]
+
+
+def read_video_truth(match, cams: dict[str, CameraModel]) -> VideoTruth:
+    """Truth tables of a simulated match folder (``hawkeye.workspace.Match``)."""
+    import pandas as pd
+
+    traj = pd.read_csv(match.truth_path("trajectory.csv"))
+    shots = pd.read_csv(match.truth_path("shots.csv"))
+    land = pd.read_csv(match.truth_path("landings.csv"))
+    cork = traj[["x", "y", "z"]].to_numpy(float)
+    vel = np.zeros_like(cork)
+    for _, idx in traj.groupby(["rally", "shot"]).indices.items():
+        if len(idx) >= 2:
+            vel[idx] = np.gradient(cork[idx], traj["frame"].to_numpy(float)[idx], axis=0)
+    unit = vel / np.maximum(np.linalg.norm(vel, axis=1, keepdims=True), 1e-9)
+    centroid = cork - flight.blob_offset_m() * unit
+    vis = np.ones(len(cork), bool)
+    for cam in cams.values():
+        vis &= cam.in_image(cam.project(cork), 2.0)
+    hits = [(int(r.rally), int(r.shot), float(r.hit_frame), None) for r in shots.itertuples()]
+    landings = land[["frame", "x_m", "y_m"]].to_numpy(float)
+    return VideoTruth(traj["frame"].to_numpy(int), cork, centroid, vis, hits,
+                      int(land["rally"].nunique()), landings)
+
+
+def _truth_with_rest(truth: VideoTruth, n_frames: int):
+    """Frames and centroids including the shuttle lying at its landing spot after a rally
+    (the truth trajectory stops at the landing) until the next rally's first frame."""
+    frames, xyz = [truth.frame], [truth.centroid_m]
+    starts = [truth.frame[truth.frame > f].min() if np.any(truth.frame > f) else n_frames
+              for f in truth.landings[:, 0]]
+    for (f_land, x, y), end in zip(truth.landings, starts, strict=True):
+        f = np.arange(int(np.ceil(f_land)), int(end))
+        frames.append(f)
+        xyz.append(np.tile([x, y, flight.SHUTTLE.cork_radius_m + 0.01], (len(f), 1)))
+    return np.concatenate(frames), np.vstack(xyz)
+
+
+def _detect_video(match, cams):
+    """Both detectors over the match videos: {name: {"left": Detections, "right": ...}},
+    per-frame detection milliseconds (both cameras), frame count, fps."""
+    from hawkeye import detection, video
+
+    info = match.read_info()
+    reader = video.StereoReader(match.video_path("left"), match.video_path("right"),
+                                int(round(info.right_offset_frames)))
+    out = {"hawkeye": {"left": [], "right": []}, "mog2": {"left": [], "right": []}}
+    ms = {"hawkeye": 0.0, "mog2": 0.0}
+    n = 0
+    with reader:
+        fps = reader.fps
+        ours = {k: detection.ShuttleDetector(cams[k], fps, detection.DetectorConfig())
+                for k in ("left", "right")}
+        mog = {k: detection.mog2_detector(fps) for k in ("left", "right")}
+        for i, left, right in reader:
+            for name, dets in (("hawkeye", ours), ("mog2", mog)):
+                t0 = time.perf_counter()
+                out[name]["left"].append(dets["left"].detect(left, i))
+                out[name]["right"].append(dets["right"].detect(right, i))
+                ms[name] += 1000 * (time.perf_counter() - t0)
+            n += 1
+    dets = {name: {k: Detections.concat(v) for k, v in d.items()} for name, d in out.items()}
+    return dets, {k: v / max(n, 1) for k, v in ms.items()}, n, fps
+
+
+def _cameras_for(match, rig_dir, echo) -> dict[str, CameraModel]:
+    """Calibrated cameras from the simulated landmarks (hawkeye.calibration), else the truth."""
+    from hawkeye.workspace import Rig, read_cameras
+
+    try:
+        from hawkeye import calibration
+
+        cams = calibration.calibrate_rig(Rig(rig_dir)).cameras
+        echo("  cameras: calibrated from the simulated landmarks (hawkeye.calibration)")
+        return cams
+    except Exception as e:  # noqa: BLE001 - any failure falls back to the truth, said aloud
+        echo(f"  cameras: TRUE cameras from truth/cameras.json (calibration unavailable: {e})")
+        return read_cameras(match.truth_path("cameras.json"))
+
+
+def _score_video(truth: VideoTruth, points, result, n_frames, false_m=0.10):
+    frames, xyz = _truth_with_rest(truth, n_frames)
+    both = np.zeros(len(frames), bool)
+    both[: len(truth.frame)] = truth.both_visible  # flight frames only, not the rest
+    return score(frames, xyz, both, truth.hits, truth.rallies, points, result, false_m)
+
+
+def _print_scores(label: str, s: Scores, echo) -> None:
+    echo(f"  {label}: both-visible frames {s.both_visible_frames}; 3D point in "
+         f"{100 * s.stereo_recall:.1f} % (stereo) / {100 * s.track_recall:.1f} % (track); "
+         f"false points {100 * s.false_point_share:.2f} %; RMS {1000 * s.rms_error_m:.1f} mm; "
+         f"hits within 1 frame {100 * s.hits_within_1_frame:.0f} % "
+         f"(without serves {100 * s.rally_hits_within_1_frame:.0f} %); "
+         f"rallies {s.rallies_found}/{s.rallies_true}")
+
+
+def bench_video(layout: str, quick: bool, workdir, echo=print) -> None:
+    """Simulate one match of ``layout``, detect, triangulate, track and print the figures."""
+    from pathlib import Path
+
+    from hawkeye.simulate import SimConfig, simulate_workspace
+    from hawkeye.workspace import Match
+
+    size = (640, 360) if quick else (1280, 720)
+    cfg = SimConfig(rallies=1 if quick else 2, seed=7 if layout == "wide" else 8,
+                    image_size=size, layout=layout)
+    ws = Path(workdir) / f"{layout}_{size[0]}x{size[1]}_r{cfg.rallies}_s{cfg.seed}"
+    match_dir = ws / "matches" / "sim"
+    t0 = time.perf_counter()
+    if not (match_dir / "right.mp4").exists():
+        simulate_workspace(ws, cfg, force=True)
+    echo(f"{layout} rig, {size[0]}x{size[1]} @ {cfg.fps:g} fps, {cfg.rallies} rallies "
+         f"(simulated in {time.perf_counter() - t0:.0f} s, {ws})")
+    match = Match(match_dir)
+    cams = _cameras_for(match, ws / "calibration" / "sim", echo)
+    score_match(match, cams, echo)
+
+
+def score_match(match, cams: dict[str, CameraModel], echo=print) -> None:
+    """Detect (ours and MOG2), triangulate, track and score one simulated match folder."""
+    from hawkeye import stereo, tracking
+    from hawkeye.workspace import read_cameras
+
+    truth = read_video_truth(match, read_cameras(match.truth_path("cameras.json")))
+    dets, ms, n, fps = _detect_video(match, cams)
+    for name in ("hawkeye", "mog2"):
+        t1 = time.perf_counter()
+        pts = stereo.match_frames(cams, dets[name]["left"], dets[name]["right"])
+        t2 = time.perf_counter()
+        res = tracking.track_points(pts, fps, n)
+        t3 = time.perf_counter()
+        s = _score_video(truth, pts, res, n)
+        _print_scores(f"{name} detector", s, echo)
+        echo(f"    detection {ms[name]:.1f} ms/frame (both cameras), stereo "
+             f"{1000 * (t2 - t1) / n:.2f} ms/frame, tracking {1000 * (t3 - t2) / n:.2f} "
+             f"ms/frame; candidates/frame {len(dets[name]['left']) / n:.1f} left, "
+             f"{len(dets[name]['right']) / n:.1f} right; 3D candidates {len(pts) / n:.2f}/frame")
+
+
+def bench_synthetic(quick: bool, echo=print) -> None:
+    """Stereo + tracking on synthetic detections (no detector): both rigs, several seeds."""
+    from hawkeye import stereo, tracking
+    from hawkeye.simulate import make_rig
+
+    seeds = range(2) if quick else range(6)
+    for layout in ("wide", "binocular"):
+        rows = []
+        for seed in seeds:
+            rng = np.random.default_rng(1000 + seed)
+            cams = make_rig(layout, (1280, 720), rng)
+            truth = synthetic_match(rng, 120.0, rallies=3)
+            dets, both = synthetic_detections(cams, truth, rng, noise_px=0.3)
+            pts = stereo.match_frames(cams, dets["left"], dets["right"])
+            res = tracking.track_points(pts, truth.fps, truth.n_frames)
+            rows.append(score(truth.frame, truth.xyz_m, both & ~truth.still, truth.hits, 3,
+                              pts, res))
+        mean = Scores(*[float(np.nanmean([getattr(r, f) for r in rows]))
+                        for f in Scores.__dataclass_fields__])
+        _print_scores(f"synthetic {layout} 720p 120 fps 0.3 px, {len(rows)} matches (mean)",
+                      mean, echo)
+
+
+def run(quick: bool = False, workdir: str | None = None) -> None:
+    """Print the tracking figures (see the module docstring). ``workdir`` keeps the
+    simulated workspaces (default: a temporary folder, removed afterwards)."""
+    import tempfile
+
+    t0 = time.perf_counter()
+    print(f"tracking bench ({'quick' if quick else 'full'})")
+    bench_synthetic(quick)
+    with tempfile.TemporaryDirectory(prefix="hawkeye-bench-tracking-") as tmp:
+        for layout in ("wide", "binocular"):
+            bench_video(layout, quick, workdir or tmp)
+    print(f"done in {time.perf_counter() - t0:.0f} s")
