@@ -335,9 +335,9 @@ def _shot_row(shot_id: int, trajectory: pd.DataFrame, speed: np.ndarray,
     apex = _num(first.get("apex_z_m"))
     if not np.isfinite(apex) and len(xyz):
         apex = float(np.nanmax(xyz[:, 2]))
-    serve = _text(first.get("serve_call"))
-    if serve:
-        serve = f"serve {serve} {format_margin_mm(_num(first.get('serve_margin_m')))}"
+    serve = _text(first.get("serve_call")).upper()
+    serve = f"serve {serve} {format_margin_mm(_num(first.get('serve_margin_m')))}" \
+        if serve in CALL_COLOURS else ""
     end_y = float(xyz[-1, 1]) if len(xyz) else math.nan
     apex_y = float(xyz[np.nanargmax(xyz[:, 2]), 1]) if len(xyz) else math.nan
     launch = math.nan
