@@ -178,7 +178,27 @@ def _fit_rally(track: records.Track, shots: records.Shots, rally: int, fps: floa
         t_end = float(t.max()) if len(t) else float("nan")
         out.append(_ShotFit(rally, s, fit, hit_t, t_end, int(sel.sum()), str(shots.end[i]),
                             np.asarray(shots.hit_xyz_m[i], dtype=float)))
+    if len(out) >= 2 and not (out[-1].fit.ok and out[-1].fit.model == "drag"):
+        out[-1] = _merged_last(track, out[-2], out[-1], config)
     return out
+
+
+def _merged_last(track: records.Track, prev: _ShotFit, last: _ShotFit, config: CallConfig
+                 ) -> _ShotFit:
+    """A last shot too short for the physics may be the tail of the previous flight cut by
+    a spurious hit: if both together fit one drag flight, use it for the landing."""
+    from dataclasses import replace
+
+    sel = ((track.rally == last.rally) & np.isin(track.shot, [prev.shot, last.shot])
+           & track.measured.astype(bool) & np.all(np.isfinite(track.xyz_meas_m), axis=1))
+    fit = fit_flight(track.time_s[sel], track.xyz_meas_m[sel], track.cov_meas_m2[sel],
+                     config.fit)
+    in_last = track.shot[sel] == last.shot
+    explained = fit.inliers[in_last].sum() >= 0.8 * (~fit.after_contact[in_last]).sum()
+    if not (fit.ok and fit.model == "drag" and explained):
+        return last
+    fit = replace(fit, reason=f"shots {prev.shot} and {last.shot} fitted as one flight")
+    return replace(last, fit=fit, n_points=int(sel.sum()))
 
 
 def _with_extra_sigma(c: Contact, extra_sigma_m: float) -> np.ndarray:

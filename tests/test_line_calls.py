@@ -180,6 +180,30 @@ def test_polynomial_fallback_is_labelled_in_the_output(rig):
     assert row.status == "landed" and row.call in ("IN", "OUT")
 
 
+def test_spurious_hit_before_a_short_last_shot_is_merged_back(rig):
+    """The tracker cut the final descent after a false hit: the last 'shot' has too few
+    points, but with the previous one it is one drag flight, so the landing is called."""
+    part, shots = _single_shot_rally(np.random.default_rng(7), rig, [0.5, -5.0, 2.6],
+                                     [0.0, 13.0, 11.0], occluded=(0, 0))
+    flight_rows = np.flatnonzero(part.xyz_meas_m[:, 2] > 0.1)
+    cut = flight_rows[-4]  # the last four flight points (and the rest) become shot 2
+    shot = np.where(np.arange(len(part)) >= cut, 2, 1)
+    part = records.Track(**{**{f: getattr(part, f) for f in part.__dataclass_fields__},
+                            "shot": shot})
+    two = records.Shots(np.array([1, 1]), np.array([1, 2]),
+                        np.array([part.frame[0], part.frame[cut]]),
+                        np.array([part.frame[cut - 1], part.frame[-1]]),
+                        np.array([FPS, float(part.frame[cut])]),
+                        np.vstack([shots.hit_xyz_m, part.xyz_meas_m[cut]]),
+                        np.array(["hit", "still"], dtype=object))
+    row = judge_match(part, two, "singles", FPS).landings.iloc[0]
+    assert row.status == "landed" and row.model == "drag"
+    _, ps, _, _ = flight.integrate_until_floor(np.array([0.5, -5.0, 2.6]),
+                                               np.array([0.0, 13.0, 11.0]))
+    err = np.hypot(row.x_m - ps[-1, 0], row.y_m - ps[-1, 1])
+    assert err < 4 * row.sigma_m
+
+
 def test_track_lost_high_up_gives_no_landing(rig):
     part, shots = _single_shot_rally(np.random.default_rng(3), rig, [0.5, -5.0, 2.6],
                                      [0.0, 13.0, 11.0])
