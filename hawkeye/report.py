@@ -582,7 +582,10 @@ def render_rally_flight(trajectory: pd.DataFrame, shot_table: pd.DataFrame,
     return _png(fig)
 
 
-def _mark_shots(ax_top, ax_side, shot_table: pd.DataFrame) -> None:
+def _mark_shots(ax_top, ax_side, shot_table: pd.DataFrame, max_named: int = 8) -> None:
+    """Hit points numbered; with few shots also their types, apexes and net clearances
+    (the table below the figure has them all)."""
+    detailed = len(shot_table) <= max_named
     for r in shot_table.itertuples():
         if not np.isfinite(r.hit_y_m):
             continue
@@ -590,8 +593,11 @@ def _mark_shots(ax_top, ax_side, shot_table: pd.DataFrame) -> None:
         ax_top.annotate(str(r.shot), (r.hit_x_m, r.hit_y_m), xytext=(4, 3), fontsize=7,
                         textcoords="offset points", zorder=6)
         ax_side.scatter([r.hit_y_m], [r.hit_z_m], s=28, c="white", edgecolors="black", zorder=5)
-        ax_side.annotate(f"{r.shot}: {r.type}", (r.hit_y_m, r.hit_z_m), xytext=(4, 4),
-                         textcoords="offset points", fontsize=7)
+        ax_side.annotate(f"{r.shot}: {r.type}" if detailed else str(r.shot),
+                         (r.hit_y_m, r.hit_z_m), xytext=(4, 4), textcoords="offset points",
+                         fontsize=7)
+        if not detailed:
+            continue
         if np.isfinite(r.apex_y_m) and r.apex_z_m > r.hit_z_m + 0.1:
             ax_side.scatter([r.apex_y_m], [r.apex_z_m], marker="^", s=22, c="dimgrey",
                             zorder=5)

@@ -276,6 +276,19 @@ def test_landing_map_draws_each_landing_at_its_court_position():
         assert (r > g + 40 and r > b + 40) == hot, (x, y, (b, g, r))
 
 
+def test_sigma_ellipse_follows_the_contact_covariance():
+    a, b, angle = 0.30, 0.05, math.radians(30)
+    rot = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
+    cov = rot @ np.diag([a * a, b * b]) @ rot.T
+    row = pd.Series({"x_m": 1.0, "y_m": 2.0, "call": "IN", "sigma_m": 0.02,
+                     "cov_xx_m2": cov[0, 0], "cov_xy_m2": cov[0, 1], "cov_yy_m2": cov[1, 1]})
+    ellipse = report._sigma_ellipse(row)
+    assert (ellipse.width, ellipse.height) == (pytest.approx(2 * a), pytest.approx(2 * b))
+    assert ellipse.angle % 180 == pytest.approx(30.0)
+    circle = report._sigma_ellipse(row.drop(["cov_xx_m2", "cov_xy_m2", "cov_yy_m2"]))
+    assert circle.radius == pytest.approx(0.02)
+
+
 def test_line_closeup_is_to_millimetre_scale():
     # 19 mm beyond the near back boundary (its strip: y in [-6.70, -6.66])
     landing = pd.Series({"rally": 2, "frame": 100.0, "x_m": 0.3, "y_m": -6.719, "call": "OUT",
