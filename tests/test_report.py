@@ -326,6 +326,7 @@ def test_crops_show_the_shuttle_where_it_was_detected(workspace):
     crops = report.camera_crops(w["landings"], w["traj"], w["cams"],
                                 {k: w["match"].video_path(k) for k in w["cams"]})
     assert sorted(crops) == [0, 1]  # rally 3 has no contact
+    checked = 0
     for items in crops.values():
         for crop in items:
             assert crop.image_rgb is not None and len(crop.detections_px)
@@ -338,6 +339,8 @@ def test_crops_show_the_shuttle_where_it_was_detected(workspace):
             if frame_rows.empty or not np.isfinite(frame_rows[f"u_{crop.camera}"]).all():
                 continue
             assert np.linalg.norm(cork - crop.detections_px[-1]) < 3.0
+            checked += 1
+    assert checked >= 2
 
 
 def test_report_from_folder_prints_the_csv_margins(workspace):
