@@ -188,9 +188,11 @@ def process_match(
                     "calibration_rms_px": {k: c.rms_px for k, c in cams.items()},
                     "frames_processed": n_frames,
                     "frames_with_point": frames_with_point,
+                    "right_offset_frames": int(round(info.right_offset_frames)),
                     "stopped_early_at": stopped,
                 },
-                video_paths={k: match.video_path(k) for k in cams} if config.replay_video else None,
+                video_paths={k: match.video_path(k) for k in cams},
+                config=report.ReportConfig(replay_video=config.replay_video),
             )
         _stage(timings, "report", t0)
     return MatchResult(
