@@ -13,7 +13,15 @@ point along the normal of the nearest edge of the in-area
 (``sqrt(n^T C n)``, C the contact point's 2x2 covariance, n the unit gradient of
 ``court.margin_m``). ``confidence = Phi(|margin| / sigma_m)`` (normal approximation), the
 probability that the call is right; a call with ``|margin| < close_sigma * sigma_m``
-is marked ``close``.
+is marked ``close``. The contact covariance is the fit's plus ``CallConfig.extra_sigma_m``
+(the calibration's error) in quadrature.
+
+``landings.status`` (``call`` is ``NONE`` unless ``landed``; ``reason`` says why):
+``landed`` (a floor contact from the fitted flight, at most ``max_landing_gap_s`` past a
+last point no higher than ``max_landing_height_m``), ``net`` (the flight does not get over
+the net), ``lost`` (the track ends high up or the flight never reaches the floor),
+``too_few_points``, ``fit_failed``, ``no_track``. ``model`` says which fit gave it
+(``drag``, or the ``poly`` fallback).
 """
 
 from __future__ import annotations
