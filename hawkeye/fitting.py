@@ -9,16 +9,20 @@ Models (``FlightFit.model``):
 - ``drag``: the physical flight, quadratic drag (``hawkeye.flight``; Cohen et al. 2015),
   parameters ``[x0, y0, z0, vx0, vy0, vz0, Vt]``: the cork's position (m) and velocity (m/s)
   at ``t_ref_s`` and the terminal speed, bounded by ``flight.TERMINAL_SPEED_BOUNDS_MPS``.
-  Integrated by fixed-step RK4 on a grid of ``FitConfig.step_s`` (a few ms is accurate for
-  this smooth ODE), evaluated between grid nodes by cubic Hermite interpolation on the
-  nodes' positions and velocities (4th-order accurate).
+  Integrated by fixed-step RK4 on a grid of ``FitConfig.step_s`` (default 8 ms: under
+  0.05 mm model error even for a 90 m/s smash, tested against ``flight.integrate``),
+  evaluated between grid nodes by cubic Hermite interpolation on the nodes' positions and
+  velocities (4th-order accurate). The Jacobian is a forward difference over a batch of
+  perturbed parameter vectors integrated together; a shot fits in a few tenths of a second.
 - ``poly``: the fallback where physics cannot fit (too few points, or a flight the drag
   model does not explain): the cork as a polynomial in ``t - t_ref_s`` per axis.
 
 Fit: residuals whitened by each point's covariance (``r = L^-1 (meas - pred)``,
 ``cov = L L^T``), so they are in units of sigma. A robust pass (soft-L1 loss, Triggs et al.
-2000 / scipy ``least_squares``), then points farther than ``reject_sigma`` (Mahalanobis) and
-points after the fitted floor contact are dropped and the fit repeated with a plain
+2000 / scipy ``least_squares``) on the points before any that may be the shuttle at rest
+(low and slow, or a long low run), then points farther than ``reject_sigma``
+(Mahalanobis) and points after the fitted floor contact are dropped (the rest points
+are taken back where they fit before the contact) and the fit repeated with a plain
 quadratic loss until the inlier set is stable. Parameter covariance
 ``(J^T J)^-1 * max(1, chi2 / dof)`` (Gauss-Newton). The contact point's covariance is that
 covariance pushed through the numerical Jacobian of the map parameters -> contact (x, y).
