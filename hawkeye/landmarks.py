@@ -37,6 +37,7 @@ from hawkeye.camera import CameraModel
 from hawkeye.errors import InputError
 from hawkeye.workspace import Landmarks, atomic_file, write_landmarks
 
+_LAST_COVERAGE = [float("nan")]  # debugging aid: the last fit's line coverage
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}
 _CLEARANCE_M = 0.10  # sample points this close to a crossing line are skipped (ambiguous profile)
 _X_HALF_M = court.HALF_WIDTH_DOUBLES_M - court.LINE_WIDTH_M / 2  # doubles side centre-line
@@ -58,6 +59,7 @@ class LandmarkConfig:
     fit_kappa2: bool | None = None  # None: fit kappa2 for a wide-angle lens (is_wide_angle)
     principal_point_prior_fraction: float = 0.05  # 1-sigma of (cx, cy) about the start, of w
     min_line_points: int = 40  # fewer accepted line points and the fit fails
+    min_line_coverage: float = 0.6  # the fit fails if fewer of its line samples are found
     max_rms_px: float = 2.5  # a fit with a larger line RMS is reported as failed
     min_landmark_support_m: float = 0.8  # each line of a landmark seen within this distance
     landmark_margin_px: float = 2.0  # landmarks this close to the border are left out
@@ -149,6 +151,15 @@ def _noise_level(evidence: np.ndarray) -> float:
     med = float(np.median(evidence))
     mad = float(np.median(np.abs(evidence - med)))
     return max(1.4826 * mad, 0.5)
+
+
+def line_mask(evidence: np.ndarray, contrast_fraction: float = 0.3) -> np.ndarray:
+    """(h, w) uint8 0/1: pixels standing clearly out as line: above the noise (4 sigma) and
+    above ``contrast_fraction`` of the strong lines' contrast (99.5th percentile), so the
+    weak ridges of a textured floor (boards, tiles) do not count."""
+    strong = float(np.percentile(evidence, 99.5))
+    thr = max(float(np.median(evidence)) + 4.0 * _noise_level(evidence), contrast_fraction * strong)
+    return (evidence > thr).astype(np.uint8)
 
 
 # --- the court model ---------------------------------------------------------------------
@@ -391,7 +402,7 @@ def auto_clicks(image_bgr: np.ndarray, config: LandmarkConfig) -> dict[str, tupl
                        interpolation=cv2.INTER_AREA) if scale < 1 else image_bgr
     kernel = config.tophat_kernel_px or max(5, round(w / 100))
     ev = line_evidence(small, max(5, round(kernel * scale)))
-    mask = (ev > np.median(ev) + 4.0 * _noise_level(ev)).astype(np.uint8)
+    mask = line_mask(ev, 0.15)  # strong lines only: a textured floor's ridges make no Hough lines
     lines = _hough_lines(mask, config.auto_max_lines)
     if len(lines) < 4:
         raise ValueError(f"only {len(lines)} straight lines found")
@@ -402,7 +413,8 @@ def auto_clicks(image_bgr: np.ndarray, config: LandmarkConfig) -> dict[str, tupl
     fams = [_homogeneous(lines[label == k]) for k in (0, 1)]
     if min(len(f) for f in fams) < 2:
         raise ValueError("court lines of only one direction found")
-    dist = cv2.distanceTransform(1 - mask, cv2.DIST_L2, 5)
+    # scored on every line pixel above the noise (the far, faint lines count too)
+    dist = cv2.distanceTransform(1 - line_mask(ev, 0.0), cv2.DIST_L2, 5)
     near_line = (dist < 2.0).ravel()  # Hough lines miss the lens's slight bending
     outline = _court_outline_samples(0.05)
     floor_pts = np.column_stack([outline, np.ones(len(outline))])
@@ -477,8 +489,7 @@ def _quad(quad: np.ndarray, min_area_px2: float, min_side_px: float) -> np.ndarr
 def _chamfer_fit(camera: CameraModel, evidence: np.ndarray, config: LandmarkConfig,
                  fit_kappa2: bool) -> CameraModel:
     """Pull the projected centre-lines onto the thresholded evidence (distance transform)."""
-    noise = _noise_level(evidence)
-    mask = (evidence > np.median(evidence) + 4.0 * noise).astype(np.uint8)
+    mask = line_mask(evidence, 0.0)  # every line pixel above the noise: the faint far lines too
     dist = cv2.distanceTransform(1 - mask, cv2.DIST_L2, 5).astype(np.float32)
     free = ["r0", "r1", "r2", "t0", "t1", "t2", "f", "k1"] + (["k2"] if fit_kappa2 else [])
     samples = model_samples(camera, 3.0, 0.0)
@@ -631,7 +642,8 @@ def _fine_fit(camera: CameraModel, evidence: np.ndarray, config: LandmarkConfig,
                 break
             keep = new_keep
         last = {"xyz": xyz[keep], "uv": targets[keep], "line": s["line"][valid][keep],
-                "resid": r[keep], "n": int(keep.sum())}
+                "resid": r[keep], "n": int(keep.sum()),
+                "coverage": float(keep.sum() / len(s["xyz"]))}
     return camera, last
 
 
@@ -869,12 +881,17 @@ def find_landmarks(image_bgr: np.ndarray, config: LandmarkConfig | None = None,
         return _failure(image_bgr, f"only {n} line points found along the court model", camera)
     rms = float(np.sqrt(np.mean(fit["resid"] ** 2)))
     camera = replace(camera, rms_px=rms)
+    if fit["coverage"] < config.min_line_coverage:
+        # a court fitted one line off explains only part of its own lines
+        return _failure(image_bgr, f"only {fit['coverage']:.0%} of the court's visible lines "
+                                   "found where the fit puts them", camera, rms, n)
     if rms > config.max_rms_px:
         return _failure(image_bgr, f"court lines fit poorly (RMS {rms:.2f} px)", camera, rms, n)
     use_local = config.local_crossings
     if use_local is None:
         use_local = is_wide_angle(camera)
     lms, gaps = visible_landmarks(camera, fit, evidence, config, use_local)
+    _LAST_COVERAGE[0] = fit["coverage"]
     if len(lms.names) < 4:
         return _failure(image_bgr, f"only {len(lms.names)} landmarks verified", camera, rms, n)
     return LandmarkResult(True, "", lms, camera, rms, n, draw_overlay(image_bgr, camera, lms),

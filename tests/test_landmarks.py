@@ -110,6 +110,26 @@ def test_automatic_landmarks_match_truth(layout, seed, name):
     assert np.sqrt(np.mean(err**2)) < 0.15 and err.max() < 0.3
 
 
+@pytest.mark.parametrize("layout,seed", [("wide", 0), ("binocular", 3)])
+def test_automatic_on_the_simulators_hall(layout, seed):
+    """The simulator's own renderer: a Brown-Conrady lens (not Tsai's model, tangential
+    terms too), textured floor boards, walls, net and posts."""
+    from hawkeye import render
+
+    rng = np.random.default_rng(seed)
+    cam = make_rig(layout, (640, 360), rng)["left"]
+    lens = render.Lens(cam, "brown", render.brown_for_camera(cam, rng))
+    img = render.render_background(lens, render.make_style(rng), 2).image
+    res = find_landmarks(img, LandmarkConfig())
+    assert res.ok, res.reason
+    _, xyz = court.landmark_array(list(res.landmarks.names))
+    err = np.linalg.norm(res.landmarks.uv_px - lens.project(xyz), axis=1)
+    # measured over 5 halls (seeds 0-4, both layouts, Brown and Tsai lenses): all found
+    # automatically, 16-21 landmarks, RMS 0.011-0.025 px, max <= 0.045 px
+    assert len(res.landmarks.names) >= 14
+    assert np.sqrt(np.mean(err**2)) < 0.1 and err.max() < 0.2
+
+
 def test_clicks_give_a_rough_camera():
     rng = np.random.default_rng(5)
     cam = make_rig("wide", (640, 360), rng)["right"]
