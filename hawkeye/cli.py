@@ -154,11 +154,12 @@ def landmarks(
     camera: Annotated[Path | None, typer.Option(help="a rough camera file instead")] = None,
     overlay: Annotated[Path | None, typer.Option(help="PNG of the fitted court")] = None,
     frames: Annotated[int | None, typer.Option(help="frames in the background median")] = None,
+    end: Annotated[str, typer.Option(help="automatic start: camera beyond near|far end")] = "near",
 ) -> None:
     """Find the court lines, fit the court with lens distortion, write the landmark CSV."""
     from hawkeye.landmarks import run_landmarks
 
-    r = run_landmarks(source, out, clicks, overlay, frames, camera)
+    r = run_landmarks(source, out, clicks, overlay, frames, camera, camera_end=end)
     typer.echo(f"{len(r.landmarks.names)} landmarks -> {out}; line fit RMS {r.rms_px:.2f} px "
                f"over {r.n_line_points} line points")
 

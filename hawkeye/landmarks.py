@@ -841,8 +841,9 @@ def find_landmarks(image_bgr: np.ndarray, config: LandmarkConfig | None = None,
 
     image_bgr : (h, w, 3) uint8 BGR frame (players may be in it; a median is better).
     clicks : {landmark name: (u, v) raw pixels}, >= 4 rough floor landmarks; or
-    initial_camera : a rough camera of this view (e.g. another tool's calibration).
-    One of the two is needed: the fully automatic start is not implemented.
+    initial_camera : a rough camera of this view (e.g. another tool's calibration); or
+    neither: the automatic start (``auto_clicks``; straight court lines needed, so it works
+    for ordinary lenses, not for a strongly bending wide-angle one).
     Never raises on a fit that cannot succeed: ``ok`` is False with ``reason``.
     """
     config = config or LandmarkConfig()
@@ -863,7 +864,8 @@ def find_landmarks(image_bgr: np.ndarray, config: LandmarkConfig | None = None,
         try:
             camera = camera_from_clicks(auto_clicks(image_bgr, config), (w, h))
         except ValueError as e:
-            return _failure(image_bgr, f"automatic start failed ({e}): give 4 clicks")
+            return _failure(image_bgr, f"automatic start failed ({e}): give 4 clicks or a "
+                                       "rough camera")
     kernel = config.tophat_kernel_px or max(5, round(w / 100))
     scale = min(1.0, config.coarse_max_side_px / max(w, h))
     small = cv2.resize(image_bgr, (round(w * scale), round(h * scale)),
@@ -941,23 +943,27 @@ def read_clicks(path: str | Path) -> dict[str, tuple[float, float]]:
 def run_landmarks(source: str | Path, out: str | Path, clicks_path: str | Path | None = None,
                   overlay_path: str | Path | None = None, frames: int | None = None,
                   camera_path: str | Path | None = None,
-                  config: LandmarkConfig | None = None) -> LandmarkResult:
+                  config: LandmarkConfig | None = None,
+                  camera_end: str | None = None) -> LandmarkResult:
     """The ``hawkeye landmarks`` command: find, then write the CSV (and overlay) atomically.
 
+    Without clicks or a rough camera the start is automatic; ``camera_end`` (near|far) then
+    says beyond which end of the court the camera stands (the court looks the same from both).
     Raises InputError (naming SOURCE) when the court cannot be fitted; nothing is written then.
     """
     config = config or LandmarkConfig()
     if frames is not None:
         config = replace(config, median_frames=int(frames))
+    if camera_end is not None:
+        if camera_end not in ("near", "far"):
+            raise InputError(None, f"--end must be near or far, not {camera_end!r}")
+        config = replace(config, auto_camera_end=camera_end)
     clicks = read_clicks(clicks_path) if clicks_path is not None else None
     initial = None
     if camera_path is not None:
         from hawkeye.interop import read_camera_file
 
         initial = read_camera_file(camera_path).camera
-    if clicks is None and initial is None:
-        raise InputError(source, "give --clicks (4 named landmarks) or --camera (a rough "
-                                 "calibration); the automatic start is not implemented")
     result = landmarks_from_video(source, config, clicks, initial)
     if not result.ok:
         raise InputError(source, f"court not found: {result.reason}")

@@ -174,6 +174,11 @@ def test_cli_writes_csv_and_overlay(tmp_path):
     out2 = tmp_path / "x.csv"
     r = runner.invoke(app, ["landmarks", str(img_path), "--out", str(out2), "--clicks", str(bad)])
     assert r.exit_code == 2 and "not_a_landmark" in r.output and not out2.exists()
+    # no clicks: the automatic start
+    out3 = tmp_path / "auto.csv"
+    r = runner.invoke(app, ["landmarks", str(img_path), "--out", str(out3)])
+    assert r.exit_code == 0, r.output
+    assert len(read_landmarks(out3).names) >= 12
     blank = tmp_path / "blank.png"
     cv2.imwrite(str(blank), np.full((270, 480, 3), 80, np.uint8))
     r = runner.invoke(app, ["landmarks", str(blank), "--out", str(out2),
