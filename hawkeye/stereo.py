@@ -34,6 +34,11 @@ class StereoConfig:
     refine_iterations : Gauss-Newton iterations of the reprojection refinement.
     max_pairs_per_frame : cap on candidate pairs tried in one frame (clutter guard); the
         pairs with the smallest epipolar distance are kept.
+    blob_size_m : range of a blob's size in metres at the point's depth (the diameter of the
+        disc of the blob's area, times depth / f). A shuttle's silhouette is 3-9 cm, up to
+        ~20 cm when motion-blurred; a head, a shirt or a racket is larger. Blobs with no
+        area (area_px <= 0) are not checked.
+    max_size_ratio : the two cameras' blob sizes (metres) must agree within this factor.
     """
 
     max_epipolar_px: float = 3.0
@@ -42,6 +47,8 @@ class StereoConfig:
     min_depth_m: float = 0.5
     refine_iterations: int = 4
     max_pairs_per_frame: int = 64
+    blob_size_m: tuple[float, float] = (0.03, 0.25)
+    max_size_ratio: float = 2.0
 
 
 # --- geometry -----------------------------------------------------------------------------
@@ -204,6 +211,27 @@ def _cap_pairs(frame: np.ndarray, epi: np.ndarray, cap: int) -> np.ndarray:
     return keep
 
 
+def blob_size_m(cam: CameraModel, xyz_m: np.ndarray, area_px: np.ndarray) -> np.ndarray:
+    """(N,) size in metres of blobs of area_px (pixels) seen at court points xyz_m (N, 3):
+    the diameter of the disc of that area, scaled by depth / f (pinhole, no distortion)."""
+    return np.sqrt(4.0 * np.asarray(area_px, float) / np.pi) * cam.depth_m(xyz_m) / cam.f_px
+
+
+def _size_plausible(cams, xyz, area_l, area_r, config: StereoConfig) -> np.ndarray:
+    """(N,) True where both blobs have a shuttle's size at the point's depth, and agree."""
+    lo, hi = config.blob_size_m
+    ok = np.ones(len(xyz), bool)
+    sizes = []
+    for cam, area in ((cams["left"], area_l), (cams["right"], area_r)):
+        size = blob_size_m(cam, xyz, area)
+        known = np.asarray(area, float) > 0
+        ok &= ~known | ((size >= lo) & (size <= hi))
+        sizes.append(np.where(known, size, np.nan))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.maximum(sizes[0] / sizes[1], sizes[1] / sizes[0])
+    return ok & ~(ratio > config.max_size_ratio)
+
+
 def match_frames(
     cams: dict[str, CameraModel],
     det_left: Detections,
@@ -228,9 +256,12 @@ def match_frames(
     frame = np.asarray(det_left.frame)[il]
     keep = (epi <= config.max_epipolar_px) & _cap_pairs(frame, epi, config.max_pairs_per_frame)
     frame, uv_l, uv_r = frame[keep], uv_l[keep], uv_r[keep]
+    area_l, area_r = det_left.area_px[il][keep], det_right.area_px[ir][keep]
     xyz0 = triangulate_linear(cams, uv_l, uv_r)
     front = (left.depth_m(xyz0) > config.min_depth_m) & (right.depth_m(xyz0) > config.min_depth_m)
     frame, uv_l, uv_r, xyz0 = frame[front], uv_l[front], uv_r[front], xyz0[front]
+    sized = _size_plausible(cams, xyz0, area_l[front], area_r[front], config)
+    frame, uv_l, uv_r, xyz0 = frame[sized], uv_l[sized], uv_r[sized], xyz0[sized]
     xyz, cov, reproj = refine_points(
         cams, uv_l, uv_r, xyz0, config.pixel_sigma_px, config.refine_iterations
     )

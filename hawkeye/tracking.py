@@ -701,7 +701,10 @@ def _group_rallies(
     rallies: list[list[_Flight]] = []
     prev: _Segment | None = None
     prev_still = False
+    rest_until = -1
     for seg in flights:
+        if seg.rows[0].frame <= rest_until:  # jitter of the shuttle at rest, not a flight
+            continue
         gap_s = (seg.rows[0].frame - prev.rows[-1].frame) / fps if prev else np.inf
         if prev is None or prev_still or gap_s > cfg.rally_gap_s:
             rallies.append([_Flight(list(seg.rows), seg.end)])
@@ -718,6 +721,7 @@ def _group_rallies(
             last.rows.extend(r for r in rest.rows if r.frame > last.rows[-1].frame)
             last.end = "still"
             prev, prev_still = rest, True
+            rest_until = rest.rows[-1].frame
     return rallies
 
 

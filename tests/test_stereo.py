@@ -25,9 +25,11 @@ def _visible(cams, xyz):
     return xyz[ok]
 
 
-def _det(frame, uv):
+def _det(frame, uv, area_px=None):
     z = np.ones(len(frame))
-    return Detections(np.asarray(frame, int), np.asarray(uv, float).reshape(-1, 2), z, z, z, z)
+    area = np.zeros(len(frame)) if area_px is None else np.asarray(area_px, float)  # 0: unknown
+    return Detections(np.asarray(frame, int), np.asarray(uv, float).reshape(-1, 2), area, z, z,
+                      z)
 
 
 @pytest.mark.parametrize("layout", ["wide", "binocular"])
@@ -145,3 +147,24 @@ def test_shift_right_frames():
     assert stereo.shift_right_frames(det, 0) is det
     with pytest.raises(ValueError):
         stereo.shift_right_frames(det, 0.5)
+
+
+def test_blob_size_gate_keeps_shuttle_sized_blobs_only():
+    rng = np.random.default_rng(9)
+    cams = make_rig("wide", (1280, 720), rng)
+    xyz = np.array([[0.5, 1.0, 2.0]])
+    uv_l, uv_r = cams["left"].project(xyz), cams["right"].project(xyz)
+
+    def area(cam, size_m):
+        return [np.pi / 4 * (size_m * cam.f_px / cam.depth_m(xyz)[0]) ** 2]
+
+    def n_points(size_l, size_r):
+        return len(stereo.match_frame(cams, _det([0], uv_l, area(cams["left"], size_l)),
+                                      _det([0], uv_r, area(cams["right"], size_r))))
+
+    assert n_points(0.08, 0.09) == 1  # a shuttle
+    assert n_points(0.4, 0.35) == 0  # a head or a shirt
+    assert n_points(0.01, 0.01) == 0  # a speck
+    assert n_points(0.05, 0.2) == 0  # sizes disagree between the cameras
+    got = stereo.blob_size_m(cams["left"], xyz, area(cams["left"], 0.08))
+    assert got[0] == pytest.approx(0.08)

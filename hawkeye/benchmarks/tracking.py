@@ -116,9 +116,14 @@ def synthetic_match(
                           np.concatenate(rally_of), np.concatenate(still), hits, n_frames, fps)
 
 
-def _det(frame: np.ndarray, uv: np.ndarray) -> Detections:
+def _det(frame: np.ndarray, uv: np.ndarray, area_px: np.ndarray) -> Detections:
     z = np.ones(len(frame))
-    return Detections(np.asarray(frame, int), uv, 20 * z, z, 0 * z, 30 * z)
+    return Detections(np.asarray(frame, int), uv, area_px, z, 0 * z, 30 * z)
+
+
+def _area_px(cam: CameraModel, xyz_m: np.ndarray, size_m: float) -> np.ndarray:
+    """Blob area (pixels) of a disc of size_m at the court points (clutter: any size)."""
+    return np.pi / 4 * (size_m * cam.f_px / np.maximum(cam.depth_m(xyz_m), 0.1)) ** 2
 
 
 def synthetic_detections(
@@ -147,17 +152,20 @@ def synthetic_detections(
         for _ in range(rng.poisson(occlusions_per_s * truth.n_frames / truth.fps)):
             f0 = rng.integers(0, truth.n_frames)
             vis &= ~((truth.frame >= f0) & (truth.frame < f0 + rng.integers(3, 13)))
-        parts = [(truth.frame[vis], uv[vis])]
+        size = 0.08 * rng.uniform(0.8, 1.25, n)
+        parts = [(truth.frame[vis], uv[vis], _area_px(cam, truth.xyz_m[vis], 1.0) * size[vis]**2)]
         k = rng.poisson(clutter_per_frame * truth.n_frames)
         w, h = cam.image_size
         parts.append((rng.integers(0, truth.n_frames, k),
-                      rng.uniform([0, 0], [w - 1, h - 1], (k, 2))))
+                      rng.uniform([0, 0], [w - 1, h - 1], (k, 2)),
+                      np.exp(rng.uniform(np.log(2), np.log(400), k))))  # any size
         out[name], seen[name] = parts, vis
     k = rng.poisson(ghosts_per_frame * truth.n_frames)  # consistent 3D false points
     f = rng.integers(0, truth.n_frames, k)
     xyz = rng.uniform([-3.5, -7.5, 0.0], [3.5, 7.5, 4.0], (k, 3))
     for name, cam in cams.items():
-        out[name].append((f, cam.project(xyz) + rng.normal(0, noise_px, (k, 2))))
+        out[name].append((f, cam.project(xyz) + rng.normal(0, noise_px, (k, 2)),
+                          _area_px(cam, xyz, 0.08)))  # shuttle-sized, the hardest case
     k = rng.poisson(ghosts_per_frame * n)  # right ghosts on the true shuttle's left ray
     idx = rng.integers(0, n, k)
     left, right = cams["left"], cams["right"]
@@ -166,13 +174,14 @@ def synthetic_detections(
     ghost = left.centre_m + ray * (depth * rng.uniform(0.6, 1.4, k))[:, None]
     uv = right.project(ghost)
     okg = right.in_image(uv)
-    out["right"].append((truth.frame[idx][okg], uv[okg]))
+    out["right"].append((truth.frame[idx][okg], uv[okg], _area_px(right, ghost[okg], 0.08)))
     dets = {}
     for name, parts in out.items():
         fr = np.concatenate([p[0] for p in parts])
         uv = np.vstack([p[1] for p in parts])
+        area = np.concatenate([p[2] for p in parts])
         order = np.argsort(fr, kind="stable")
-        dets[name] = _det(fr[order], uv[order])
+        dets[name] = _det(fr[order], uv[order], area[order])
     return dets, seen["left"] & seen["right"]
 
 
@@ -352,13 +361,13 @@ def bench_video(layout: str, quick: bool, workdir, echo=print) -> None:
     from hawkeye.workspace import Match
 
     size = (640, 360) if quick else (1280, 720)
-    cfg = SimConfig(rallies=1 if quick else 2, seed=7 if layout == "wide" else 8,
-                    image_size=size, layout=layout)
+    cfg = SimConfig(rallies=1, seed=1 if layout == "wide" else 2, image_size=size,
+                    layout=layout)
     ws = Path(workdir) / f"{layout}_{size[0]}x{size[1]}_r{cfg.rallies}_s{cfg.seed}"
     match_dir = ws / "matches" / "sim"
     t0 = time.perf_counter()
     if not (match_dir / "right.mp4").exists():
-        simulate_workspace(ws, cfg, force=True)
+        simulate_workspace(ws, cfg, force=True, processes=1 if quick else 2)
     echo(f"{layout} rig, {size[0]}x{size[1]} @ {cfg.fps:g} fps, {cfg.rallies} rallies "
          f"(simulated in {time.perf_counter() - t0:.0f} s, {ws})")
     match = Match(match_dir)
@@ -411,13 +420,16 @@ def bench_synthetic(quick: bool, echo=print) -> None:
 
 
 def run(quick: bool = False, workdir: str | None = None) -> None:
-    """Print the tracking figures (see the module docstring). ``workdir`` keeps the
-    simulated workspaces (default: a temporary folder, removed afterwards)."""
+    """Print the tracking figures (see the module docstring). ``workdir`` (or the
+    environment variable HAWKEYE_BENCH_DIR) keeps the simulated workspaces and reuses them;
+    by default they go to a temporary folder, removed afterwards."""
+    import os
     import tempfile
 
     t0 = time.perf_counter()
     print(f"tracking bench ({'quick' if quick else 'full'})")
     bench_synthetic(quick)
+    workdir = workdir or os.environ.get("HAWKEYE_BENCH_DIR")
     with tempfile.TemporaryDirectory(prefix="hawkeye-bench-tracking-") as tmp:
         for layout in ("wide", "binocular"):
             bench_video(layout, quick, workdir or tmp)
