@@ -978,3 +978,35 @@ def run_landmarks(source: str | Path, out: str | Path, clicks_path: str | Path |
         with atomic_file(overlay_path) as tmp:
             tmp.write_bytes(encoded.tobytes())
     return result
+
+
+def make_nycu_landmarks(shared_dir: str | Path, workspace: str | Path,
+                        config: LandmarkConfig | None = None) -> dict[str, LandmarkResult]:
+    """Landmarks of the real NYCU rig (``shared/data/nycu-cv2024-badminton-2cam``).
+
+    Lays out the workspace with ``hawkeye.nycu.make_workspace`` (rig ``nycu``, one match per
+    rally), then, per camera, fits the court on the median of the first rally's video
+    starting from the dataset's rough cfg calibration, and writes
+    ``calibration/nycu/left.csv`` / ``right.csv`` and ``overlay_left.png`` / ``_right.png``.
+    Next: ``hawkeye calibrate WS/calibration/nycu``. Raises InputError if a camera fails.
+    """
+    from hawkeye import nycu
+    from hawkeye.interop import read_nycu_cfg
+    from hawkeye.workspace import Rig
+
+    config = config or LandmarkConfig()
+    nycu.make_workspace(shared_dir, workspace)
+    rally = nycu.rally_folders(Path(shared_dir))[0]
+    rig = Rig(Path(workspace) / "calibration" / nycu.RIG_NAME)
+    results = {}
+    for cam, stem in nycu.CAMERA_FILES.items():
+        rough = read_nycu_cfg(rally / f"{stem}.cfg").camera
+        result = landmarks_from_video(rally / f"{stem}.mp4", config, initial_camera=rough)
+        if not result.ok:
+            raise InputError(rally / f"{stem}.mp4", f"court not found: {result.reason}")
+        rig.write_landmarks(cam, result.landmarks)
+        ok, buf = cv2.imencode(".png", result.overlay_bgr)
+        with atomic_file(rig.path / f"overlay_{cam}.png") as tmp:
+            tmp.write_bytes(buf.tobytes())
+        results[cam] = result
+    return results
