@@ -62,6 +62,9 @@ class TrackerConfig:
     min_flight_speed_mps : a track never faster than this (a shuttle carried in a hand, a
         foot) is not a flight and is dropped unless it is the landing of a flight.
     flight_check_s : a track's first points over this long must fit one drag flight.
+    min_flight_s, slow_flight_speed_mps, min_slow_flight_s : a track that no other flight
+        adjoins (within max_coast_s) needs measured points over at least min_flight_s
+        (min_slow_flight_s if never faster than slow_flight_speed_mps) to count as a flight.
     rally_gap_s : tracks further apart in time than this belong to different rallies.
     (a new track whose first init_frames points the previous track's filter accepts within
         gate_chi2 continues the same shot: the track was lost, not hit.)
@@ -88,6 +91,9 @@ class TrackerConfig:
     still_zone_expiry_s: float = 0.5
     min_flight_speed_mps: float = 3.0
     flight_check_s: float = 0.25
+    min_flight_s: float = 0.06
+    slow_flight_speed_mps: float = 5.0
+    min_slow_flight_s: float = 0.15
     rally_gap_s: float = 4.0
     hit_window_frames: int = 10
     hit_search_frames: int = 2
@@ -678,7 +684,27 @@ def _select_flights(segments: list[_Segment], store: list, fps: float,
             kept.append(seg)
             taken |= _measured_frames(seg)
     kept.sort(key=lambda s: s.rows[0].frame)
-    return kept, stills
+    return _drop_lone_glimpses(kept, fps, cfg), stills
+
+
+def _drop_lone_glimpses(flights: list[_Segment], fps: float,
+                        cfg: TrackerConfig) -> list[_Segment]:
+    """Drop short tracks that no longer flight adjoins: a few points of a hand or a racket
+    fit a drag flight as well as a shuttle's. Slow tracks must be longer (min_slow_flight_s),
+    long enough for gravity to bend them visibly."""
+    def solid(seg: _Segment) -> bool:
+        n = sum(r.point >= 0 for r in seg.rows)
+        slow = _max_speed(seg) < cfg.slow_flight_speed_mps
+        return n >= (cfg.min_slow_flight_s if slow else cfg.min_flight_s) * fps
+
+    strong = [s for s in flights if solid(s)]
+    reach = cfg.max_coast_s * fps
+
+    def adjoins(seg: _Segment) -> bool:
+        return any(0 <= seg.rows[0].frame - o.rows[-1].frame <= reach
+                   or 0 <= o.rows[0].frame - seg.rows[-1].frame <= reach for o in strong)
+
+    return [s for s in flights if s in strong or adjoins(s)]
 
 
 def _rest_after(seg: _Segment, stills: list[_Segment], fps: float, cfg: TrackerConfig):

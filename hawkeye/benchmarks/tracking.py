@@ -204,8 +204,10 @@ class Scores:
 
 
 def score(truth_frame, truth_xyz, both_visible, hits, n_rallies, points, result,
-          false_m: float = 0.10) -> Scores:
-    """Compare 3D candidates and a TrackingResult with the truth (blob centroids)."""
+          false_m: float = 0.10, rms_frames=None) -> Scores:
+    """Compare 3D candidates and a TrackingResult with the truth (blob centroids).
+
+    rms_frames : frames whose points enter the RMS error (default: all truth frames)."""
     pos = {int(f): x for f, x in zip(truth_frame, truth_xyz, strict=True)}
     vis_frames = set(int(f) for f in np.asarray(truth_frame)[both_visible])
 
@@ -219,7 +221,8 @@ def score(truth_frame, truth_xyz, both_visible, hits, n_rallies, points, result,
     m = tr.measured
     e_tr = err(tr.frame[m], tr.xyz_meas_m[m])
     track_ok = {int(f) for f, e in zip(tr.frame[m], e_tr, strict=True) if e <= false_m}
-    good = e_tr[e_tr <= false_m]
+    in_rms = np.ones(len(e_tr), bool) if rms_frames is None else np.isin(tr.frame[m], rms_frames)
+    good = e_tr[(e_tr <= false_m) & in_rms]
     found = np.asarray(result.shots.hit_frame, float)
 
     def hit_share(rows):
@@ -248,7 +251,8 @@ def score(truth_frame, truth_xyz, both_visible, hits, n_rallies, points, result,
 @dataclass(frozen=True)
 class VideoTruth:
     """Truth of a simulated match, per left frame in flight: the cork centre and the blob
-    centroid (cork shifted back by ``flight.blob_offset_m`` along the velocity)."""
+    centroid (cork shifted back by ``flight.blob_offset_m`` along the velocity).
+    both_visible: the cork projects inside both images (players may still hide it)."""
 
     frame: np.ndarray
     cork_m: np.ndarray
@@ -341,7 +345,31 @@ def _score_video(truth: VideoTruth, points, result, n_frames, false_m=0.10):
     frames, xyz = _truth_with_rest(truth, n_frames)
     both = np.zeros(len(frames), bool)
     both[: len(truth.frame)] = truth.both_visible  # flight frames only, not the rest
-    return score(frames, xyz, both, truth.hits, truth.rallies, points, result, false_m)
+    return score(frames, xyz, both, truth.hits, truth.rallies, points, result, false_m,
+                 rms_frames=truth.frame)
+
+
+def observable_hits(truth: VideoTruth, margin_frames: int = 3) -> list:
+    """Truth hits with the shuttle in both images for margin_frames after the hit (and, but
+    for serves, before it): the others happen out of sight and no tracker can time them."""
+    seen = set(truth.frame[truth.both_visible].tolist())
+    out = []
+    for h in truth.hits:
+        after = [int(np.ceil(h[2])) + k for k in range(margin_frames)]
+        before = [int(np.floor(h[2])) - k for k in range(margin_frames)] if h[1] > 1 else []
+        if all(f in seen for f in after + before):
+            out.append(h)
+    return out
+
+
+def _rms_vs_cork(truth: VideoTruth, result, false_m: float = 0.10) -> float:
+    """RMS of the measured points used against the true cork centre (no blob correction)."""
+    cork = {int(f): x for f, x in zip(truth.frame, truth.cork_m, strict=True)}
+    tr = result.track
+    e = np.array([np.linalg.norm(x - cork[int(f)]) for f, x, m in
+                  zip(tr.frame, tr.xyz_meas_m, tr.measured, strict=True) if m and int(f) in cork])
+    e = e[e <= false_m]
+    return float(np.sqrt(np.mean(e**2))) if len(e) else float("nan")
 
 
 def _print_scores(label: str, s: Scores, echo) -> None:
@@ -390,6 +418,13 @@ def score_match(match, cams: dict[str, CameraModel], echo=print) -> None:
         t3 = time.perf_counter()
         s = _score_video(truth, pts, res, n)
         _print_scores(f"{name} detector", s, echo)
+        echo(f"    RMS of the points against the true cork centre (no blob offset): "
+             f"{1000 * _rms_vs_cork(truth, res):.1f} mm")
+        seen = observable_hits(truth)
+        found = np.asarray(res.shots.hit_frame, float)
+        ok = [len(found) > 0 and np.min(np.abs(found - h[2])) <= 1.0 for h in seen]
+        echo(f"    hits in sight of both cameras: {len(seen)} of {len(truth.hits)}; found within "
+             f"1 frame: {100 * np.mean(ok) if ok else float('nan'):.0f} %")
         echo(f"    detection {ms[name]:.1f} ms/frame (both cameras), stereo "
              f"{1000 * (t2 - t1) / n:.2f} ms/frame, tracking {1000 * (t3 - t2) / n:.2f} "
              f"ms/frame; candidates/frame {len(dets[name]['left']) / n:.1f} left, "
