@@ -37,7 +37,6 @@ from hawkeye.camera import CameraModel
 from hawkeye.errors import InputError
 from hawkeye.workspace import Landmarks, atomic_file, write_landmarks
 
-_LAST_COVERAGE = [float("nan")]  # debugging aid: the last fit's line coverage
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}
 _CLEARANCE_M = 0.10  # sample points this close to a crossing line are skipped (ambiguous profile)
 _X_HALF_M = court.HALF_WIDTH_DOUBLES_M - court.LINE_WIDTH_M / 2  # doubles side centre-line
@@ -81,6 +80,7 @@ class LandmarkResult:
     overlay_bgr : (h, w, 3) uint8, the fitted court drawn on the frame.
     model_gap_px : (N,) distance of each landmark (where its lines are measured to cross)
     from its projection through ``camera``: how well the lens model fits near it.
+    line_coverage : fraction of the court-line samples in view found where the fit puts them.
     """
 
     ok: bool
@@ -91,6 +91,7 @@ class LandmarkResult:
     n_line_points: int
     overlay_bgr: np.ndarray
     model_gap_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    line_coverage: float = float("nan")
 
 
 # --- background and line evidence -------------------------------------------------------
@@ -893,11 +894,10 @@ def find_landmarks(image_bgr: np.ndarray, config: LandmarkConfig | None = None,
     if use_local is None:
         use_local = is_wide_angle(camera)
     lms, gaps = visible_landmarks(camera, fit, evidence, config, use_local)
-    _LAST_COVERAGE[0] = fit["coverage"]
     if len(lms.names) < 4:
         return _failure(image_bgr, f"only {len(lms.names)} landmarks verified", camera, rms, n)
     return LandmarkResult(True, "", lms, camera, rms, n, draw_overlay(image_bgr, camera, lms),
-                          gaps)
+                          gaps, fit["coverage"])
 
 
 def landmarks_from_video(path: str | Path, config: LandmarkConfig | None = None,

@@ -229,7 +229,7 @@ def test_nycu_landmarks_match_hand_measurements(cam_id):
     res = landmarks_from_video(rally / f"CameraReader_{cam_id}.mp4",
                                LandmarkConfig(median_frames=8), initial_camera=rough)
     assert res.ok, res.reason
-    assert res.rms_px < 0.8 and res.n_line_points > 1000
+    assert res.rms_px < 0.8 and res.n_line_points > 1000 and res.line_coverage > 0.8
     assert len(res.landmarks.names) >= 20
     found = dict(zip(res.landmarks.names, res.landmarks.uv_px, strict=True))
     for name, uv in HAND_PX[cam_id].items():
