@@ -67,6 +67,9 @@ class DetectorConfig:
     min_noise_gray: float = 1.0  # floor on the noise sigma (8-bit quantisation)
     max_false_pixel_frac: float = 2e-3  # of background pixels above the threshold
     max_measured: int = 200  # components measured per frame (most compact first)
+    search_in_players: bool = True  # look for a bright shuttle-sized spot inside players
+    max_players_searched: int = 6
+    spot_contrast_sigma: float = 10.0  # a spot stands this x the local noise above the player
     group_gap_px: float = 6.0  # foreground fragments closer than this are one object
     absorb_still_s: float = 1.0  # a small blob that stays put this long becomes background
     shuttle_size_m: tuple[float, float] = (0.06, 0.09)  # smallest / largest silhouette
@@ -486,10 +489,12 @@ class ShuttleDetector:
         grouped = fg if self.group_kernel is None else cv2.dilate(fg, self.group_kernel)
         n, labels, stats = connected_components(grouped, labels=self.labels)
         blobs, big = self._candidates(n, fg, labels, stats, diff)
+        if self.config.search_in_players:
+            blobs += self._bright_spots_in(big, labels, stats, gray, diff, fg)
         self._update(gray, diff, self._object_mask(blobs, stats, big))
         self._absorb_still(gray, blobs)
         if big and self.frames_seen % self.ghost_every == 0:
-            self._absorb_ghosts(gray, labels, stats, big)
+            self._absorb_ghosts(gray, fg, labels, stats, big)
         clear_labels(labels, stats)
         blobs.sort(key=lambda b: -b.brightness)
         return _detections(blobs[: self.config.max_candidates], frame_index, self.d)
@@ -526,6 +531,48 @@ class ShuttleDetector:
                 continue
             blobs.append(b)
         return blobs, not_shuttle
+
+    def _bright_spots_in(self, big: list[int], labels: np.ndarray, stats: np.ndarray,
+                         gray: np.ndarray, diff: np.ndarray, fg: np.ndarray) -> list[_Blob]:
+        """Shuttle-sized bright spots inside player-sized blobs (a white shuttle in the
+        server's hand, or just off the racket): the white top-hat of the frame (Meyer 1979)
+        over the blob, with a disc twice the largest expected shuttle, keeps what is small
+        and brighter than its surroundings; a spot must stand ``spot_contrast_sigma`` x the
+        local noise above them. Its brightness is its mean difference from the background."""
+        c = self.config
+        hgt, wid = diff.shape
+        spots: list[_Blob] = []
+        largest = sorted(big, key=lambda k: -int(stats[k, cv2.CC_STAT_AREA]))
+        for label in largest[: c.max_players_searched]:
+            x, y, w, h = (int(v) for v in stats[label, :4])
+            x0, y0, x1, y1 = max(x - 2, 0), max(y - 2, 0), min(x + w + 2, wid), min(y + h + 2, hgt)
+            centre = _to_full(np.array([[0.5 * (x0 + x1), 0.5 * (y0 + y1)]]), self.d)
+            smax = self.sizes.lookup(centre)[1][0] / self.d
+            k = int(np.clip(2 * round(smax) + 1, 3, 21))
+            disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+            hat = cv2.morphologyEx(gray[y0:y1, x0:x1], cv2.MORPH_TOPHAT, disc)
+            local_sigma = self.threshold[y0:y1, x0:x1] / c.threshold_sigma
+            # only foreground pixels (not the floor around a player, which a dark player
+            # makes look bright) of this blob
+            accept = ((hat > c.spot_contrast_sigma * local_sigma) & (fg[y0:y1, x0:x1] > 0)
+                      & (labels[y0:y1, x0:x1] == label))
+            mask = accept.astype(np.uint8) * 255
+            n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8,
+                                                             ltype=cv2.CV_32S)
+            if n <= 1:
+                continue
+            ok = np.flatnonzero((st[1:, cv2.CC_STAT_AREA] >= c.min_area_work_px)
+                                & (np.maximum(st[1:, 2], st[1:, 3]) <= smax + 2)) + 1
+            for b in measure_components(mask, lab, st, ok, hat, 0.0):
+                inside = lab[int(b.v + 0.5), int(b.u + 0.5)]
+                bright = float(diff[y0:y1, x0:x1][lab == inside].mean()) if inside else 0.0
+                noise = float(local_sigma[int(b.v + 0.5), int(b.u + 0.5)])
+                if bright < c.min_contrast_sigma * noise:
+                    continue  # no brighter than the background there: the player's edge
+                spots.append(replace(b, u=b.u + x0, v=b.v + y0, brightness=bright,
+                                     box=(b.box[0] + x0, b.box[1] + y0,
+                                          b.box[2] + x0, b.box[3] + y0)))
+        return spots
 
     def _object_mask(self, blobs: list[_Blob], stats: np.ndarray, big: list[int]) -> np.ndarray:
         """255 where there is an object: the boxes (+2 px) of the candidates and of the
@@ -584,8 +631,8 @@ class ShuttleDetector:
             else:
                 self.still.append(_StillBlob(anchor.u, anchor.v, b.box, anchor.frames + 1))
 
-    def _absorb_ghosts(self, gray: np.ndarray, labels: np.ndarray, stats: np.ndarray,
-                       big: list[int]) -> None:
+    def _absorb_ghosts(self, gray: np.ndarray, fg: np.ndarray, labels: np.ndarray,
+                       stats: np.ndarray, big: list[int]) -> None:
         """Blend in big blobs that are ghosts: where something that was in the background
         (a player in the first frame, or one who stood still a long time) has gone. The
         rim of a real object has edges in the frame; the rim of a ghost has them only in
@@ -595,7 +642,8 @@ class ShuttleDetector:
             x, y, w, h = (int(s) for s in stats[label, :4])
             x0, y0 = max(x - 2, 0), max(y - 2, 0)
             x1, y1 = min(x + w + 2, wid), min(y + h + 2, hgt)
-            own = (labels[y0:y1, x0:x1] == label).astype(np.uint8)
+            # the blob's own foreground pixels (the grouped label reaches past its edge)
+            own = ((labels[y0:y1, x0:x1] == label) & (fg[y0:y1, x0:x1] > 0)).astype(np.uint8)
             rim = cv2.morphologyEx(own, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
             if rim.sum() < 8:
                 continue
