@@ -799,7 +799,8 @@ def fit_flight(
         states = np.vstack([x, x + np.diag(eps)])  # (7, 6) propagated together
         out = _curve(states, t_ref, t_frames, fps, cfg)[:, :, :3]
         r = xyz_m - out[0]
-        J = (out[1:] - out[0]) / eps[:, None, None]  # (6, K, 3)
+        with np.errstate(invalid="ignore", over="ignore"):  # a diverged trial gives NaN
+            J = (out[1:] - out[0]) / eps[:, None, None]  # (6, K, 3)
         return r, np.transpose(J, (1, 2, 0))  # (K, 3, 6)
 
     def cost(r):

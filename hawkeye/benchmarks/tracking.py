@@ -12,6 +12,7 @@ The synthetic generators below are also used by the tests.
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -372,6 +373,10 @@ def _rms_vs_cork(truth: VideoTruth, result, false_m: float = 0.10) -> float:
     return float(np.sqrt(np.mean(e**2))) if len(e) else float("nan")
 
 
+def _baseline_m(cams: dict[str, CameraModel]) -> float:
+    return float(np.linalg.norm(cams["left"].centre_m - cams["right"].centre_m))
+
+
 def _print_scores(label: str, s: Scores, echo) -> None:
     echo(f"  {label}: both-visible frames {s.both_visible_frames}; 3D point in "
          f"{100 * s.stereo_recall:.1f} % (stereo) / {100 * s.track_recall:.1f} % (track); "
@@ -418,6 +423,11 @@ def score_match(match, cams: dict[str, CameraModel], echo=print) -> None:
         t3 = time.perf_counter()
         s = _score_video(truth, pts, res, n)
         _print_scores(f"{name} detector", s, echo)
+        if _baseline_m(cams) < 2.0:
+            s30 = _score_video(truth, pts, res, n, false_m=0.30)
+            echo(f"    binocular, false = farther than 30 cm: false points "
+                 f"{100 * s30.false_point_share:.2f} %, "
+                 f"track recall {100 * s30.track_recall:.1f} %")
         echo(f"    RMS of the points against the true cork centre (no blob offset): "
              f"{1000 * _rms_vs_cork(truth, res):.1f} mm")
         seen = observable_hits(truth)
@@ -438,7 +448,7 @@ def bench_synthetic(quick: bool, echo=print) -> None:
 
     seeds = range(2) if quick else range(6)
     for layout in ("wide", "binocular"):
-        rows = []
+        rows, loose = [], []
         for seed in seeds:
             rng = np.random.default_rng(1000 + seed)
             cams = make_rig(layout, (1280, 720), rng)
@@ -448,10 +458,18 @@ def bench_synthetic(quick: bool, echo=print) -> None:
             res = tracking.track_points(pts, truth.fps, truth.n_frames)
             rows.append(score(truth.frame, truth.xyz_m, both & ~truth.still, truth.hits, 3,
                               pts, res))
-        mean = Scores(*[float(np.nanmean([getattr(r, f) for r in rows]))
-                        for f in Scores.__dataclass_fields__])
+            loose.append(score(truth.frame, truth.xyz_m, both & ~truth.still, truth.hits, 3,
+                               pts, res, false_m=0.30))
+        with warnings.catch_warnings():  # a share over no hits is NaN, not an error
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean = Scores(*[float(np.nanmean([getattr(r, f) for r in rows]))
+                            for f in Scores.__dataclass_fields__])
         _print_scores(f"synthetic {layout} 720p 120 fps 0.3 px, {len(rows)} matches (mean)",
                       mean, echo)
+        if layout == "binocular":  # depth sigma is decimetres here: "false" at 10 cm misleads
+            echo(f"    with false = farther than 30 cm: false points "
+                 f"{100 * np.mean([r.false_point_share for r in loose]):.2f} %, track recall "
+                 f"{100 * np.mean([r.track_recall for r in loose]):.1f} %")
 
 
 def run(quick: bool = False, workdir: str | None = None) -> None:
