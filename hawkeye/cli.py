@@ -115,6 +115,32 @@ def import_nycu(
         typer.echo(str(path))
 
 
+@app.command("landmarks-nycu")
+@reports_input_errors
+def landmarks_nycu(
+    shared: Annotated[Path, typer.Argument(help="shared/data/nycu-cv2024-badminton-2cam")],
+    workspace: Annotated[Path, typer.Argument(help="workspace (made by import-nycu if new)")],
+) -> None:
+    """Find the court landmarks of the real NYCU rig in both cameras (left.csv, right.csv)."""
+    from hawkeye.landmarks import make_nycu_landmarks
+
+    for cam, r in make_nycu_landmarks(shared, workspace).items():
+        typer.echo(f"{cam}: {len(r.landmarks.names)} landmarks, line fit RMS {r.rms_px:.2f} px")
+
+
+@app.command()
+@reports_input_errors
+def sync(
+    match: Annotated[Path, typer.Argument(help="the match folder, WS/matches/<match>")],
+    max_frames: Annotated[int, typer.Option(help="frames read per stream (0: all)")] = 600,
+    write: Annotated[bool, typer.Option(help="store right_offset_frames in match.json")] = False,
+) -> None:
+    """Estimate the frame offset between the two streams from the shuttle's motion."""
+    from hawkeye.sync import write_offset_line
+
+    typer.echo(write_offset_line(match, max_frames or None, write))
+
+
 @app.command()
 @reports_input_errors
 def calibrate(

@@ -3,7 +3,7 @@
 For a candidate offset k, left frame i is paired with right frame i + k, and each pair
 of frames scores the smallest symmetric epipolar distance between their candidates
 (undistorted pixels, Hartley-Zisserman 11.4.3). The offset whose pairs agree best (the
-most frames below a threshold, ties broken by the median distance) wins. The sub-frame
+smallest sum of distances truncated at a threshold, MSAC) wins. The sub-frame
 remainder comes from interpolating the right candidate between frames i + k and
 i + k + 1 (the shuttle moves nearly linearly over 1/120 s) and minimising the same score
 over the fraction. Only the moving shuttle tells time, so candidates that stay put
@@ -13,10 +13,12 @@ over the fraction. Only the moving shuttle tells time, so candidates that stay p
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from hawkeye.camera import CameraModel, epipolar_distance_px, fundamental_matrix
+from hawkeye.errors import InputError
 from hawkeye.records import Detections
 
 
@@ -69,12 +71,18 @@ def _min_distance(F: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     return float(epipolar_distance_px(F, a[ia.ravel()], b[ib.ravel()]).min())
 
 
-def _score(F, left, right, k: int, inlier_px: float) -> tuple[int, float]:
+def _score(F, left, right, k: int, inlier_px: float) -> tuple[int, float, float]:
+    """Frames agreeing, median distance, and the truncated cost (MSAC, Torr & Zisserman
+    2000): sum over left frames of min(d, inlier_px), a frame without a partner costing
+    inlier_px. The cost sees an inlier get closer, which a count does not: when the
+    shuttle flies towards a camera it moves along the epipolar lines and neighbouring
+    offsets all count nearly the same frames below the threshold."""
     d = [_min_distance(F, pts, right[f + k]) for f, pts in left.items() if f + k in right]
     if not d:
-        return 0, np.inf
+        return 0, np.inf, inlier_px * len(left)
     d = np.array(d)
-    return int(np.count_nonzero(d < inlier_px)), float(np.median(d))
+    cost = float(np.minimum(d, inlier_px).sum() + inlier_px * (len(left) - len(d)))
+    return int(np.count_nonzero(d < inlier_px)), float(np.median(d)), cost
 
 
 def _remainder(F, left, right, k: int, inlier_px: float) -> float:
@@ -109,12 +117,64 @@ def estimate_offset(
         return SyncResult(False, "fewer than 10 frames with a moving candidate in a stream",
                           0, 0.0, offsets, np.zeros(len(offsets)), np.nan)
     results = [_score(F, left, right, int(k), config.inlier_px) for k in offsets]
-    counts = np.array([c for c, _ in results])
-    medians = np.array([m for _, m in results])
-    best = int(np.lexsort((medians, -counts))[0])
+    counts = np.array([c for c, _, _ in results])
+    medians = np.array([m for _, m, _ in results])
+    best = int(np.argmin([cost for _, _, cost in results]))
     k = int(offsets[best])
     if counts[best] < 5:
         return SyncResult(False, "no offset makes the two streams' candidates agree",
                           k, 0.0, offsets, counts, float(medians[best]))
     frac = _remainder(F, left, right, k, config.inlier_px)
     return SyncResult(True, "", k, frac, offsets, counts, float(medians[best]))
+
+
+def sync_match(
+    match_path: str | Path,
+    max_frames: int | None = 600,
+    config: SyncConfig = SyncConfig(),
+    detection: object | None = None,
+) -> SyncResult:
+    """Run the shuttle detector over both streams of a match and estimate the offset.
+
+    Both streams are read from their first frame (the offset in match.json is ignored: it
+    is what is being measured), at most ``max_frames`` frames each (None: to the end).
+    ``detection``: a ``hawkeye.detection.DetectorConfig`` (default settings if None). The
+    detectors and the epipolar test use the rig's cameras from match.json.
+    """
+    from hawkeye import detection as det_module
+    from hawkeye.video import StereoReader
+    from hawkeye.workspace import Match
+
+    match = Match(match_path)
+    if not match.path.is_dir():
+        raise InputError(match.path, "match folder not found")
+    cams = match.read_cameras()
+    det_cfg = detection or det_module.DetectorConfig()
+    parts: dict[str, list[Detections]] = {"left": [], "right": []}
+    with StereoReader(match.video_path("left"), match.video_path("right"), 0) as reader:
+        detectors = {k: det_module.ShuttleDetector(cams[k], reader.fps, det_cfg) for k in cams}
+        for i, left_frame, right_frame in reader:
+            parts["left"].append(detectors["left"].detect(left_frame, i))
+            parts["right"].append(detectors["right"].detect(right_frame, i))
+            if max_frames is not None and i + 1 >= max_frames:
+                break
+    return estimate_offset(Detections.concat(parts["left"]), Detections.concat(parts["right"]),
+                           cams, config)
+
+
+def write_offset_line(match_path: str | Path, max_frames: int | None, write: bool) -> str:
+    """``hawkeye sync``: estimate the offset, optionally store it in match.json (whole
+    frames: the reader pairs whole frames), and return the line to print."""
+    from hawkeye.workspace import Match
+
+    r = sync_match(match_path, max_frames)
+    if not r.ok:
+        raise InputError(Match(match_path).match_json_path, f"no offset found: {r.reason}")
+    line = (f"right_offset_frames: offset {r.offset_frames} (sub-frame {r.remainder_frames:+.2f}),"
+            f" {int(r.scores.max())} frames agree, median epipolar {r.median_epipolar_px:.2f} px")
+    if write:
+        match = Match(match_path)
+        info = match.read_info()
+        match.write_info(info.rig_cameras_path, info.discipline, r.offset_frames)
+        line += f"; written to {match.match_json_path}"
+    return line

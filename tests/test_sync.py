@@ -52,3 +52,52 @@ def test_too_little_motion_says_why():
     empty = Detections.empty()
     result = estimate_offset(empty, empty, cams)
     assert not result.ok and "fewer than 10 frames" in result.reason
+
+
+@pytest.fixture(scope="module")
+def offset_clip(tmp_path_factory):
+    """A short simulated rally whose right stream runs 3 frames behind the left one, with
+    the rig's cameras.json taken from the truth (this tests sync, not calibration)."""
+    from hawkeye.simulate import SimConfig, simulate_workspace
+    from hawkeye.workspace import Match, Rig, read_cameras
+
+    ws = tmp_path_factory.mktemp("sync")
+    config = SimConfig(rallies=1, seed=3, image_size=(640, 360), right_offset_frames=3,
+                       shots_per_rally=(2, 3))
+    result = simulate_workspace(ws, config)
+    match = Match(result.match_dir)
+    Rig(result.rig_dir).write_cameras(read_cameras(match.truth_path("cameras.json")))
+    return match
+
+
+def test_sync_match_finds_the_simulated_offset(offset_clip):
+    from hawkeye.sync import sync_match
+
+    result = sync_match(offset_clip.path, max_frames=360)
+    assert result.ok, result.reason
+    assert result.offset_frames == 3
+    assert abs(result.remainder_frames) <= 0.25
+
+
+def test_sync_match_cli_writes_the_offset(offset_clip):
+    from typer.testing import CliRunner
+
+    from hawkeye.cli import app
+
+    before = offset_clip.read_info()
+    out = CliRunner().invoke(app, ["sync", str(offset_clip.path), "--max-frames", "360",
+                                   "--write"])
+    assert out.exit_code == 0, out.output
+    assert "offset 3" in out.output
+    after = offset_clip.read_info()
+    assert after.right_offset_frames == 3
+    assert after.rig_cameras_path == before.rig_cameras_path
+    assert after.discipline == before.discipline
+
+
+def test_sync_match_missing_folder_is_an_input_error(tmp_path):
+    from hawkeye.errors import InputError
+    from hawkeye.sync import sync_match
+
+    with pytest.raises(InputError):
+        sync_match(tmp_path / "nowhere")
