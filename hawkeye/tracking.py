@@ -6,11 +6,16 @@ model is the drag flight of :func:`hawkeye.flight.acceleration` integrated by RK
 The filter is filterpy's :class:`~filterpy.kalman.ExtendedKalmanFilter` with the state
 transition and its Jacobian computed from the RK4 propagation (central differences).
 
-Per frame (online, :class:`ShuttleTracker`): predict; among the frame's 3D candidates take the
-one with the smallest Mahalanobis distance inside the chi-square gate; if none, coast. Tracks
-start from ``init_frames`` consecutive points that obey the drag model (second differences
-gated against their own covariance), coast through gaps of up to ``max_coast_s`` (a player in
-the way) and end when lost, when leaving the play volume, or when the shuttle lies still.
+Per frame (online, :class:`ShuttleTracker`): predict every live track (up to ``max_tracks``:
+the shuttle, but also a player's hand or head that happens to triangulate); give each track
+the candidate with the smallest Mahalanobis distance inside the chi-square gate (greedy, one
+candidate per track); tracks without one coast. Tracks start from ``init_frames`` points in
+consecutive frames that obey the drag model (second and third differences gated against
+their own covariance, then a least-squares drag flight through them), coast through gaps of up
+to ``max_coast_s`` (a player in the way) and end when lost, when leaving the play volume, or
+when the shuttle lies still. Which tracks were the shuttle is decided when they have ended
+(fast enough, long enough, their first ``flight_check_s`` on one drag flight), so the online
+``FrameState`` is provisional.
 
 A hit is an abrupt velocity change: the filter loses the shuttle and a new track starts close by
 in space and time. Afterwards (:func:`segment_tracks`) consecutive tracks are joined into
