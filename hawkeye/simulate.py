@@ -2,6 +2,21 @@
 
 ``make_rig`` builds a plausible two-camera rig around the court of ``hawkeye.court``;
 ``simulate_workspace`` writes a whole workspace of the data contract with its truth.
+
+Time: left frame i shows the instant i / fps (its exposure is centred there); right frame j
+shows (j - right_offset_frames) / fps. A rally: the server holds the shuttle still for
+0.6-0.9 s, serves (legal about 90 % of the time), the players exchange 3-10 shots (each
+designed to land at an aimed point and clear the net, flown with quadratic drag at a Vt of
+6.3-7.0 m/s per rally), the last shot lands (IN, OUT, or aimed within 5 cm of a line edge),
+lies still about 1.5 s, is picked up (vanishes), and 0.3-0.5 s later the next server holds one.
+The landing truth is the cork's floor contact from ``hawkeye.flight.integrate_until_floor``.
+
+Truth files (matches/<match>/truth/): landings.csv (rally, frame, time_s, x_m, y_m, call,
+margin_m, aimed_near_line), trajectory.csv (frame, time_s, x, y, z of the cork centre, rally,
+shot; one row per left frame in flight), shots.csv (rally, shot, hit_frame, hit_time_s, x, y,
+z, vx, vy, vz, speed_mps, type, is_serve, vt_mps, apex_z_m, end, end_time_s, serve_call,
+serve_margin_m; the serve call is for where the serve lands or would have landed, against
+the service court diagonally opposite the server), cameras.json (the true cameras).
 """
 
 from __future__ import annotations
@@ -1060,10 +1075,32 @@ def _draw(img, origin, job, item, g) -> None:
         render.draw_player(img, origin, job.lens.centre_m, data[0], data[1], g)
 
 
+GAIN_STEP = 0.0025  # brightness levels of the cached lit backgrounds (0.3 DN at white)
+_LIT_CACHE: dict = {}
+
+
+def _lit_background(bg, g: float) -> np.ndarray:
+    """A fresh copy of the background at brightness g, from a per-process cache of levels
+    GAIN_STEP apart (a copy is several times cheaper than scaling every frame)."""
+    level = int(round((g - 1.0) / GAIN_STEP))
+    key = (id(bg), level)
+    if key not in _LIT_CACHE:
+        if len(_LIT_CACHE) > 64:
+            _LIT_CACHE.clear()
+        _LIT_CACHE[key] = cv2.LUT(bg.image, _gain_lut(1.0 + level * GAIN_STEP))
+    return _LIT_CACHE[key].copy()
+
+
+def _gain_lut(g: float) -> np.ndarray:
+    """(256,) uint8 table multiplying by g with rounding and saturation (cheaper than maths)."""
+    return np.clip(np.rint(np.arange(256) * g), 0, 255).astype(np.uint8)
+
+
 def _render_frame(job: CameraJob, bg, t: float, g: float) -> np.ndarray:
     """One frame: background, far objects seen through the net, near objects."""
     w, h = job.lens.image_size
-    frame = cv2.convertScaleAbs(bg.image, alpha=g)
+    lut = _gain_lut(g)
+    frame = _lit_background(bg, g)
     items = _player_items(job, t)
     shuttle = _shuttle_item(job, t)
     if shuttle is not None:
@@ -1076,7 +1113,7 @@ def _render_frame(job: CameraJob, bg, t: float, g: float) -> np.ndarray:
         x1 = min(w, max(it[2][2] for it in far))
         y1 = min(h, max(it[2][3] for it in far))
         if x0 < x1 and y0 < y1:
-            region = cv2.convertScaleAbs(bg.behind[y0:y1, x0:x1], alpha=g)
+            region = cv2.LUT(bg.behind[y0:y1, x0:x1], lut)
             for it in far:
                 _draw(region, (x0, y0), job, it[3], g)
             a = bg.net_alpha[y0:y1, x0:x1, None]
@@ -1089,6 +1126,14 @@ def _render_frame(job: CameraJob, bg, t: float, g: float) -> np.ndarray:
 
 def render_camera(job: CameraJob) -> None:
     """Render one camera's whole video to job.video_path (mp4v)."""
+
+    try:
+        _render_video(job)
+    finally:
+        _LIT_CACHE.clear()
+
+
+def _render_video(job: CameraJob) -> None:
     from hawkeye import render
 
     rng = job.rng
@@ -1264,6 +1309,8 @@ def _run_jobs(jobs: list[CameraJob], processes: int) -> None:
         return
     import multiprocessing as mp
 
+    # fork: works from any caller (no __main__ guard needed); the children must then not
+    # reconfigure OpenCV's thread pool, which a fork leaves in an undefined state
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
     with ctx.Pool(min(processes, len(jobs))) as pool:
         pool.map(render_camera, jobs)
