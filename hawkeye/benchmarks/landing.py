@@ -485,17 +485,25 @@ def run_end_to_end(quick: bool, seed: int = 11) -> pd.DataFrame | None:
         return None
     rows = []
     rallies = 2 if quick else 16
-    for layout, discipline in (("wide", "singles"), ("binocular", "doubles")):  # a match each
-        with tempfile.TemporaryDirectory() as tmp:
-            ws = Path(tmp)
+    matches = (("wide", "singles"), ("binocular", "doubles"))  # one rendered match per rig
+    with tempfile.TemporaryDirectory() as tmp:
+        # render every match before processing any: the renderer forks worker processes,
+        # which must not inherit the pipeline's threads (OpenCV pool, stereo reader)
+        for layout, discipline in matches:
             t0 = time.perf_counter()
-            simulate_workspace(ws, SimConfig(rallies=rallies, seed=seed, layout=layout,
-                                             discipline=discipline, near_line_fraction=0.5),
-                               rig_name="bench", match_name="bench", force=True)
+            simulate_workspace(Path(tmp) / layout, SimConfig(
+                rallies=rallies, seed=seed, layout=layout, discipline=discipline,
+                near_line_fraction=0.5), rig_name="bench", match_name="bench", force=True)
+            print(f"[end to end {layout}/{discipline}] rendered in "
+                  f"{time.perf_counter() - t0:.0f} s")
+        for layout, discipline in matches:
+            ws = Path(tmp) / layout
+            t0 = time.perf_counter()
             run_calibration(ws / "calibration" / "bench")
             config = pipeline.PipelineConfig(write_report=False, replay_video=False)
             process_match(ws / "matches" / "bench", config=config)
-            print(f"[end to end {layout}/{discipline}] {time.perf_counter() - t0:.0f} s")
+            print(f"[end to end {layout}/{discipline}] calibrated and processed in "
+                  f"{time.perf_counter() - t0:.0f} s")
             rows.append(_score_e2e(ws, ws / "matches" / "bench").assign(
                 layout=layout, discipline=discipline))
     s = pd.concat(rows, ignore_index=True)
