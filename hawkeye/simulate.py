@@ -43,14 +43,19 @@ IMAGE_MARGIN_FRACTION = 0.06  # free border around the court's bounding box in t
 
 
 def _framing_points_m() -> np.ndarray:
-    """(N, 3) court points every camera must see: landmarks, outer corners, posts top and foot."""
+    """(N, 3) points every camera must see: landmarks, outer corners, posts, air above the court."""
     _, lm = court.landmark_array()
     hx, hy = court.HALF_WIDTH_DOUBLES_M, court.HALF_LENGTH_M
     corners = np.array([[sx * hx, sy * hy, 0.0] for sx in (-1, 1) for sy in (-1, 1)])
     posts = np.array([[sx * court.NET_POST_X_M, 0.0, z] for sx in (-1, 1) for z in (0.0, 1.55)])
     # the heads of players standing just behind the far corners
     heads = np.array([[sx * hx, hy + 0.3, 1.9] for sx in (-1, 1)])
-    return np.vstack([lm, corners, posts, heads])
+    # the air the shuttle flies through: without it the image ends just above the far
+    # players and most of every clear is out of view (a tracker then sees only fragments);
+    # the apex of the highest clears (6-8 m) may still leave the image for a moment
+    air = np.array([[0.0, 0.0, 5.0], [-2.6, 0.0, 4.5], [2.6, 0.0, 4.5],
+                    [0.0, -4.0, 4.5], [0.0, 4.0, 4.5]])
+    return np.vstack([lm, corners, posts, heads, air])
 
 
 def _aim(centre_m: np.ndarray, target_m: np.ndarray, roll_rad: float) -> np.ndarray:
@@ -486,11 +491,11 @@ def _serve_target(discipline, area, side, rng, fault: bool) -> np.ndarray:
     return np.array([x, rs * y])
 
 
-def _final_target(discipline, side_to, rng, near_line_fraction) -> tuple[np.ndarray, bool]:
+def _final_target(discipline, side_to, rng, near_line: bool) -> tuple[np.ndarray, bool]:
     """Where the rally's last shot is aimed on half ``side_to``: IN, OUT or at a line edge."""
     area = court.rally_area(discipline)
     hx = area.x_max
-    if rng.random() < near_line_fraction:
+    if near_line:
         o = rng.uniform(-0.05, 0.05)  # outwards from the edge: o <= 0 lands IN
         if rng.random() < 0.6:
             sx = rng.choice([-1.0, 1.0])
@@ -618,7 +623,7 @@ def _fly(hit_m, v0, vt, t_hit, exact: bool, step_s: float = 1e-3, t_max_s: float
     return a[:, 0] + t_hit, a[:, 1:4], a[:, 4:7]
 
 
-def _plan_rally(number, t_hold, side, cfg, rng, n_players, keys):
+def _plan_rally(number, t_hold, side, cfg, rng, n_players, keys, aim_near_line=False):
     """One rally from the server holding the shuttle to its pick-up. Appends player keys."""
     vt = float(rng.uniform(6.3, 7.0))
     feet, server, receiver, hit, area = _serve_setup(cfg.discipline, side, rng, n_players)
@@ -641,9 +646,7 @@ def _plan_rally(number, t_hold, side, cfg, rng, n_players, keys):
                 target = _serve_target(cfg.discipline, area, hitter_side, rng, fault)
                 kinds = ["serve_long" if abs(target[1]) > 4.0 else "serve_short"]
             elif last:
-                target, near_line = _final_target(
-                    cfg.discipline, side_to, rng, cfg.near_line_fraction
-                )
+                target, near_line = _final_target(cfg.discipline, side_to, rng, aim_near_line)
                 kinds = _kinds_for(hit, target, rng)
             else:
                 target = _rally_target(cfg.discipline, side_to, rng)
@@ -767,9 +770,12 @@ def plan_match(config: SimConfig, looks: list, rng: np.random.Generator) -> Scen
     keys: dict[int, list] = {p: [] for p in range(n_players)}
     rallies = []
     t = LEAD_IN_S
+    # exactly the share asked for (rounded) of rallies end on a shot aimed at a line edge
+    n_near = int(round(config.near_line_fraction * config.rallies))
+    near = set((rng.choice(config.rallies, n_near, replace=False) + 1).tolist())
     for r in range(1, config.rallies + 1):
         side = -1 if rng.random() < 0.5 else 1
-        rally, t_pick = _plan_rally(r, t, side, config, rng, n_players, keys)
+        rally, t_pick = _plan_rally(r, t, side, config, rng, n_players, keys, r in near)
         rallies.append(rally)
         t = t_pick + rng.uniform(0.3, 0.5)
     duration = rallies[-1].pickup_time_s + TAIL_S
@@ -784,7 +790,8 @@ def plan_match(config: SimConfig, looks: list, rng: np.random.Generator) -> Scen
 class SimConfig:
     """What to simulate. Sizes in pixels, times in seconds, noise in digital numbers (0-255).
 
-    near_line_fraction : share of the rallies' last shots aimed within +-5 cm of a line edge.
+    near_line_fraction : share of the rallies whose last shot is aimed within +-5 cm of a line
+    edge (exactly round(share * rallies) of them; a rally ended by a fault serve has none).
     landmark_noise_px : sigma of the simulated clicking of the calibration landmarks.
     lens : ``tsai`` (the rendering lens is exactly Tsai's model) or ``brown`` (Brown-Conrady
     k1, k2, p1, p2; truth/cameras.json then holds the best-fit Tsai kappa1/kappa2 with the

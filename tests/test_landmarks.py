@@ -80,15 +80,16 @@ SCENES = [("wide", 0, (60, 120, 40), (235, 235, 235)),  # green floor, white lin
 @pytest.mark.parametrize("layout,seed,floor,line", SCENES)
 def test_click_seeded_landmarks_match_truth(layout, seed, floor, line):
     rng = np.random.default_rng(seed)
-    cam = make_rig(layout, (640, 360), rng)["left"]
+    cam = make_rig(layout, (800, 450), rng)["left"]
     img = _render(cam, rng, floor, line)
     res = find_landmarks(img, LandmarkConfig(), clicks=_clicks(cam, rng))
     assert res.ok, res.reason
     _, xyz = court.landmark_array(list(res.landmarks.names))
     err = np.linalg.norm(res.landmarks.uv_px - cam.project(xyz), axis=1)
-    # measured over 5 seeds, both layouts, 640x360: 17-22 landmarks (the far end's lines
-    # are 2-3 px apart there, too close to verify), RMS 0.013-0.05 px, max <= 0.11 px; line
-    # RMS 0.06-0.08 px (lines 1-3 px wide, 4 grey levels of noise, JPEG)
+    # measured over 5 seeds, both layouts, at 640x360 before the rig framed the air above
+    # the court too (now 800x450 for as many): 17-22 landmarks (the far end's lines are 2-3 px
+    # apart, too close to verify), RMS 0.013-0.05 px, max <= 0.11 px; line RMS 0.06-0.08 px
+    # (lines 1-3 px wide, 4 grey levels of noise, JPEG)
     assert len(res.landmarks.names) >= 15
     assert np.sqrt(np.mean(err**2)) < 0.15 and err.max() < 0.3
     assert res.rms_px < 0.2
@@ -98,7 +99,7 @@ def test_click_seeded_landmarks_match_truth(layout, seed, floor, line):
 @pytest.mark.parametrize("layout,seed,name", [("wide", 2, "left"), ("binocular", 4, "right")])
 def test_automatic_landmarks_match_truth(layout, seed, name):
     rng = np.random.default_rng(seed)
-    cam = make_rig(layout, (640, 360), rng)[name]
+    cam = make_rig(layout, (800, 450), rng)[name]
     img = _render(cam, rng, (60, 120, 40), (235, 235, 235))
     res = find_landmarks(img, LandmarkConfig())  # no clicks, no rough camera
     assert res.ok, res.reason

@@ -124,7 +124,9 @@ def _crossing_errors_px(lens, bg) -> np.ndarray:
 )
 def test_rendered_line_crossings_fall_on_projected_landmarks(layout, model, seed):
     rng = np.random.default_rng(seed)
-    cam = make_rig(layout, (640, 360), rng)["left"]
+    # 800x450: the rig frames the air above the court too, so at 640x360 the far crossings
+    # are too close together to measure in enough places
+    cam = make_rig(layout, (800, 450), rng)["left"]
     lens = render.Lens(cam, model, render.brown_for_camera(cam, rng))
     # a flat floor so that only the geometry of the lines is measured
     style = dataclasses.replace(render.make_style(rng), texture=np.zeros((8, 8)))
@@ -224,6 +226,8 @@ def test_truth_tables_follow_the_contract_and_physics(small_ws):
         m = court.margin_m(row.x_m, row.y_m, area)
         assert row.margin_m == pytest.approx(m, abs=1e-6)
         assert row.call == ("IN" if m >= 0 else "OUT")
+        if row.aimed_near_line:
+            assert abs(m) <= 0.051  # aimed within +-5 cm of the edge, and landed there
     for _, sh in shots.iterrows():
         v0 = sh[["vx", "vy", "vz"]].to_numpy(float)
         assert np.linalg.norm(v0) == pytest.approx(sh.speed_mps)
