@@ -1,0 +1,131 @@
+"""``hawkeye bench speed``: throughput of the whole pipeline on a 1080p 120 fps stereo match.
+
+Prints, in one run: stereo frame pairs per second and the factor of real time; the
+decode-only rate of the same two files (reading frames and nothing else: the floor no
+pipeline can beat) and the ratio of the two; time per stage; peak memory of the processing
+process (measured in a child process, so the simulation does not count) for the first half
+and for the whole match (flat means it does not grow with the length); and the latency from
+each rally's floor contact to its call as a live system would see it: the stream time the
+tracker needs after the contact before it ends the shot (the shuttle must be seen at rest)
+plus the compute time of the fit and call.
+
+The match is simulated once (``hawkeye.simulate``, 1920x1080, 120 fps, >= 60 s) and kept in
+a cache folder so later runs measure the same files; ``--quick`` uses a 1-rally match.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+CACHE = Path(os.environ.get("HAWKEYE_BENCH_CACHE", Path.home() / ".cache" / "hawkeye"))
+SIZE = (1920, 1080)
+FPS = 120.0
+
+
+def _match(quick: bool) -> Path:
+    """The cached benchmark match (simulated on first use)."""
+    from hawkeye import calibration, simulate
+
+    rallies = 1 if quick else 5
+    ws = CACHE / f"bench-speed-{SIZE[0]}x{SIZE[1]}-{rallies}r"
+    match = ws / "matches" / "speed"
+    if not (match / "match.json").exists():
+        print(f"simulating a {rallies}-rally {SIZE[0]}x{SIZE[1]} {FPS:.0f} fps match into {ws} ...")
+        t0 = time.perf_counter()
+        config = simulate.SimConfig(rallies=rallies, seed=77, image_size=SIZE, fps=FPS)
+        simulate.simulate_workspace(ws, config, rig_name="speed", match_name="speed", force=True)
+        calibration.run_calibration(ws / "calibration" / "speed", echo=lambda _line: None)
+        print(f"  simulated in {time.perf_counter() - t0:.0f} s")
+    return match
+
+
+def _process_child(match: str, max_frames: int | None, queue) -> None:
+    from hawkeye.pipeline import PipelineConfig, process_match
+
+    config = PipelineConfig(write_report=False, replay_video=False, max_frames=max_frames)
+    t0 = time.perf_counter()
+    result = process_match(match, out=Path(match).parent.parent / "reports" / "speed-bench",
+                           config=config)
+    wall = time.perf_counter() - t0
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    queue.put({
+        "frames": result.frames_processed,
+        "wall_s": wall,
+        "stages": dict(result.stage_seconds),
+        "peak_mb": peak_mb,
+        "landings": result.landings,
+        "trajectory": result.trajectory,
+        "shots": result.shots,
+    })
+
+
+def _run_child(match: Path, max_frames: int | None) -> dict:
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_process_child, args=(str(match), max_frames, queue))
+    proc.start()
+    out = queue.get()
+    proc.join()
+    return out
+
+
+def _latency(run: dict, fps: float) -> pd.DataFrame:
+    """Per landing: stream seconds from the contact until the tracker's last frame of the
+    rally's track (when it could decide), plus the compute share of the fit stage."""
+    landings, traj = run["landings"], run["trajectory"]
+    rows = []
+    n_rallies = max(len(landings), 1)
+    fit_per_rally = run["stages"].get("fit", 0.0) / n_rallies
+    for row in landings.itertuples():
+        if not np.isfinite(getattr(row, "frame", np.nan)):
+            continue
+        rally = traj[traj["rally"] == row.rally]
+        if rally.empty:
+            continue
+        wait_s = max(float(rally["frame"].max()) - float(row.frame), 0.0) / fps
+        rows.append({"rally": row.rally, "wait_after_contact_s": wait_s,
+                     "compute_s": fit_per_rally, "latency_s": wait_s + fit_per_rally})
+    return pd.DataFrame(rows)
+
+
+def run(quick: bool = False) -> None:
+    from hawkeye.video import decode_only_rate
+    from hawkeye.workspace import Match
+
+    match_path = _match(quick)
+    match = Match(match_path)
+    n_total = int(pd.read_csv(match.truth_path("trajectory.csv"))["frame"].max()) + 1
+    print(f"match: {match_path} ({n_total} frames at least, {n_total / FPS:.0f} s)")
+
+    t0 = time.perf_counter()
+    decode_fps = decode_only_rate(match.video_path("left"), match.video_path("right"),
+                                  max_frames=10**9)
+    print(f"decode only: {decode_fps:.1f} stereo pairs/s ({time.perf_counter() - t0:.0f} s)")
+
+    half = _run_child(match_path, n_total // 2)
+    full = _run_child(match_path, None)
+    pairs_s = full["frames"] / full["wall_s"]
+    print(f"pipeline: {full['frames']} pairs in {full['wall_s']:.1f} s = {pairs_s:.1f} pairs/s,"
+          f" {pairs_s / FPS:.2f}x real time at {FPS:.0f} fps;"
+          f" {pairs_s / decode_fps:.2f} of the decode-only rate")
+    total = sum(full["stages"].values())
+    print("time per stage (s, share):")
+    for name, sec in full["stages"].items():
+        print(f"  {name:8s} {sec:8.1f}  {100 * sec / max(total, 1e-9):5.1f} %"
+              f"  {1000 * sec / max(full['frames'], 1):6.2f} ms/pair")
+    print(f"peak memory: {half['peak_mb']:.0f} MB for {half['frames']} pairs,"
+          f" {full['peak_mb']:.0f} MB for {full['frames']} pairs")
+    lat = _latency(full, FPS)
+    if lat.empty:
+        print("latency: no landing was called")
+    else:
+        print("latency from floor contact to call (stream wait + compute), s:")
+        print(lat.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
+        print(f"  median {lat['latency_s'].median():.2f} s, max {lat['latency_s'].max():.2f} s")
