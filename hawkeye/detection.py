@@ -55,7 +55,12 @@ class DetectorConfig:
     """Shuttle detector settings. Pixel sizes are full-resolution raw pixels unless named
     ``_work_px`` (the working, downscaled, resolution)."""
 
-    downscale: int = 1  # detect on a frame reduced by this factor (INTER_AREA)
+    downscale: int = 1  # detect on a frame reduced by this factor (INTER_AREA); 0: auto
+    # automatic downscale (downscale=0, needs a camera): the largest factor that keeps the
+    # farthest shuttle at a typical image position (median over the size map of its
+    # smallest silhouette) at least this many working pixels across
+    auto_far_work_px: float = 2.0
+    max_auto_downscale: int = 4
     bg_time_constant_s: float = 0.5  # background follows lighting drift this fast
     fg_time_constant_s: float = 30.0  # foreground pixels burn in this slowly (ghosts fade)
     noise_time_constant_s: float = 1.0  # per-pixel noise and global MAD tracking
@@ -166,6 +171,25 @@ def expected_size_map(camera: CameraModel | None, image_size: tuple[int, int], f
     near = np.where(valid, t_near, 1.0)
     return SizeMap(u, v, (f * small / far).reshape(shape), (f * large / near).reshape(shape),
                    (f * blur_m / near).reshape(shape), valid.reshape(shape))
+
+
+def auto_downscale(camera: CameraModel | None, config: DetectorConfig = DetectorConfig(),
+                   fps: float = 120.0) -> int:
+    """The working-resolution factor for ``camera``: the largest integer d <=
+    ``max_auto_downscale`` with median(far silhouette px) / d >= ``auto_far_work_px``.
+
+    The far silhouette is the smallest expected size (``shuttle_size_m[0]`` at the farthest
+    depth of the play volume) on the size map's grid. Box-filter (INTER_AREA) reduction
+    keeps a blob's first moments, so the centroid stays sub-pixel while a 1080p frame costs
+    a quarter of the work at d=2. Without a camera: 1 (nothing known about the size).
+    """
+    if camera is None:
+        return 1
+    sizes = expected_size_map(camera, tuple(camera.image_size), fps, config)
+    if not sizes.valid.any():
+        return 1
+    far_px = float(np.median(sizes.min_px[sizes.valid]))
+    return int(np.clip(np.floor(far_px / config.auto_far_work_px), 1, config.max_auto_downscale))
 
 
 # --- connected components -> candidates ------------------------------------------------
@@ -364,7 +388,10 @@ class ShuttleDetector:
 
     camera : the calibrated camera (or None: fixed fallback sizes).   fps : frame rate.
     ``detect(frame, frame_index)`` -> Detections in full-resolution raw pixels; ``frame``
-    is BGR uint8 (h, w, 3) or already grey (h, w).
+    is BGR uint8 (h, w, 3) or already grey (h, w), at full resolution, or (with a camera)
+    grey already reduced to the working resolution, ``to_gray(frame, detector.d)``: that
+    work can then be done in a decoding thread (``video.StereoReader(transform=...)``).
+    ``config.downscale == 0`` picks the factor from the camera (:func:`auto_downscale`).
     """
 
     STILL_RADIUS_WORK_PX = 1.5  # a blob within this of last frame's "stayed put"
@@ -377,7 +404,10 @@ class ShuttleDetector:
         self.camera = camera
         self.fps = float(fps)
         self.config = config
-        self.d = max(int(config.downscale), 1)
+        if int(config.downscale) == 0:
+            self.d = auto_downscale(camera, config, fps)
+        else:
+            self.d = max(int(config.downscale), 1)
         self.frames_seen = 0
         self.sigma = float("nan")  # tracked global noise sigma, grey levels (working res)
         self.gain = 1.0
@@ -474,8 +504,11 @@ class ShuttleDetector:
 
     def detect(self, frame: np.ndarray, frame_index: int) -> Detections:
         """Candidates in this frame (full-resolution raw pixels); updates the background."""
-        full_size = (int(frame.shape[1]), int(frame.shape[0]))
-        gray = to_gray(frame, self.d)
+        if self._is_reduced(frame):
+            gray, full_size = frame, tuple(int(v) for v in self.camera.image_size)
+        else:
+            full_size = (int(frame.shape[1]), int(frame.shape[0]))
+            gray = to_gray(frame, self.d)
         self.frames_seen += 1
         if self.bg is None:
             self._setup(gray, full_size)
@@ -498,6 +531,13 @@ class ShuttleDetector:
         clear_labels(labels, stats)
         blobs.sort(key=lambda b: -b.brightness)
         return _detections(blobs[: self.config.max_candidates], frame_index, self.d)
+
+    def _is_reduced(self, frame: np.ndarray) -> bool:
+        """A grey frame already at the working resolution of the calibrated size."""
+        if self.d == 1 or self.camera is None or frame.ndim != 2:
+            return False
+        w, h = (int(v) for v in self.camera.image_size)
+        return frame.shape == (h // self.d, w // self.d)
 
     def _candidates(self, n: int, fg: np.ndarray, labels: np.ndarray, stats: np.ndarray,
                     diff: np.ndarray) -> tuple[list[_Blob], list[int]]:

@@ -9,6 +9,7 @@ and renamed when complete.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -73,6 +74,41 @@ def _stage(timings: dict, name: str, t0: float) -> float:
     return now
 
 
+STEREO_BATCH_FRAMES = 12  # frames matched at once (0.1 s at 120 fps: no live delay to speak of)
+
+
+def _detector_config(config: PipelineConfig, cams: dict[str, CameraModel], fps: float):
+    """The detector config with a definite downscale, one for both cameras (the decoding
+    threads share one transform): ``downscale=0`` (the default here) picks the smaller of
+    the two cameras' automatic factors (``detection.auto_downscale``)."""
+    from dataclasses import replace
+
+    from hawkeye import detection
+
+    det_cfg = config.detection or detection.DetectorConfig(downscale=0)
+    if int(det_cfg.downscale) == 0:
+        d = min(detection.auto_downscale(cam, det_cfg, fps) for cam in cams.values())
+        det_cfg = replace(det_cfg, downscale=d)
+    return det_cfg
+
+
+def _match_batch(cams: dict[str, CameraModel], batch: tuple[list, list], st_cfg,
+                 parts: list[Points3D]) -> None:
+    """Stereo-match the buffered frames' detections in one vectorised call (the same
+    points as frame by frame: pairs only form within a frame), then empty the buffer."""
+    from hawkeye import stereo
+    from hawkeye.records import Detections
+
+    if not batch[0]:
+        return
+    pts = stereo.match_frames(cams, Detections.concat(batch[0]), Detections.concat(batch[1]),
+                              st_cfg)
+    if len(pts):
+        parts.append(pts)
+    batch[0].clear()
+    batch[1].clear()
+
+
 def detect_and_triangulate(
     match: Match,
     cams: dict[str, CameraModel],
@@ -91,27 +127,32 @@ def detect_and_triangulate(
     with reader:
         _check_cameras(match, cams, {"left": reader.size, "right": reader.size})
         fps = reader.fps
-        det_cfg = config.detection or detection.DetectorConfig()
+        det_cfg = _detector_config(config, cams, fps)
         st_cfg = config.stereo or stereo.StereoConfig()
         detectors = {k: detection.ShuttleDetector(cams[k], fps, det_cfg) for k in cams}
+        # grey conversion and reduction to the working resolution run in the decoding
+        # threads (OpenCV releases the GIL), overlapping the detector
+        reader.transform = functools.partial(detection.to_gray, downscale=det_cfg.downscale)
         parts: list[Points3D] = []
+        batch: tuple[list, list] = ([], [])
         n = 0
         total = reader.frame_count
         t0 = time.perf_counter()
         for i, left_frame, right_frame in reader:
             t0 = _stage(timings, "decode", t0)
-            det_l = detectors["left"].detect(left_frame, i)
-            det_r = detectors["right"].detect(right_frame, i)
+            batch[0].append(detectors["left"].detect(left_frame, i))
+            batch[1].append(detectors["right"].detect(right_frame, i))
             t0 = _stage(timings, "detect", t0)
-            pts = stereo.match_frame(cams, det_l, det_r, st_cfg)
-            if len(pts):
-                parts.append(pts)
-            t0 = _stage(timings, "stereo", t0)
             n += 1
+            if len(batch[0]) >= STEREO_BATCH_FRAMES:
+                _match_batch(cams, batch, st_cfg, parts)
+                t0 = _stage(timings, "stereo", t0)
             if progress is not None and n % 30 == 0:
                 progress(n, total)
             if config.max_frames is not None and n >= config.max_frames:
                 break
+        _match_batch(cams, batch, st_cfg, parts)
+        _stage(timings, "stereo", t0)
         stopped = reader.stopped_early_at
     return Points3D.concat(parts), n, fps, stopped
 

@@ -4,6 +4,7 @@ a short stretch of a real NYCU rally."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -15,9 +16,11 @@ from hawkeye.camera import CameraModel, look_at
 from hawkeye.detection import (
     DetectorConfig,
     ShuttleDetector,
+    auto_downscale,
     connected_components,
     expected_size_map,
     mog2_detector,
+    to_gray,
 )
 
 FPS = 120.0
@@ -332,3 +335,64 @@ def test_simulated_clip_recall_against_projected_truth(tmp_path):
 
 SIM_FPS = 120.0
 SIM_RECALL_FLOOR = 0.6  # measured 0.84 at 640x360 (seed 1) with the true camera
+
+
+def _camera(w: int, h: int, f_px: float) -> CameraModel:
+    centre = np.array([0.0, -11.0, 5.0])
+    R = look_at(centre, [0.0, 0.0, 0.0])
+    return CameraModel((w, h), f_px, (w - 1) / 2, (h - 1) / 2, R, -R @ centre)
+
+
+def test_auto_downscale_keeps_the_far_shuttle_a_few_working_pixels():
+    cfg = DetectorConfig()
+    assert auto_downscale(None, cfg) == 1
+    for scale in (0.5, 1.0, 1.5, 3.0):
+        cam = _camera(int(1280 * scale), int(720 * scale), 1100.0 * scale)
+        d = auto_downscale(cam, cfg, FPS)
+        far = np.median(expected_size_map(cam, cam.image_size, FPS, cfg).min_px)
+        assert 1 <= d <= cfg.max_auto_downscale
+        assert far / d >= cfg.auto_far_work_px or d == 1
+        assert far / (d + 1) < cfg.auto_far_work_px or d == cfg.max_auto_downscale
+    assert ShuttleDetector(_camera(1920, 1080, 1650.0), FPS, DetectorConfig(downscale=0)).d >= 2
+
+
+def test_reduced_grey_input_gives_the_same_detections():
+    """A frame reduced in a decoding thread (to_gray(frame, d)) is detected exactly as the
+    full BGR frame is."""
+    rng = np.random.default_rng(5)
+    scene = Scene(rng)
+    cam = _camera(W, H, 300.0)
+    cfg = replace(CONFIG, downscale=2)
+    full, reduced = ShuttleDetector(cam, FPS, cfg), ShuttleDetector(cam, FPS, cfg)
+    found = 0
+    for i in range(60):
+        frame = scene.render(i, flight(i + 60), (60, 90))
+        a, b = full.detect(frame, i), reduced.detect(to_gray(frame, 2), i)
+        np.testing.assert_array_equal(a.uv_px, b.uv_px)
+        found += len(a)
+    assert found > 30
+
+
+def test_centroid_at_half_resolution_stays_subpixel(monkeypatch):
+    """The box-filter reduction keeps the blob's first moment: a shuttle ~7 px across
+    (a far one at 1080p is 3-6 px) detected at downscale 2 has the same centroid accuracy
+    (full-resolution px) as at full resolution, within the noise."""
+    rng = np.random.default_rng(11)
+    scene = Scene(rng, flicker=0.03)
+    cfg = DetectorConfig(fallback_shuttle_px=(4.0, 24.0), fallback_blur_px=24.0)
+    dets = {d: ShuttleDetector(None, FPS, replace(cfg, downscale=d)) for d in (1, 2)}
+    errors: dict[int, list] = {1: [], 2: []}
+    monkeypatch.setitem(globals(), "SHUTTLE_SIGMA_PX", 1.8)  # a bigger blob, this test only
+    for i in range(200):
+        shuttle = flight(i) if i >= 40 else None
+        frame = scene.render(i, shuttle)
+        for d, det in dets.items():
+            out = det.detect(frame, i)
+            if shuttle is not None and i >= 50:
+                dist, k = nearest(out, shuttle[0])
+                if dist < 2.0:
+                    errors[d].append(out.uv_px[k] - shuttle[0])
+    rms = {d: np.sqrt((np.array(e) ** 2).mean(axis=0)) for d, e in errors.items()}
+    assert len(errors[2]) >= 0.97 * len(errors[1]) and len(errors[1]) > 140
+    assert np.all(rms[2] < 0.2), rms  # measured 0.06 (0.13 at full resolution)
+    assert np.all(rms[2] < rms[1] + 0.1), rms
