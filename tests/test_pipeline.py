@@ -1,0 +1,82 @@
+"""End to end: simulate a short match, calibrate its rig, process it through the CLI."""
+
+import json
+import shutil
+
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from hawkeye.cli import app
+from hawkeye.simulate import SimConfig, simulate_workspace
+
+runner = CliRunner()
+TRAJECTORY = ["frame", "time_s", "x", "y", "z", "measured",
+              "u_left", "v_left", "u_right", "v_right", "rally", "shot"]
+LANDINGS = ["rally", "frame", "time_s", "x_m", "y_m", "call", "margin_m", "sigma_m", "confidence"]
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    ws = tmp_path_factory.mktemp("ws")
+    config = SimConfig(rallies=1, seed=21, image_size=(480, 270), fps=120.0,
+                       shots_per_rally=(2, 3))
+    simulate_workspace(ws, config)
+    result = runner.invoke(app, ["calibrate", str(ws / "calibration" / "sim")])
+    assert result.exit_code == 0, result.output
+    return ws
+
+
+@pytest.fixture(scope="module")
+def processed(workspace):
+    result = runner.invoke(app, ["process", str(workspace / "matches" / "sim"), "--no-replay"])
+    assert result.exit_code == 0, result.output
+    return workspace / "reports" / "sim", result.output
+
+
+def test_reports_follow_the_contract(processed):
+    report, output = processed
+    traj = pd.read_csv(report / "trajectory.csv")
+    assert list(traj.columns) == TRAJECTORY
+    assert len(traj) > 0 and set(traj["measured"].unique()) <= {0, 1}
+    landings = pd.read_csv(report / "landings.csv")
+    assert list(landings.columns[: len(LANDINGS)]) == LANDINGS
+    assert len(landings) >= 1
+    assert (report / "shots.csv").exists() and (report / "report.html").exists()
+    assert "report:" in output
+
+
+def test_tracked_points_are_near_the_truth(processed, workspace):
+    report, _ = processed
+    traj = pd.read_csv(report / "trajectory.csv")
+    truth = pd.read_csv(workspace / "matches" / "sim" / "truth" / "trajectory.csv")
+    both = traj[traj["measured"] == 1].merge(truth, on="frame", suffixes=("", "_t"))
+    assert len(both) > 50
+    err = ((both[["x", "y", "z"]].to_numpy() - both[["x_t", "y_t", "z_t"]].to_numpy()) ** 2)
+    err = err.sum(axis=1) ** 0.5
+    # 480x270: a pixel is ~3-4 cm at mid-court; the median tracked point is within 10 cm
+    assert float(pd.Series(err).median()) < 0.10
+
+
+def test_missing_video_is_one_line_and_writes_nothing(workspace, tmp_path):
+    match = tmp_path / "ws" / "matches" / "m"
+    shutil.copytree(workspace / "matches" / "sim", match)
+    shutil.copytree(workspace / "calibration", tmp_path / "ws" / "calibration")
+    (match / "right.mp4").unlink()
+    result = runner.invoke(app, ["process", str(match)])
+    assert result.exit_code == 2
+    assert "right.mp4" in result.output and len(result.output.strip().splitlines()) == 1
+    assert not (tmp_path / "ws" / "reports").exists()
+
+
+def test_calibration_for_another_image_size_is_refused(workspace, tmp_path):
+    ws = tmp_path / "ws"
+    shutil.copytree(workspace / "matches", ws / "matches")
+    shutil.copytree(workspace / "calibration", ws / "calibration")
+    cams_path = ws / "calibration" / "sim" / "cameras.json"
+    data = json.loads(cams_path.read_text())
+    data["cameras"]["left"]["image_size"] = [1280, 720]
+    cams_path.write_text(json.dumps(data))
+    result = runner.invoke(app, ["process", str(ws / "matches" / "sim")])
+    assert result.exit_code == 2 and "1280x720" in result.output
+    assert not (ws / "reports").exists()
