@@ -59,7 +59,7 @@ class DetectorConfig:
     # automatic downscale (downscale=0, needs a camera): the largest factor that keeps the
     # farthest shuttle at a typical image position (median over the size map of its
     # smallest silhouette) at least this many working pixels across
-    auto_far_work_px: float = 2.0
+    auto_far_work_px: float = 2.5  # 1080p: d=2 (3 px); d=3 (2 px) lost 5 % recall
     max_auto_downscale: int = 4
     bg_time_constant_s: float = 0.5  # background follows lighting drift this fast
     fg_time_constant_s: float = 30.0  # foreground pixels burn in this slowly (ghosts fade)

@@ -27,6 +27,7 @@ import pandas as pd
 CACHE = Path(os.environ.get("HAWKEYE_BENCH_CACHE", Path.home() / ".cache" / "hawkeye"))
 SIZE = (1920, 1080)
 FPS = 120.0
+SEEDS = (77, 78, 79, 4)  # the first one that simulates is used
 
 
 def _match(quick: bool) -> Path:
@@ -39,8 +40,16 @@ def _match(quick: bool) -> Path:
     if not (match / "match.json").exists():
         print(f"simulating a {rallies}-rally {SIZE[0]}x{SIZE[1]} {FPS:.0f} fps match into {ws} ...")
         t0 = time.perf_counter()
-        config = simulate.SimConfig(rallies=rallies, seed=77, image_size=SIZE, fps=FPS)
-        simulate.simulate_workspace(ws, config, rig_name="speed", match_name="speed", force=True)
+        for seed in SEEDS:
+            config = simulate.SimConfig(rallies=rallies, seed=seed, image_size=SIZE, fps=FPS)
+            try:
+                simulate.simulate_workspace(ws, config, rig_name="speed", match_name="speed",
+                                            force=True)
+                break
+            except ValueError as e:  # the match planner found no shot (a simulate bug)
+                print(f"  simulate failed with seed {seed} ({e}); next seed")
+        else:
+            raise RuntimeError(f"simulate failed with every seed of {SEEDS}")
         calibration.run_calibration(ws / "calibration" / "speed", echo=lambda _line: None)
         print(f"  simulated in {time.perf_counter() - t0:.0f} s")
     return match
