@@ -162,6 +162,11 @@ def sync_match(
                            cams, config)
 
 
+def whole_offset_frames(result: SyncResult) -> int:
+    """The whole-frame offset nearest the estimate (offset + sub-frame remainder)."""
+    return int(np.floor(result.offset_frames + result.remainder_frames + 0.5))
+
+
 def write_offset_line(match_path: str | Path, max_frames: int | None, write: bool) -> str:
     """``hawkeye sync``: estimate the offset, optionally store it in match.json (whole
     frames: the reader pairs whole frames), and return the line to print."""
@@ -170,11 +175,12 @@ def write_offset_line(match_path: str | Path, max_frames: int | None, write: boo
     r = sync_match(match_path, max_frames)
     if not r.ok:
         raise InputError(Match(match_path).match_json_path, f"no offset found: {r.reason}")
-    line = (f"right_offset_frames: offset {r.offset_frames} (sub-frame {r.remainder_frames:+.2f}),"
-            f" {int(r.scores.max())} frames agree, median epipolar {r.median_epipolar_px:.2f} px")
+    line = (f"right_offset_frames: offset {whole_offset_frames(r)} (best {r.offset_frames}"
+            f" {r.remainder_frames:+.2f}), {int(r.scores.max())} frames agree, median"
+            f" epipolar {r.median_epipolar_px:.2f} px")
     if write:
         match = Match(match_path)
         info = match.read_info()
-        match.write_info(info.rig_cameras_path, info.discipline, r.offset_frames)
+        match.write_info(info.rig_cameras_path, info.discipline, whole_offset_frames(r))
         line += f"; written to {match.match_json_path}"
     return line

@@ -235,7 +235,7 @@ def process_row(match: Match, n_frames: int, wide_gate: bool = False
 
 
 def run(quick: bool = False) -> None:
-    from hawkeye.sync import estimate_offset
+    from hawkeye.sync import estimate_offset, whole_offset_frames
 
     if not DATA.is_dir():
         print(f"real bench: data folder not found: {DATA}")
@@ -263,7 +263,7 @@ def run(quick: bool = False) -> None:
         row.update(stereo_row(ours, det, labels))
         s = estimate_offset(det["left"], det["right"], ours)
         row["sync"] = f"{s.offset_frames}{s.remainder_frames:+.2f}" if s.ok else "failed"
-        offset = s.offset_frames if s.ok else 0
+        offset = whole_offset_frames(s) if s.ok else 0
         info = match.read_info()  # as `hawkeye sync --write` does
         match.write_info(info.rig_cameras_path, info.discipline, offset)
         for wide in (False, True):
