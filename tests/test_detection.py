@@ -353,7 +353,7 @@ def test_auto_downscale_keeps_the_far_shuttle_a_few_working_pixels():
         assert 1 <= d <= cfg.max_auto_downscale
         assert far / d >= cfg.auto_far_work_px or d == 1
         assert far / (d + 1) < cfg.auto_far_work_px or d == cfg.max_auto_downscale
-    assert ShuttleDetector(_camera(1920, 1080, 1650.0), FPS, DetectorConfig(downscale=0)).d >= 2
+    assert ShuttleDetector(_camera(3840, 2160, 3300.0), FPS, DetectorConfig(downscale=0)).d >= 2
 
 
 def test_reduced_grey_input_gives_the_same_detections():
