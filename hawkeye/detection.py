@@ -439,7 +439,9 @@ class ShuttleDetector:
         gap = c.group_gap_px
         if self.camera is not None:  # no wider than a far shuttle: keep it off a player
             gap = min(gap, float(np.median(self.sizes.min_px[self.sizes.valid])))
-        k = int(round(gap / self.d))
+        # reduction blurs every object's edge outward by up to a working pixel: a shuttle
+        # passing a player would be grouped with him, so one pixel less when reduced
+        k = int(round(gap / self.d)) - (1 if self.d > 1 else 0)
         self.group_kernel = np.ones((k, k), np.uint8) if k > 1 else None
         step = max(_SUBSAMPLE_STEP, int(np.sqrt(h * w / 12000.0)))  # ~12k samples
         self.grid = (slice(step // 2, None, step),) * 2
