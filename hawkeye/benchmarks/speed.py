@@ -55,10 +55,13 @@ def _match(quick: bool) -> Path:
     return match
 
 
-def _process_child(match: str, max_frames: int | None, queue) -> None:
+def _process_child(match: str, max_frames: int | None, queue, downscale: int | None) -> None:
+    from hawkeye.detection import DetectorConfig
     from hawkeye.pipeline import PipelineConfig, process_match
 
-    config = PipelineConfig(write_report=False, replay_video=False, max_frames=max_frames)
+    detection = None if downscale is None else DetectorConfig(downscale=downscale)
+    config = PipelineConfig(write_report=False, replay_video=False, max_frames=max_frames,
+                            detection=detection)
     t0 = time.perf_counter()
     result = process_match(match, out=Path(match).parent.parent / "reports" / "speed-bench",
                            config=config)
@@ -75,10 +78,10 @@ def _process_child(match: str, max_frames: int | None, queue) -> None:
     })
 
 
-def _run_child(match: Path, max_frames: int | None) -> dict:
+def _run_child(match: Path, max_frames: int | None, downscale: int | None = None) -> dict:
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
-    proc = ctx.Process(target=_process_child, args=(str(match), max_frames, queue))
+    proc = ctx.Process(target=_process_child, args=(str(match), max_frames, queue, downscale))
     proc.start()
     out = queue.get()
     proc.join()
@@ -138,3 +141,21 @@ def run(quick: bool = False) -> None:
         print("latency from floor contact to call (stream wait + compute), s:")
         print(lat.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
         print(f"  median {lat['latency_s'].median():.2f} s, max {lat['latency_s'].max():.2f} s")
+    _compare_reduced(match_path, full, decode_fps)
+
+
+def _compare_reduced(match_path: Path, full: dict, decode_fps: float) -> None:
+    """The same match detected at half resolution (``DetectorConfig(downscale=2)``, not the
+    default at 1080p: it finds the shuttle in slightly fewer frames): speed and calls."""
+    half_res = _run_child(match_path, None, downscale=2)
+    pairs_s = half_res["frames"] / half_res["wall_s"]
+    detect_ms = 1000 * half_res["stages"].get("detect", 0.0) / max(half_res["frames"], 1)
+    print(f"detector at downscale 2: {pairs_s:.1f} pairs/s, {pairs_s / FPS:.2f}x real time,"
+          f" {pairs_s / decode_fps:.2f} of decode-only; detect {detect_ms:.2f} ms/pair;"
+          f" peak {half_res['peak_mb']:.0f} MB; frames with a point"
+          f" {int(half_res['trajectory']['measured'].sum())} vs"
+          f" {int(full['trajectory']['measured'].sum())} at full resolution")
+    cols = [c for c in ("rally", "call", "x_m", "y_m", "margin_m") if c in full["landings"]]
+    print("calls at full resolution / at downscale 2:")
+    print(full["landings"][cols].to_string(index=False))
+    print(half_res["landings"][cols].to_string(index=False))
