@@ -59,10 +59,10 @@ class DetectorConfig:
     # automatic downscale (downscale=0, needs a camera): the largest factor that keeps the
     # farthest shuttle at a typical image position (median over the size map of its
     # smallest silhouette) at least this many working pixels across
-    # 3.5: 1080p stays at d=1. Measured on a simulated 1080p clip, d=2 (far shuttle 3 px)
-    # lost recall (one camera 0.93 -> 0.87): a shuttle passing a player is grouped with
-    # him at the coarser resolution; d=3 lost more. Centroid error was unchanged.
-    auto_far_work_px: float = 3.5
+    # 2.5: 1080p runs at d=2 (far shuttle 3 working px). Measured on two simulated 1080p
+    # clips: calls equal within 1-6 mm, frames with a 3D point equal; per-camera recall
+    # -3 % / +1 %; d=3 lost 5 % on one camera. 720p stays at d=1.
+    auto_far_work_px: float = 2.5
     max_auto_downscale: int = 4
     bg_time_constant_s: float = 0.5  # background follows lighting drift this fast
     fg_time_constant_s: float = 30.0  # foreground pixels burn in this slowly (ghosts fade)

@@ -141,21 +141,21 @@ def run(quick: bool = False) -> None:
         print("latency from floor contact to call (stream wait + compute), s:")
         print(lat.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
         print(f"  median {lat['latency_s'].median():.2f} s, max {lat['latency_s'].max():.2f} s")
-    _compare_reduced(match_path, full, decode_fps)
+    _compare_full_resolution(match_path, full, decode_fps)
 
 
-def _compare_reduced(match_path: Path, full: dict, decode_fps: float) -> None:
-    """The same match detected at half resolution (``DetectorConfig(downscale=2)``, not the
-    default at 1080p: it finds the shuttle in slightly fewer frames): speed and calls."""
-    half_res = _run_child(match_path, None, downscale=2)
-    pairs_s = half_res["frames"] / half_res["wall_s"]
-    detect_ms = 1000 * half_res["stages"].get("detect", 0.0) / max(half_res["frames"], 1)
-    print(f"detector at downscale 2: {pairs_s:.1f} pairs/s, {pairs_s / FPS:.2f}x real time,"
+def _compare_full_resolution(match_path: Path, full: dict, decode_fps: float) -> None:
+    """The same match with the detector at full resolution (``DetectorConfig(downscale=1)``;
+    the default picks 2 at 1080p, ``detection.auto_downscale``): speed and calls."""
+    other = _run_child(match_path, None, downscale=1)
+    pairs_s = other["frames"] / other["wall_s"]
+    detect_ms = 1000 * other["stages"].get("detect", 0.0) / max(other["frames"], 1)
+    print(f"detector at full resolution: {pairs_s:.1f} pairs/s, {pairs_s / FPS:.2f}x real time,"
           f" {pairs_s / decode_fps:.2f} of decode-only; detect {detect_ms:.2f} ms/pair;"
-          f" peak {half_res['peak_mb']:.0f} MB; frames with a point"
-          f" {int(half_res['trajectory']['measured'].sum())} vs"
-          f" {int(full['trajectory']['measured'].sum())} at full resolution")
+          f" peak {other['peak_mb']:.0f} MB; frames with a point"
+          f" {int(other['trajectory']['measured'].sum())} vs"
+          f" {int(full['trajectory']['measured'].sum())} by default")
     cols = [c for c in ("rally", "call", "x_m", "y_m", "margin_m") if c in full["landings"]]
-    print("calls at full resolution / at downscale 2:")
+    print("calls by default / at full resolution:")
     print(full["landings"][cols].to_string(index=False))
-    print(half_res["landings"][cols].to_string(index=False))
+    print(other["landings"][cols].to_string(index=False))
