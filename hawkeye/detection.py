@@ -59,11 +59,12 @@ class DetectorConfig:
     # automatic downscale (downscale=0, needs a camera): the largest factor that keeps the
     # farthest shuttle at a typical image position (median over the size map of its
     # smallest silhouette) at least this many working pixels across
-    # 2.5: 1080p runs at d=2 (far shuttle 3 working px). Measured on two simulated 1080p
-    # clips: calls equal within 1-6 mm, frames with a 3D point equal; per-camera recall
-    # -3 % / +1 %; d=3 lost 5 % on one camera. 720p stays at d=1.
-    auto_far_work_px: float = 2.5
-    max_auto_downscale: int = 4
+    # 2.0, at most 2: measured on simulated clips (far shuttle 4-6 px: 720p and 1080p
+    # rigs), d=2 gave the same calls (within 1-6 mm), as many 3D frames and per-camera
+    # recall -3 % to +7 %, 3x faster; d=3 lost 5 % recall on one camera (untested since
+    # the grouping below was corrected for reduced frames).
+    auto_far_work_px: float = 2.0
+    max_auto_downscale: int = 2
     bg_time_constant_s: float = 0.5  # background follows lighting drift this fast
     fg_time_constant_s: float = 30.0  # foreground pixels burn in this slowly (ghosts fade)
     noise_time_constant_s: float = 1.0  # per-pixel noise and global MAD tracking
