@@ -59,11 +59,11 @@ class DetectorConfig:
     # automatic downscale (downscale=0, needs a camera): the largest factor that keeps the
     # farthest shuttle at a typical image position (median over the size map of its
     # smallest silhouette) at least this many working pixels across
-    # 2.0, at most 2: measured on simulated clips (far shuttle 4-6 px: 720p and 1080p
-    # rigs), d=2 gave the same calls (within 1-6 mm), as many 3D frames and per-camera
-    # recall -3 % to +7 %, 3x faster; d=3 lost 5 % recall on one camera (untested since
-    # the grouping below was corrected for reduced frames).
-    auto_far_work_px: float = 2.0
+    # 2.4, at most 2: measured on simulated 1080p clips (two rigs, far shuttle 4.9 and
+    # 6 px), d=2 gave the same calls (within 1-6 mm), as many 3D frames or more, 2-3x
+    # faster; d=3 lost 5 % recall on one camera. At 720p (far shuttle 4 px: 2 working px)
+    # d=2 also called the same but tracked 12 % fewer frames: 720p stays at d=1.
+    auto_far_work_px: float = 2.4
     max_auto_downscale: int = 2
     bg_time_constant_s: float = 0.5  # background follows lighting drift this fast
     fg_time_constant_s: float = 30.0  # foreground pixels burn in this slowly (ghosts fade)
