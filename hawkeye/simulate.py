@@ -304,7 +304,10 @@ def _launch_angle(p0, target_xy, speed, kind, vt) -> tuple[float | None, float]:
     if prefer == "high":
         roots = roots[::-1]
     for a, b in roots:
-        theta = brentq(lambda t: miss(t)[0], a, b, xtol=1e-6)
+        try:
+            theta = brentq(lambda t: miss(t)[0], a, b, xtol=1e-6)
+        except ValueError:  # the bracket came from the coarse step; the fine one disagrees
+            continue
         _, z_net, apex = miss(theta)
         clears = not np.isfinite(s_net) or (np.isfinite(z_net) and z_net >= need_z)
         if clears and apex < CEILING_CLEARANCE_M:
