@@ -914,17 +914,10 @@ def landmarks_from_video(path: str | Path, config: LandmarkConfig | None = None,
 
 def read_clicks(path: str | Path) -> dict[str, tuple[float, float]]:
     """Read a clicks CSV ``name,u,v`` (>= 4 named floor landmarks). InputError on bad input."""
-    import pandas as pd
+    from hawkeye.workspace import read_table
 
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "clicks file not found")
-    try:
-        df = pd.read_csv(path)
-    except (OSError, ValueError, pd.errors.ParserError) as e:
-        raise InputError(path, f"cannot read clicks CSV ({e})") from None
-    if not {"name", "u", "v"} <= set(df.columns):
-        raise InputError(path, "clicks CSV needs columns name,u,v")
+    df = read_table(path, ["name", "u", "v"], "clicks")
     try:
         uv = df[["u", "v"]].to_numpy(dtype=float)
     except ValueError:

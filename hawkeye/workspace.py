@@ -113,18 +113,25 @@ class Landmarks:
         )
 
 
-def read_landmarks(path: Path) -> Landmarks:
-    """Read a landmark CSV (name,X,Y,Z,u,v). Raises InputError naming the file."""
+def read_table(path: Path, columns: list[str], what: str) -> pd.DataFrame:
+    """Read a CSV that must have ``columns``; InputError naming the file if it cannot."""
     path = Path(path)
     if not path.is_file():
-        raise InputError(path, "landmark file not found")
+        raise InputError(path, f"{what} file not found")
     try:
         df = pd.read_csv(path)
     except (OSError, ValueError, pd.errors.ParserError) as e:
-        raise InputError(path, f"cannot read landmark CSV ({e})") from None
-    missing = [c for c in LANDMARK_COLUMNS if c not in df.columns]
+        raise InputError(path, f"cannot read {what} CSV ({e})") from None
+    missing = [c for c in columns if c not in df.columns]
     if missing:
         raise InputError(path, f"missing columns: {', '.join(missing)}")
+    return df
+
+
+def read_landmarks(path: Path) -> Landmarks:
+    """Read a landmark CSV (name,X,Y,Z,u,v). Raises InputError naming the file."""
+    path = Path(path)
+    df = read_table(path, LANDMARK_COLUMNS, "landmark")
     try:
         xyz = df[["X", "Y", "Z"]].to_numpy(dtype=float)
         uv = df[["u", "v"]].to_numpy(dtype=float)
