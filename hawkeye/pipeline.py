@@ -58,13 +58,16 @@ class MatchResult:
     stage_seconds: dict = field(default_factory=dict)
 
 
-def _check_cameras(match: Match, cams: dict[str, CameraModel], sizes: dict[str, tuple]) -> None:
+def _check_cameras(
+    rig_path: Path, match: Match, cams: dict[str, CameraModel], size: tuple[int, int]
+) -> None:
+    """Both streams have ``size`` (StereoReader checks that); each camera must match it."""
     for name, cam in cams.items():
-        if tuple(cam.image_size) != tuple(sizes[name]):
+        if tuple(cam.image_size) != tuple(size):
             raise InputError(
-                match.read_info().rig_cameras_path,
+                rig_path,
                 f"camera '{name}' is calibrated for {cam.image_size[0]}x{cam.image_size[1]}"
-                f" but {match.video_path(name).name} is {sizes[name][0]}x{sizes[name][1]}",
+                f" but {match.video_path(name).name} is {size[0]}x{size[1]}",
             )
 
 
@@ -125,7 +128,7 @@ def detect_and_triangulate(
     timings = {} if timings is None else timings
     reader = video.StereoReader(match.video_path("left"), match.video_path("right"), offset)
     with reader:
-        _check_cameras(match, cams, {"left": reader.size, "right": reader.size})
+        _check_cameras(info.rig_cameras_path, match, cams, reader.size)
         fps = reader.fps
         det_cfg = _detector_config(config, cams, fps)
         st_cfg = config.stereo or stereo.StereoConfig()
