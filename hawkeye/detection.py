@@ -79,10 +79,17 @@ class DetectorConfig:
     search_in_players: bool = True  # look for a bright shuttle-sized spot inside players
     max_players_searched: int = 6
     spot_contrast_sigma: float = 10.0  # a spot stands this x the local noise above the player
+    spot_moved_sigma: float = 10.0  # and changed this x the local noise since the last frame
     group_gap_px: float = 6.0  # foreground fragments closer than this are one object
     absorb_still_s: float = 1.0  # a small blob that stays put this long becomes background
     shuttle_size_m: tuple[float, float] = (0.06, 0.09)  # smallest / largest silhouette
     max_speed_mps: float = 60.0  # for the longest motion-blur streak expected
+    # A blob larger than this x a typical shuttle there (see SizeMap.typical_px) may still
+    # be a near, fast shuttle, but is most likely a player: it stays a candidate (stereo
+    # checks its size in metres) and is also searched for a shuttle-sized bright spot, which
+    # replaces it when found (a shuttle passing a racket or a shirt merges with it).
+    typical_speed_mps: float = 15.0
+    search_factor_of_typical: float = 2.0
     exposure_frac_of_frame: float = 0.5  # shutter open time / frame interval
     opening_frac_of_size: float = 0.5  # opening kernel = this x the smallest expected size
     max_opening_px: int = 7
@@ -123,6 +130,8 @@ class SizeMap:
 
     u_px (gx,), v_px (gy,) : grid positions.   min_px, max_px (gy, gx) : silhouette size of
     the farthest / nearest shuttle.   blur_px (gy, gx) : longest motion streak.
+    typical_px (gy, gx) : extent of a typical shuttle there (largest silhouette plus the
+    streak of ``typical_speed_mps``, at the middle of the ray's stretch in the play volume).
     valid (gy, gx) : the ray through that position crosses the play volume.
     """
 
@@ -131,16 +140,18 @@ class SizeMap:
     min_px: np.ndarray
     max_px: np.ndarray
     blur_px: np.ndarray
+    typical_px: np.ndarray
     valid: np.ndarray
 
     def lookup(self, uv_px: np.ndarray) -> tuple[np.ndarray, ...]:
-        """(N, 2) full-resolution pixels -> (min_px, max_px, blur_px, valid), each (N,)."""
+        """(N, 2) full-resolution pixels -> (min_px, max_px, blur_px, valid, typical_px),
+        each (N,)."""
         iu = np.clip(np.round(np.interp(uv_px[:, 0], self.u_px, np.arange(len(self.u_px)))),
                      0, len(self.u_px) - 1).astype(int)
         iv = np.clip(np.round(np.interp(uv_px[:, 1], self.v_px, np.arange(len(self.v_px)))),
                      0, len(self.v_px) - 1).astype(int)
         return (self.min_px[iv, iu], self.max_px[iv, iu], self.blur_px[iv, iu],
-                self.valid[iv, iu])
+                self.valid[iv, iu], self.typical_px[iv, iu])
 
 
 def expected_size_map(camera: CameraModel | None, image_size: tuple[int, int], fps: float,
@@ -160,7 +171,8 @@ def expected_size_map(camera: CameraModel | None, image_size: tuple[int, int], f
     if camera is None:
         lo, hi = config.fallback_shuttle_px
         return SizeMap(u, v, np.full(shape, lo), np.full(shape, hi),
-                       np.full(shape, config.fallback_blur_px), np.ones(shape, bool))
+                       np.full(shape, config.fallback_blur_px), np.full(shape, np.inf),
+                       np.ones(shape, bool))
     uu, vv = np.meshgrid(u, v)
     uv = np.column_stack([uu.ravel(), vv.ravel()])
     t_near, t_far = _ray_box_depths(camera.centre_m, camera.rays(uv))
@@ -170,11 +182,14 @@ def expected_size_map(camera: CameraModel | None, image_size: tuple[int, int], f
     f = camera.f_px * shrink
     small, large = config.shuttle_size_m
     blur_m = config.max_speed_mps * config.exposure_frac_of_frame / fps
+    typical_blur_m = config.typical_speed_mps * config.exposure_frac_of_frame / fps
     valid = np.isfinite(t_near)
     far = np.where(valid, t_far, 1.0)
     near = np.where(valid, t_near, 1.0)
+    mid = 0.5 * (near + far)
     return SizeMap(u, v, (f * small / far).reshape(shape), (f * large / near).reshape(shape),
-                   (f * blur_m / near).reshape(shape), valid.reshape(shape))
+                   (f * blur_m / near).reshape(shape),
+                   (f * (large + typical_blur_m) / mid).reshape(shape), valid.reshape(shape))
 
 
 def auto_downscale(camera: CameraModel | None, config: DetectorConfig = DetectorConfig(),
@@ -431,6 +446,7 @@ class ShuttleDetector:
         self.sizes = expected_size_map(self.camera, full_size, self.fps, c)
         h, w = gray.shape
         self.bg = gray.astype(np.float32)
+        self.prev_gray = gray
         self.noise = np.zeros((h, w), np.float32)  # mean squared difference, grey^2
         self.labels = np.zeros((h, w), np.int32)
         self.update_mask = np.full((h, w), 255, np.uint8)
@@ -459,16 +475,22 @@ class ShuttleDetector:
             region = np.where(kmap == size, 255, 0).astype(np.uint8)
             shape = cv2.MORPH_RECT if size <= 3 else cv2.MORPH_ELLIPSE  # rect is separable
             kernel = cv2.getStructuringElement(shape, (int(size), int(size)))
-            self.openings.append((int(size), kernel, region))
+            # each kernel runs only on its region's bounding box (plus the kernel's reach)
+            x, y, bw, bh = cv2.boundingRect(region)
+            pad = int(size)
+            box = (max(x - pad, 0), max(y - pad, 0), min(x + bw + pad, w), min(y + bh + pad, h))
+            x0, y0, x1, y1 = box
+            self.openings.append((int(size), kernel, region[y0:y1, x0:x1].copy(), box))
 
     def _open(self, mask: np.ndarray) -> np.ndarray:
         if len(self.openings) == 1:
-            size, kernel, _ = self.openings[0]
+            size, kernel, _, _ = self.openings[0]
             return mask if size <= 1 else cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
         out = np.zeros_like(mask)
-        for size, kernel, region in self.openings:
-            opened = mask if size <= 1 else cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
-            out |= cv2.bitwise_and(opened, region)
+        for size, kernel, region, (x0, y0, x1, y1) in self.openings:
+            crop = mask[y0:y1, x0:x1]
+            opened = crop if size <= 1 else cv2.morphologyEx(crop, cv2.MORPH_OPEN, kernel)
+            out[y0:y1, x0:x1] |= cv2.bitwise_and(opened, region)
         return out
 
     def _gain(self, gray: np.ndarray) -> float:
@@ -527,10 +549,11 @@ class ShuttleDetector:
         # fragments closer than group_gap_px are one object (a dark-clad player breaks up)
         grouped = fg if self.group_kernel is None else cv2.dilate(fg, self.group_kernel)
         n, labels, stats = connected_components(grouped, labels=self.labels)
-        blobs, big = self._candidates(n, fg, labels, stats, diff)
+        blobs, big, searched = self._candidates(n, fg, labels, stats, diff)
         if self.config.search_in_players:
-            blobs += self._bright_spots_in(big, labels, stats, gray, diff, fg)
-        self._update(gray, diff, self._object_mask(blobs, stats, big))
+            blobs = self._with_spots(blobs, big, searched, labels, stats, gray, diff, fg)
+        self._update(gray, diff, self._object_mask(blobs, stats, big + list(searched)))
+        self.prev_gray = gray
         self._absorb_still(gray, blobs)
         if big and self.frames_seen % self.ghost_every == 0:
             self._absorb_ghosts(gray, fg, labels, stats, big)
@@ -546,37 +569,58 @@ class ShuttleDetector:
         return frame.shape == (h // self.d, w // self.d)
 
     def _candidates(self, n: int, fg: np.ndarray, labels: np.ndarray, stats: np.ndarray,
-                    diff: np.ndarray) -> tuple[list[_Blob], list[int]]:
-        """Shuttle-like components and the labels too big to be a shuttle (players)."""
+                    diff: np.ndarray) -> tuple[list[_Blob], list[int], dict[int, _Blob]]:
+        """Shuttle-like components, the labels too big to be a shuttle (players), and the
+        player-sized blobs by label (searched for a bright spot; the value is the blob when
+        it is also a candidate itself, else None)."""
         c = self.config
         if n <= 1:
-            return [], []
+            return [], [], {}
         idx = np.arange(1, n)
         st = stats[1:]
         centre = _to_full(st[:, :2] + 0.5 * st[:, 2:4] - 0.5, self.d)
-        _, smax, blur, valid = self.sizes.lookup(centre)
+        _, smax, blur, valid, typical = self.sizes.lookup(centre)
         smax_w, blur_w = smax / self.d, blur / self.d
         max_area = c.max_area_factor * smax_w * (smax_w + blur_w) + 4.0
         max_extent = smax_w + blur_w + 4.0
         grow = 0 if self.group_kernel is None else self.group_kernel.shape[0] - 1
         extent = np.maximum(st[:, cv2.CC_STAT_WIDTH], st[:, cv2.CC_STAT_HEIGHT]) - grow
         big = extent > 1.5 * max_extent
+        player_sized = extent > c.search_factor_of_typical * typical / self.d + 2.0
         keep = np.flatnonzero(~big & valid)
         if len(keep) > c.max_measured:  # a busy frame: measure the most compact only
             keep = keep[np.argsort(extent[keep], kind="stable")[: c.max_measured]]
         measured = measure_components(fg, labels, stats, idx[keep], diff, self.sigma)
         blobs = []
+        searched: dict[int, _Blob | None] = {}
         not_shuttle = [int(i) for i in idx[big]]
         for j, b in zip(keep, measured, strict=True):
-            local_sigma = self.threshold[int(b.v + 0.5), int(b.u + 0.5)] / c.threshold_sigma
-            if b.area < c.min_area_work_px or b.brightness < c.min_contrast_sigma * local_sigma:
-                continue
             if (b.area > max_area[j] or b.width > c.max_width_factor * smax_w[j] + 2.0
                     or b.length > max_extent[j]):
                 not_shuttle.append(int(idx[j]))  # too big, wide or long: a limb, a racket
                 continue
+            local_sigma = self.threshold[int(b.v + 0.5), int(b.u + 0.5)] / c.threshold_sigma
+            faint = b.brightness < c.min_contrast_sigma * local_sigma
+            if b.area < c.min_area_work_px or faint:
+                continue
+            if player_sized[j]:
+                searched[int(idx[j])] = b
             blobs.append(b)
-        return blobs, not_shuttle
+        return blobs, not_shuttle, searched
+
+    def _with_spots(self, blobs: list[_Blob], big: list[int], searched: dict[int, _Blob | None],
+                    labels: np.ndarray, stats: np.ndarray, gray: np.ndarray,
+                    diff: np.ndarray, fg: np.ndarray) -> list[_Blob]:
+        """The candidates plus the bright spots found inside players; a player-sized
+        candidate in which a spot is found is replaced by its spots (the blob was the
+        shuttle merged with a player, or the player alone: either way not the shuttle)."""
+        labels_searched = list(searched) + big
+        spots = self._bright_spots_in(labels_searched, labels, stats, gray, diff, fg)
+        if not spots:
+            return blobs
+        owners = {int(labels[int(s.v + 0.5), int(s.u + 0.5)]) for s in spots}
+        replaced = {id(b) for label, b in searched.items() if label in owners and b is not None}
+        return [b for b in blobs if id(b) not in replaced] + spots
 
     def _bright_spots_in(self, big: list[int], labels: np.ndarray, stats: np.ndarray,
                          gray: np.ndarray, diff: np.ndarray, fg: np.ndarray) -> list[_Blob]:
@@ -594,21 +638,27 @@ class ShuttleDetector:
             x0, y0, x1, y1 = max(x - 2, 0), max(y - 2, 0), min(x + w + 2, wid), min(y + h + 2, hgt)
             centre = _to_full(np.array([[0.5 * (x0 + x1), 0.5 * (y0 + y1)]]), self.d)
             smax = self.sizes.lookup(centre)[1][0] / self.d
-            k = int(np.clip(2 * round(smax) + 1, 3, 21))
+            typical = self.sizes.lookup(centre)[4][0] / self.d
+            k = int(np.clip(2 * round(min(smax, typical)) + 1, 3, 21))
             disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
             hat = cv2.morphologyEx(gray[y0:y1, x0:x1], cv2.MORPH_TOPHAT, disc)
             local_sigma = self.threshold[y0:y1, x0:x1] / c.threshold_sigma
             # only foreground pixels (not the floor around a player, which a dark player
             # makes look bright) of this blob
+            # and only what moved since the last frame: a shuttle in flight moves pixels a
+            # frame, a head or a shirt's highlight moves with the slower body
+            moved = cv2.absdiff(gray[y0:y1, x0:x1], self.prev_gray[y0:y1, x0:x1])
             accept = ((hat > c.spot_contrast_sigma * local_sigma) & (fg[y0:y1, x0:x1] > 0)
-                      & (labels[y0:y1, x0:x1] == label))
+                      & (labels[y0:y1, x0:x1] == label)
+                      & (moved > c.spot_moved_sigma * local_sigma))
             mask = accept.astype(np.uint8) * 255
             n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8,
                                                              ltype=cv2.CV_32S)
             if n <= 1:
                 continue
+            limit = min(smax, typical) + 2
             ok = np.flatnonzero((st[1:, cv2.CC_STAT_AREA] >= c.min_area_work_px)
-                                & (np.maximum(st[1:, 2], st[1:, 3]) <= smax + 2)) + 1
+                                & (np.maximum(st[1:, 2], st[1:, 3]) <= limit)) + 1
             for b in measure_components(mask, lab, st, ok, hat, 0.0):
                 inside = lab[int(b.v + 0.5), int(b.u + 0.5)]
                 bright = float(diff[y0:y1, x0:x1][lab == inside].mean()) if inside else 0.0
@@ -622,8 +672,9 @@ class ShuttleDetector:
 
     def _object_mask(self, blobs: list[_Blob], stats: np.ndarray, big: list[int]) -> np.ndarray:
         """255 where there is an object: the boxes (+2 px) of the candidates and of the
-        blobs too big to be a shuttle. Isolated noise specks are not objects: their pixels
-        keep being learnt (else they would never heal) and count in the noise statistics."""
+        blobs too big to be a shuttle or player-sized. Isolated noise specks are not
+        objects: their pixels keep being learnt (else they would never heal) and count in
+        the noise statistics."""
         busy = np.zeros_like(self.update_mask)
         for b in blobs:
             x0, y0, x1, y1 = b.box

@@ -236,7 +236,7 @@ def test_expected_size_map_from_a_camera():
     assert 2.0 < far < 5.0
     det = ShuttleDetector(cam, FPS)
     det.detect(np.zeros((h, w, 3), np.uint8), 0)
-    kernels = {size for size, _, _ in det.openings}
+    kernels = {size for size, _, _, _ in det.openings}
     assert min(kernels) <= 2  # a far shuttle survives the opening
 
 
