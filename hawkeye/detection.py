@@ -79,7 +79,7 @@ class DetectorConfig:
     search_in_players: bool = True  # look for a bright shuttle-sized spot inside players
     max_players_searched: int = 6
     spot_contrast_sigma: float = 10.0  # a spot stands this x the local noise above the player
-    spot_moved_sigma: float = 10.0  # and changed this x the local noise since the last frame
+    spot_moved_sigma: float = 10.0  # and changed this x the local noise in the last 2 frames
     group_gap_px: float = 6.0  # foreground fragments closer than this are one object
     absorb_still_s: float = 1.0  # a small blob that stays put this long becomes background
     shuttle_size_m: tuple[float, float] = (0.06, 0.09)  # smallest / largest silhouette
@@ -446,7 +446,7 @@ class ShuttleDetector:
         self.sizes = expected_size_map(self.camera, full_size, self.fps, c)
         h, w = gray.shape
         self.bg = gray.astype(np.float32)
-        self.prev_gray = gray
+        self.prev_gray = (gray, gray)  # the last two frames
         self.noise = np.zeros((h, w), np.float32)  # mean squared difference, grey^2
         self.labels = np.zeros((h, w), np.int32)
         self.update_mask = np.full((h, w), 255, np.uint8)
@@ -553,7 +553,7 @@ class ShuttleDetector:
         if self.config.search_in_players:
             blobs = self._with_spots(blobs, big, searched, labels, stats, gray, diff, fg)
         self._update(gray, diff, self._object_mask(blobs, stats, big + list(searched)))
-        self.prev_gray = gray
+        self.prev_gray = (gray, self.prev_gray[0])
         self._absorb_still(gray, blobs)
         if big and self.frames_seen % self.ghost_every == 0:
             self._absorb_ghosts(gray, fg, labels, stats, big)
@@ -645,9 +645,12 @@ class ShuttleDetector:
             local_sigma = self.threshold[y0:y1, x0:x1] / c.threshold_sigma
             # only foreground pixels (not the floor around a player, which a dark player
             # makes look bright) of this blob
-            # and only what moved since the last frame: a shuttle in flight moves pixels a
-            # frame, a head or a shirt's highlight moves with the slower body
-            moved = cv2.absdiff(gray[y0:y1, x0:x1], self.prev_gray[y0:y1, x0:x1])
+            # and only what moved in the last two frames: a shuttle in flight moves pixels a
+            # frame, a head or a shirt's highlight moves with the slower body (two frames:
+            # a slow far shuttle overlaps its last position)
+            here = gray[y0:y1, x0:x1]
+            moved = cv2.max(cv2.absdiff(here, self.prev_gray[0][y0:y1, x0:x1]),
+                            cv2.absdiff(here, self.prev_gray[1][y0:y1, x0:x1]))
             accept = ((hat > c.spot_contrast_sigma * local_sigma) & (fg[y0:y1, x0:x1] > 0)
                       & (labels[y0:y1, x0:x1] == label)
                       & (moved > c.spot_moved_sigma * local_sigma))
