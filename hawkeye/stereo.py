@@ -27,9 +27,22 @@ from hawkeye.records import Detections, Points3D
 class StereoConfig:
     """Thresholds of stereo matching.
 
-    max_epipolar_px : largest symmetric epipolar distance of a pair (undistorted pixels).
-    max_reproj_px : largest RMS reprojection error (both cameras) after refinement.
+    max_epipolar_px : largest symmetric epipolar distance of a pair (undistorted pixels);
+        None (the default): from the rig, :func:`epipolar_gate_px` (gate_sigmas times the
+        spread expected from the calibration's measured error and the centroid noise).
+    gate_sigmas : the gate in standard deviations of a true pair's epipolar distance.
+    max_reproj_px : largest RMS reprojection error (both cameras) after refinement; None:
+        half the epipolar gate (to first order the optimal correction moves each view's
+        point by half the epipolar distance, Hartley-Zisserman 12.5, and the RMS over the
+        two views is then d / 2: the same test on the refined point).
     pixel_sigma_px : 1-sigma noise of a blob centroid, for the point covariance.
+    centroid_sigma_px : 1-sigma disagreement of the two views' blob centroids with the
+        projections of one 3D point, per image coordinate at full resolution, for the
+        gate. Measured: true pairs of a simulated 720p match (wide rig, detector at full
+        resolution) have a median epipolar distance of 1.06 px under their calibration
+        (landmark epipolar RMS 0.46 px), i.e. sigma ~1.6 px, so ~1.0 px per centroid
+        coordinate: an extended, blurred blob's centroid is not one 3D point seen from two
+        directions. pixel_sigma_px (0.5) stays the covariance's figure.
     min_depth_m : a point must be at least this far in front of both cameras.
     refine_iterations : Gauss-Newton iterations of the reprojection refinement.
     max_pairs_per_frame : cap on candidate pairs tried in one frame (clutter guard); the
@@ -41,9 +54,11 @@ class StereoConfig:
     max_size_ratio : the two cameras' blob sizes (metres) must agree within this factor.
     """
 
-    max_epipolar_px: float = 3.0
-    max_reproj_px: float = 2.5
+    max_epipolar_px: float | None = None
+    gate_sigmas: float = 3.0
+    max_reproj_px: float | None = None
     pixel_sigma_px: float = 0.5
+    centroid_sigma_px: float = 1.0
     min_depth_m: float = 0.5
     refine_iterations: int = 4
     max_pairs_per_frame: int = 64
@@ -172,6 +187,68 @@ def in_play_volume(xyz_m: np.ndarray) -> np.ndarray:
 # --- matching ------------------------------------------------------------------------------
 
 
+def calibration_epipolar_sigma_px(cams: dict[str, CameraModel],
+                                  landmark_epipolar_px: np.ndarray | None = None) -> float:
+    """1-sigma epipolar distance (pixels) that the calibration itself leaves on true pairs.
+
+    landmark_epipolar_px : (M,) the symmetric epipolar distances of the landmarks both
+    cameras see (``cameras.json`` ``rig.epipolar_px.per_landmark``, written by
+    ``hawkeye calibrate``); their RMS is the measured figure. Without them, the cameras'
+    landmark reprojection RMS (``rms_px``, 2D) stands in: the component of a residual across
+    the epipolar line has half its mean square, and the two views' components add, so
+    sigma^2 ~ (rms_l^2 + rms_r^2) / 2. An unknown RMS (NaN, true cameras) counts 0.
+    """
+    if landmark_epipolar_px is not None and len(landmark_epipolar_px):
+        d = np.asarray(landmark_epipolar_px, float)
+        return float(np.sqrt(np.mean(d[np.isfinite(d)] ** 2)))
+    rms = [float(cams[k].rms_px) for k in ("left", "right")]
+    return float(np.sqrt(sum(r * r for r in rms if np.isfinite(r)) / 2.0))
+
+
+def epipolar_gate_px(cams: dict[str, CameraModel], config: StereoConfig = StereoConfig(),
+                     landmark_epipolar_px: np.ndarray | None = None,
+                     downscale: int = 1) -> float:
+    """The pairing gate in undistorted pixels: ``config.max_epipolar_px`` if set, else
+    ``gate_sigmas * sqrt(sigma_cal^2 + 2 (centroid_sigma_px * downscale)^2)``.
+
+    A true pair's symmetric epipolar distance has two independent parts (first order,
+    Hartley-Zisserman 11.4.3 and 5.2): the calibration's error, sigma_cal, measured on the
+    landmarks (:func:`calibration_epipolar_sigma_px`), and the two centroids' noise, each
+    centroid_sigma_px per coordinate at full resolution and scaled by the detector's downscale
+    (a centroid on a grid d times coarser), of which the components across the epipolar
+    line add in the two views (hence the 2). Left out: a sub-frame time offset between the
+    streams (the contract pairs whole frames; a shuttle moving w px/frame across the
+    epipolar line adds up to |offset| * w) and label-free errors off the landmarks' plane.
+    """
+    if config.max_epipolar_px is not None:
+        return float(config.max_epipolar_px)
+    sigma_cal = calibration_epipolar_sigma_px(cams, landmark_epipolar_px)
+    sigma_c = config.centroid_sigma_px * max(int(downscale), 1)
+    return float(config.gate_sigmas * np.sqrt(sigma_cal**2 + 2.0 * sigma_c**2))
+
+
+def with_gate(cams: dict[str, CameraModel], config: StereoConfig,
+              landmark_epipolar_px: np.ndarray | None = None, downscale: int = 1
+              ) -> StereoConfig:
+    """``config`` with a definite ``max_epipolar_px`` (:func:`epipolar_gate_px`) and
+    ``max_reproj_px`` (:func:`reproj_gate_px`)."""
+    from dataclasses import replace
+
+    gate = epipolar_gate_px(cams, config, landmark_epipolar_px, downscale)
+    return replace(config, max_epipolar_px=gate,
+                   max_reproj_px=reproj_gate_px(replace(config, max_epipolar_px=gate)))
+
+
+def reproj_gate_px(config: StereoConfig, cams: dict[str, CameraModel] | None = None) -> float:
+    """``config.max_reproj_px`` if set, else half the epipolar gate (see StereoConfig)."""
+    if config.max_reproj_px is not None:
+        return float(config.max_reproj_px)
+    gate = config.max_epipolar_px
+    if gate is None:
+        gate = epipolar_gate_px(cams, config)
+    return 0.5 * float(gate)
+
+
 def shift_right_frames(det_right: Detections, right_offset_frames: int) -> Detections:
     """Renumber right-stream detections to left-stream frames: left = right - offset.
 
@@ -254,7 +331,8 @@ def match_frames(
     F = fundamental_matrix(left, right)
     epi = epipolar_distance_px(F, left.undistort(uv_l), right.undistort(uv_r))
     frame = np.asarray(det_left.frame)[il]
-    keep = (epi <= config.max_epipolar_px) & _cap_pairs(frame, epi, config.max_pairs_per_frame)
+    gate = epipolar_gate_px(cams, config)
+    keep = (epi <= gate) & _cap_pairs(frame, epi, config.max_pairs_per_frame)
     frame, uv_l, uv_r = frame[keep], uv_l[keep], uv_r[keep]
     area_l, area_r = det_left.area_px[il][keep], det_right.area_px[ir][keep]
     xyz0 = triangulate_linear(cams, uv_l, uv_r)
@@ -268,7 +346,7 @@ def match_frames(
     with np.errstate(invalid="ignore"):
         good = (
             np.isfinite(reproj)
-            & (reproj <= config.max_reproj_px)
+            & (reproj <= reproj_gate_px(config, cams))
             & in_play_volume(xyz)
             & (left.depth_m(xyz) > config.min_depth_m)
             & (right.depth_m(xyz) > config.min_depth_m)

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from hawkeye import stereo
-from hawkeye.camera import CameraModel, look_at
+from hawkeye.camera import CameraModel, epipolar_distance_px, fundamental_matrix, look_at
 from hawkeye.records import Detections
 from hawkeye.simulate import make_rig
 
@@ -94,7 +95,7 @@ def test_match_frames_finds_true_pairs_among_clutter():
     found = np.unique(pts.frame[err < 0.1])
     assert len(found) >= 0.99 * n
     assert np.all(stereo.in_play_volume(pts.xyz_m))
-    assert np.all(pts.reproj_px <= stereo.StereoConfig().max_reproj_px)
+    assert np.all(pts.reproj_px <= stereo.reproj_gate_px(stereo.StereoConfig(), cams))
     # the true point's pixels are the detections used
     true_rows = err < 0.1
     assert np.allclose(pts.uv_left[true_rows], uv_l[pts.frame[true_rows]])
@@ -168,3 +169,44 @@ def test_blob_size_gate_keeps_shuttle_sized_blobs_only():
     assert n_points(0.05, 0.2) == 0  # sizes disagree between the cameras
     got = stereo.blob_size_m(cams["left"], xyz, area(cams["left"], 0.08))
     assert got[0] == pytest.approx(0.08)
+
+
+@pytest.mark.parametrize("layout,seed", [("wide", 31), ("binocular", 32)])
+def test_rig_gate_keeps_true_pairs_under_centroid_and_calibration_error(layout, seed):
+    """The gate from the rig (gate_sigmas = 3) keeps ~99.7 % of true pairs whose centroids
+    carry centroid_sigma_px noise, measured under a calibration that is itself off: the right
+    camera turned by a small angle, its error measured on floor landmarks as
+    ``hawkeye calibrate`` does, and fed in as the landmarks' epipolar distances."""
+    rng = np.random.default_rng(seed)
+    true = make_rig(layout, (1280, 720), rng)
+    config = stereo.StereoConfig()
+    # noise only, true cameras (rms unknown -> sigma_cal 0): gate = 3 sqrt(2) sigma
+    gate = stereo.epipolar_gate_px(true, config)
+    sigma = config.centroid_sigma_px
+    assert gate == pytest.approx(3 * np.sqrt(2) * sigma)
+    xyz = _visible(true, _points(rng, 20000))
+    uv_l = true["left"].project(xyz) + rng.normal(0, sigma, (len(xyz), 2))
+    uv_r = true["right"].project(xyz) + rng.normal(0, sigma, (len(xyz), 2))
+    F = fundamental_matrix(true["left"], true["right"])
+    d = epipolar_distance_px(F, true["left"].undistort(uv_l), true["right"].undistort(uv_r))
+    # |N(0, s)| beyond 3 s: 0.27 %; the two views' magnifications differ a little (x1.5)
+    assert np.mean(d > gate) < 1.5 * 0.0027 + 5 * np.sqrt(0.0027 / len(d))
+    # a calibration 0.1 deg off: its landmark errors widen the gate as much as needed
+    c = true["right"]
+    turn = Rotation.from_euler("xy", [0.08, 0.08], degrees=True).as_matrix()
+    off = {"left": true["left"],
+           "right": CameraModel(c.image_size, c.f_px, c.cx, c.cy, turn @ c.R, turn @ c.T,
+                                kappa1=c.kappa1)}
+    floor = _visible(true, np.column_stack([rng.uniform(-3, 3, 30), rng.uniform(-6.7, 6.7, 30),
+                                            np.zeros(30)]))
+    F_off = fundamental_matrix(off["left"], off["right"])
+    lm = epipolar_distance_px(F_off, off["left"].undistort(true["left"].project(floor)),
+                              off["right"].undistort(true["right"].project(floor)))
+    wider = stereo.epipolar_gate_px(off, config, landmark_epipolar_px=lm)
+    assert wider == pytest.approx(3 * np.sqrt(np.mean(lm**2) + 2 * sigma**2))
+    d_off = epipolar_distance_px(F_off, off["left"].undistort(uv_l), off["right"].undistort(uv_r))
+    assert np.mean(d_off > gate) > 2 * np.mean(d > gate)  # the noise-only gate loses pairs
+    assert np.mean(d_off > wider) < 0.01
+    # downscale d: centroids d times coarser
+    assert stereo.epipolar_gate_px(true, config, downscale=2) == pytest.approx(2 * gate)
+    assert stereo.epipolar_gate_px(true, stereo.StereoConfig(max_epipolar_px=7.0)) == 7.0
