@@ -52,11 +52,17 @@ def process(
     match: Annotated[Path, typer.Argument(help="the match folder, WS/matches/<match>")],
     out: Annotated[Path | None, typer.Option(help="report folder [WS/reports/<match>]")] = None,
     replay: Annotated[bool, typer.Option(help="also write the replay video")] = True,
+    start_frame: Annotated[int, typer.Option(help="first left-stream frame processed")] = 0,
+    max_frames: Annotated[int, typer.Option(help="frames processed (0: to the end)")] = 0,
 ) -> None:
-    """Process a match: track the shuttle, call the landings, write the report."""
+    """Process a match: track the shuttle, call the landings, write the report.
+
+    Frame numbers in the report count from the videos' first frame, whatever --start-frame."""
     from hawkeye.pipeline import PipelineConfig, print_summary, process_match_with_progress
 
-    result = process_match_with_progress(match, out, PipelineConfig(replay_video=replay))
+    config = PipelineConfig(replay_video=replay, start_frame=start_frame,
+                            max_frames=max_frames or None)
+    result = process_match_with_progress(match, out, config)
     print_summary(result)
 
 

@@ -40,6 +40,9 @@ class PipelineConfig:
     calls: object | None = None  # hawkeye.line_calls config
     write_report: bool = True
     replay_video: bool = True
+    # the left-stream frames processed: max_frames of them from start_frame on (None: to the
+    # end); frame numbers in every output still count from the video's first frame
+    start_frame: int = 0
     max_frames: int | None = None
 
 
@@ -56,6 +59,7 @@ class MatchResult:
     stopped_early_at: int | None
     seconds: float
     stage_seconds: dict = field(default_factory=dict)
+    epipolar_gate_px: float = float("nan")  # the stereo pairing gate used (undistorted px)
 
 
 def _check_cameras(
@@ -95,6 +99,17 @@ def _detector_config(config: PipelineConfig, cams: dict[str, CameraModel], fps: 
     return det_cfg
 
 
+def rig_landmark_epipolar_px(cameras_path: Path) -> np.ndarray | None:
+    """(M,) the landmarks' epipolar distances that ``hawkeye calibrate`` measured and wrote
+    in ``cameras.json`` (``rig.epipolar_px.per_landmark``), or None (an imported rig)."""
+    from hawkeye.workspace import read_json
+
+    per = read_json(cameras_path).get("rig", {}).get("epipolar_px", {}).get("per_landmark")
+    if not isinstance(per, dict) or not per:
+        return None
+    return np.array([float(v) for v in per.values()])
+
+
 def _match_batch(cams: dict[str, CameraModel], batch: tuple[list, list], st_cfg,
                  parts: list[Points3D]) -> None:
     """Stereo-match the buffered frames' detections in one vectorised call (the same
@@ -118,20 +133,28 @@ def detect_and_triangulate(
     config: PipelineConfig,
     progress: Callable[[int, int], None] | None = None,
     timings: dict | None = None,
+    used: dict | None = None,
 ) -> tuple[Points3D, int, float, int | None]:
     """Stream both videos; return all 3D candidates, frames read, fps, and where reading
-    stopped early (None if the videos were read to the end)."""
+    stopped early (None if the videos were read to the end). Reading starts at left frame
+    ``config.start_frame`` (or the first frame with a right partner, if later). ``used``
+    (optional) receives the settings chosen from the rig: epipolar_gate_px, downscale."""
     from hawkeye import detection, stereo, video
 
     info = match.read_info()
     offset = int(round(info.right_offset_frames))
     timings = {} if timings is None else timings
-    reader = video.StereoReader(match.video_path("left"), match.video_path("right"), offset)
+    reader = video.StereoReader(match.video_path("left"), match.video_path("right"), offset,
+                                start_frame=config.start_frame)
     with reader:
         _check_cameras(info.rig_cameras_path, match, cams, reader.size)
         fps = reader.fps
         det_cfg = _detector_config(config, cams, fps)
-        st_cfg = config.stereo or stereo.StereoConfig()
+        st_cfg = stereo.with_gate(cams, config.stereo or stereo.StereoConfig(),
+                                  rig_landmark_epipolar_px(info.rig_cameras_path),
+                                  det_cfg.downscale)
+        if used is not None:
+            used.update(epipolar_gate_px=st_cfg.max_epipolar_px, downscale=det_cfg.downscale)
         detectors = {k: detection.ShuttleDetector(cams[k], fps, det_cfg) for k in cams}
         # grey conversion and reduction to the working resolution run in the decoding
         # threads (OpenCV releases the GIL), overlapping the detector
@@ -198,11 +221,15 @@ def process_match(
     info = match.read_info()
     cams = match.read_cameras()
     timings: dict = {}
-    points, n_frames, fps, stopped = detect_and_triangulate(match, cams, config, progress, timings)
+    used: dict = {}
+    points, n_frames, fps, stopped = detect_and_triangulate(match, cams, config, progress,
+                                                            timings, used)
 
     t0 = time.perf_counter()
     tracker_config = config.tracking or tracking.TrackerConfig()
-    result = tracking.track_points(points, fps, n_frames, tracker_config)
+    # the tracker steps through frames 0 .. start + n - 1 (none before start has a point)
+    last_frame = max(int(config.start_frame), 0) + n_frames
+    result = tracking.track_points(points, fps, last_frame, tracker_config)
     t0 = _stage(timings, "filter", t0)
     calls = line_calls.judge_match(result.track, result.shots, info.discipline, fps)
     t0 = _stage(timings, "fit", t0)
@@ -249,6 +276,7 @@ def process_match(
         stopped_early_at=stopped,
         seconds=time.perf_counter() - start,
         stage_seconds=timings,
+        epipolar_gate_px=float(used.get("epipolar_gate_px", float("nan"))),
     )
 
 
@@ -279,7 +307,8 @@ def print_summary(result: MatchResult) -> None:
     share = result.frames_with_point / max(result.frames_processed, 1)
     lines.append(
         f"frames: {result.frames_processed} processed, {result.frames_with_point} with a 3D point"
-        f" ({100 * share:.1f} %), {result.seconds:.1f} s"
+        f" ({100 * share:.1f} %), {result.seconds:.1f} s; stereo gate"
+        f" {result.epipolar_gate_px:.2f} px"
     )
     if result.stopped_early_at is not None:
         lines.append(f"warning: a video could not be read past frame {result.stopped_early_at}")

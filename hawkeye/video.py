@@ -75,21 +75,40 @@ class VideoStream:
 
     def __iter__(self) -> Iterator[tuple[int, np.ndarray]]:
         """Yield (index, frame) with frame an (h, w, 3) BGR uint8 array, from frame 0."""
+        return self.frames()
+
+    def frames(self, start: int = 0) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield (index, frame) from frame ``start`` on; indices count from the video's first
+        frame. The frames before ``start`` are grabbed (decoded, not converted), not sought
+        by timestamp: an H.264 seek can land on a neighbouring frame, and frame numbers
+        must stay exact (the labels, the other stream and the report refer to them)."""
         if self._started:
             raise RuntimeError(f"{self.path}: a VideoStream can be iterated only once")
         self._started = True
-        return self._frames()
+        return self._frames(max(int(start), 0))
 
-    def _frames(self) -> Iterator[tuple[int, np.ndarray]]:
+    def _frames(self, start: int) -> Iterator[tuple[int, np.ndarray]]:
         index = 0
         frame = self._first
         self._first = None
+        if start > 0:
+            frame = None
+            index = self._grab_until(start)
+            if index == start:
+                frame = self._read_next()
         while frame is not None:
             self.frames_read = index + 1
             yield index, frame
             index += 1
             frame = self._read_next()
         self._finish(index)
+
+    def _grab_until(self, start: int) -> int:
+        """Skip to frame ``start`` (frame 0 is already read); returns the index reached."""
+        index = 1
+        while index < start and self._cap is not None and self._cap.grab():
+            index += 1
+        return index
 
     def _read_next(self) -> np.ndarray | None:
         if self._cap is None:
@@ -127,11 +146,9 @@ class _Decoder(threading.Thread):
 
     def run(self) -> None:
         try:
-            for index, frame in self.stream:
+            for index, frame in self.stream.frames(self.skip):
                 if self.stop_event.is_set():
                     break
-                if index < self.skip:
-                    continue
                 item = self.transform(frame) if self.transform is not None else frame
                 if not self._put((index, item)):
                     break
@@ -174,13 +191,16 @@ class StereoReader:
     (formats.md, match.json); a negative offset skips left frames instead. Iteration stops
     when either stream ends. ``stopped_early_at`` is the left index where reading stopped
     because a stream was truncated or corrupt (None if both were read to their end).
+    ``start_frame`` (left index, default 0): pairing starts there (left frame start_frame with
+    right frame start_frame + offset); indices still count from the videos' first frames.
     ``transform`` (optional) is applied to every frame inside the decoding thread
     (e.g. a grayscale conversion), so that work overlaps too.
     """
 
     def __init__(self, left_path: str | Path, right_path: str | Path,
                  right_offset_frames: int = 0,
-                 transform: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+                 transform: Callable[[np.ndarray], np.ndarray] | None = None,
+                 start_frame: int = 0) -> None:
         self.left = open_video(left_path)
         try:
             self.right = open_video(right_path)
@@ -188,6 +208,9 @@ class StereoReader:
             self.left.close()
             raise
         self.offset = int(right_offset_frames)
+        self.start_frame = int(start_frame)
+        # the first left frame with a partner: right frame first_left + offset >= 0
+        self.first_left = max(int(start_frame), -self.offset, 0)
         self.transform = transform
         self._decoders: list[_Decoder] = []
         try:
@@ -212,12 +235,17 @@ class StereoReader:
         if shorter.frame_count and abs(self.offset) >= shorter.frame_count:
             raise InputError(shorter.path, f"right_offset_frames {self.offset} is longer than"
                              f" the video ({shorter.frame_count} frames)")
+        if self.start_frame < 0:
+            raise InputError(left.path, f"start frame {self.start_frame} is negative")
+        if left.frame_count and self.start_frame >= left.frame_count:
+            raise InputError(left.path, f"start frame {self.start_frame} is past the end of"
+                             f" the video ({left.frame_count} frames)")
 
     @property
     def frame_count(self) -> int:
         """Left frames that can be paired, by the containers' claims."""
-        n_left = self.left.frame_count - max(-self.offset, 0)
-        n_right = self.right.frame_count - max(self.offset, 0)
+        n_left = self.left.frame_count - self.first_left
+        n_right = self.right.frame_count - (self.first_left + self.offset)
         return max(min(n_left, n_right), 0)
 
     def __enter__(self) -> StereoReader:
@@ -234,8 +262,8 @@ class StereoReader:
         self.right.close()
 
     def __iter__(self) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
-        left = _Decoder(self.left, max(-self.offset, 0), self.transform)
-        right = _Decoder(self.right, max(self.offset, 0), self.transform)
+        left = _Decoder(self.left, self.first_left, self.transform)
+        right = _Decoder(self.right, self.first_left + self.offset, self.transform)
         self._decoders = [left, right]
         left.start()
         right.start()
@@ -252,7 +280,7 @@ class StereoReader:
             for d in self._decoders:
                 d.stop()
             self._decoders = []
-        self._note_stop(last_left + 1 if last_left >= 0 else max(-self.offset, 0))
+        self._note_stop(last_left + 1 if last_left >= 0 else self.first_left)
 
     def _note_stop(self, next_left: int) -> None:
         if self.left.stopped_early or self.right.stopped_early:

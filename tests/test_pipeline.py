@@ -80,3 +80,23 @@ def test_calibration_for_another_image_size_is_refused(workspace, tmp_path):
     result = runner.invoke(app, ["process", str(ws / "matches" / "sim")])
     assert result.exit_code == 2 and "1280x720" in result.output
     assert not (ws / "reports").exists()
+
+
+def test_start_frame_keeps_video_frame_numbers(processed, workspace, tmp_path):
+    """--start-frame/--max-frames: only that span is tracked, numbered from the video's start,
+    and its points are as near the truth at those frame numbers as the whole run's."""
+    truth = pd.read_csv(workspace / "matches" / "sim" / "truth" / "trajectory.csv")
+    start, span = int(truth.frame.min()) + 60, 240
+    out = tmp_path / "span"
+    result = runner.invoke(app, ["process", str(workspace / "matches" / "sim"), "--no-replay",
+                                 "--out", str(out), "--start-frame", str(start),
+                                 "--max-frames", str(span)])
+    assert result.exit_code == 0, result.output
+    assert f"frames: {span} processed" in result.output
+    traj = pd.read_csv(out / "trajectory.csv")
+    assert len(traj) > 0
+    assert traj.frame.min() >= start and traj.frame.max() < start + span
+    both = traj[traj["measured"] == 1].merge(truth, on="frame", suffixes=("", "_t"))
+    assert len(both) > 0.3 * span
+    err = ((both[["x", "y", "z"]].to_numpy() - both[["x_t", "y_t", "z_t"]].to_numpy()) ** 2)
+    assert float(pd.Series(err.sum(axis=1) ** 0.5).median()) < 0.10  # as the whole run

@@ -124,3 +124,21 @@ def test_early_break_and_transform_and_decode_rate(tmp_path):
                 break
     assert reader.stopped_early_at is None
     assert decode_only_rate(left, right, max_frames=20) > 0
+
+
+@pytest.mark.parametrize("offset", [0, 3, -2])
+def test_stereo_start_frame_keeps_video_frame_numbers(tmp_path, offset):
+    left = write_video(tmp_path / "l.avi", 30)
+    right = write_video(tmp_path / "r.avi", 30)
+    start = 7
+    with StereoReader(left, right, offset, start_frame=start) as reader:
+        assert reader.frame_count == 30 - start - max(offset, 0)
+        triples = [(i, decoded_index(a), decoded_index(b)) for i, a, b in reader]
+    assert [t[0] for t in triples] == list(range(start, start + reader.frame_count))
+    for i, a, b in triples:
+        assert a == i and b == i + offset
+    assert reader.stopped_early_at is None
+    with pytest.raises(InputError, match="past the end"):
+        StereoReader(left, right, offset, start_frame=30)
+    stream = open_video(left)
+    assert [i for i, _ in stream.frames(25)] == [25, 26, 27, 28, 29]
