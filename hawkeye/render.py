@@ -577,105 +577,147 @@ _BOX_FACES = np.array(
 
 
 @dataclass(frozen=True)
-class PlayerShape:
-    """A player in one pose: boxes (B, 8, 3) with colours (B, 3), head centre (3,) and
-    radius (m), racket shaft (2, 3) and head outline (16, 3); court frame, metres."""
+class PlayerFrames:
+    """One player over T frames, projected and ready to draw (court frame metres -> px).
 
-    boxes: np.ndarray
+    box_uv : (T, B, 8, 2) raw pixels of the box corners (corner order of :func:`_boxes`);
+    face_visible, face_shade : (T, B, 6) which faces turn towards the camera and their
+    shading; box_order : (T, B) boxes far to near; head_uv, rim_uv : (T, 2) head centre and
+    a point of its outline; shaft_uv : (T, 2, 2); racket_uv : (T, 16, 2) racket-head rim;
+    box_bgr : (B, 3); head_bgr : (3,); depth_m : (T,) distance of the body from the camera;
+    ok : (T,) every point in front of the camera.
+    """
+
+    box_uv: np.ndarray
+    face_visible: np.ndarray
+    face_shade: np.ndarray
+    box_order: np.ndarray
+    head_uv: np.ndarray
+    rim_uv: np.ndarray
+    shaft_uv: np.ndarray
+    racket_uv: np.ndarray
     box_bgr: np.ndarray
-    head_m: np.ndarray
-    head_radius_m: float
-    head_bgr: tuple
-    shaft_m: np.ndarray
-    racket_m: np.ndarray
+    head_bgr: np.ndarray
+    depth_m: np.ndarray
+    ok: np.ndarray
 
-    def points(self) -> np.ndarray:
-        """(N, 3) every point to project, in the order :func:`draw_player` reads them."""
-        rim = self.head_m + np.array([0.0, 0.0, self.head_radius_m])
-        return np.concatenate(
-            [self.boxes.reshape(-1, 3), [self.head_m, rim], self.shaft_m, self.racket_m]
-        )
+    def bboxes(self, pad_px: int = 3) -> np.ndarray:
+        """(T, 4) int boxes (x0, y0, x1, y1) px around everything drawn in each frame."""
+        n = len(self.head_uv)
+        uv = np.concatenate([self.box_uv.reshape(n, -1, 2), self.shaft_uv, self.racket_uv],
+                            axis=1)
+        r = np.linalg.norm(self.rim_uv - self.head_uv, axis=1)[:, None]
+        lo = np.minimum(uv.min(axis=1), self.head_uv - r)
+        hi = np.maximum(uv.max(axis=1), self.head_uv + r)
+        box = np.column_stack([np.floor(lo) - pad_px, np.ceil(hi) + pad_px])
+        return np.nan_to_num(box).astype(int)  # frames with points behind the eye: not ok
 
 
 _RING = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+_UP = np.array([0.0, 0.0, 1.0])
+_BOX_SIZE_M = np.array([[0.13, 0.14], [0.13, 0.14], [0.36, 0.22], [0.38, 0.22], [0.08, 0.08],
+                        [0.08, 0.08]])  # legs, hips, torso, arms: width, depth
 
 
-def player_shape(
+def player_frames(
+    lens: Lens,
     feet_xy: np.ndarray,
     facing: np.ndarray,
     hand_m: np.ndarray,
     racket_head_m: np.ndarray,
-    stride: float,
+    stride: np.ndarray,
     look: PlayerLook,
-) -> PlayerShape:
-    """The solid parts of a player standing at feet_xy (2,) facing ``facing`` (3,), racket
-    hand and racket-head centre (3,) m, legs swung by ``stride`` (m) when moving."""
+) -> PlayerFrames:
+    """A player at T instants, built from boxes, a head and a racket, and projected.
+
+    feet_xy : (T, 2) m; facing : (3,) horizontal unit vector; hand_m, racket_head_m :
+    (T, 3) racket hand and racket-head centre, m; stride : (T,) leg swing when moving, m.
+    All T instants are built and projected together (one lens call, no per-frame Python).
+    """
+    n = len(feet_xy)
     h = look.height_m
-    base = np.array([feet_xy[0], feet_xy[1], 0.0])
-    right = _cross(facing, [0.0, 0.0, 1.0])
-    up = np.array([0.0, 0.0, 1.0])
-    hip, shoulder = base + 0.52 * h * up, base + 0.82 * h * up
-    r_sh, l_sh = shoulder + 0.21 * right - 0.04 * up, shoulder - 0.21 * right - 0.04 * up
-    hang = 0.3 * facing - up
+    base = np.column_stack([feet_xy, np.zeros(n)])
+    right = _cross(facing, _UP)
+    hip, shoulder = base + 0.52 * h * _UP, base + 0.82 * h * _UP
+    r_sh, l_sh = shoulder + 0.21 * right - 0.04 * _UP, shoulder - 0.21 * right - 0.04 * _UP
+    hang = 0.3 * facing - _UP
     l_hand = l_sh + 0.42 * h * hang / np.linalg.norm(hang)
-    a = np.array([hip - 0.1 * right, hip + 0.1 * right, hip - 0.02 * up, hip + 0.1 * up,
-                  r_sh, l_sh])
-    b = np.array([base - 0.11 * right - stride * facing, base + 0.11 * right + stride * facing,
-                  hip + 0.13 * up, shoulder, hand_m, l_hand])
-    size = np.array([[0.13, 0.14], [0.13, 0.14], [0.36, 0.22], [0.38, 0.22], [0.08, 0.08],
-                     [0.08, 0.08]])
-    colours = np.array([look.skin_bgr, look.skin_bgr, look.shorts_bgr, look.shirt_bgr,
-                        look.shirt_bgr, look.skin_bgr])
+    swing = stride[:, None] * facing
+    a = np.stack([hip - 0.1 * right, hip + 0.1 * right, hip - 0.02 * _UP, hip + 0.1 * _UP,
+                  r_sh, l_sh], axis=1)
+    b = np.stack([base - 0.11 * right - swing, base + 0.11 * right + swing, hip + 0.13 * _UP,
+                  shoulder, hand_m, l_hand], axis=1)
+    nb = a.shape[1]
+    boxes = _boxes(a.reshape(-1, 3), b.reshape(-1, 3), np.tile(_BOX_SIZE_M, (n, 1)),
+                   facing).reshape(n, nb, 8, 3)
     axis = racket_head_m - hand_m
-    axis /= np.linalg.norm(axis)
-    across = right if abs(axis @ right) < 0.9 else facing
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    across = np.where(np.abs(axis @ right)[:, None] < 0.9, right, facing)
     e2 = _cross(_cross(axis, across), axis)
-    e2 /= np.linalg.norm(e2)
-    ring = racket_head_m + 0.14 * np.cos(_RING)[:, None] * axis + 0.11 * np.sin(_RING)[:, None] * e2
-    return PlayerShape(
-        boxes=_boxes(a, b, size, facing),
-        box_bgr=colours,
-        head_m=shoulder + (0.13 * h - 0.11) * up,
-        head_radius_m=0.11,
-        head_bgr=look.skin_bgr,
-        shaft_m=np.array([hand_m, racket_head_m - 0.14 * axis]),
-        racket_m=ring,
+    e2 /= np.linalg.norm(e2, axis=1, keepdims=True)
+    ring = (racket_head_m[:, None] + 0.14 * np.cos(_RING)[None, :, None] * axis[:, None]
+            + 0.11 * np.sin(_RING)[None, :, None] * e2[:, None])
+    head = shoulder + (0.13 * h - 0.11) * _UP
+    shaft = np.stack([hand_m, racket_head_m - 0.14 * axis], axis=1)
+    pts = np.concatenate([boxes.reshape(n, -1, 3), head[:, None], (head + 0.11 * _UP)[:, None],
+                          shaft, ring], axis=1)  # (T, 8B + 20, 3)
+    uv = lens.project(pts.reshape(-1, 3)).reshape(n, -1, 2)
+    visible, shade, order = _box_faces(boxes, lens.centre_m)
+    k = nb * 8
+    feet = np.column_stack([feet_xy, np.ones(n)])
+    return PlayerFrames(
+        box_uv=uv[:, :k].reshape(n, nb, 8, 2),
+        face_visible=visible,
+        face_shade=shade,
+        box_order=order,
+        head_uv=uv[:, k],
+        rim_uv=uv[:, k + 1],
+        shaft_uv=uv[:, k + 2 : k + 4],
+        racket_uv=uv[:, k + 4 :],
+        box_bgr=np.array([look.skin_bgr, look.skin_bgr, look.shorts_bgr, look.shirt_bgr,
+                          look.shirt_bgr, look.skin_bgr]),
+        head_bgr=np.asarray(look.skin_bgr, float),
+        depth_m=np.linalg.norm(feet - lens.centre_m, axis=1),
+        ok=np.isfinite(uv).all(axis=(1, 2)),
     )
 
 
-def draw_player(
-    img: np.ndarray,
-    origin_xy: tuple[int, int],
-    eye_m: np.ndarray,
-    shape: PlayerShape,
-    uv_px: np.ndarray,
-    gain: float,
-) -> None:
-    """Draw a player: shaded box faces facing the camera, far parts first, then the head
-    and racket. uv_px : the raw pixels of ``shape.points()`` (projected by the lens)."""
-    nb = len(shape.boxes)
-    q = (uv_px - np.asarray(origin_xy, float)) * 16.0  # 4 bits of sub-pixel precision
-    faces3 = shape.boxes[:, _BOX_FACES]  # (B, 6, 4, 3)
-    normal = _cross(faces3[:, :, 1] - faces3[:, :, 0], faces3[:, :, 3] - faces3[:, :, 0])
+def _box_faces(boxes: np.ndarray, eye_m: np.ndarray):
+    """Faces of boxes (T, B, 8, 3) turned towards eye_m (3,), their Lambert shading and the
+    boxes' drawing order (far first, painter's algorithm): (T, B, 6), (T, B, 6), (T, B)."""
+    faces3 = boxes[:, :, _BOX_FACES]  # (T, B, 6, 4, 3)
+    normal = _cross(faces3[..., 1, :] - faces3[..., 0, :], faces3[..., 3, :] - faces3[..., 0, :])
     normal /= np.linalg.norm(normal, axis=-1, keepdims=True) + 1e-12
-    centre = faces3.mean(axis=2)
-    outward = np.sum(normal * (centre - shape.boxes.mean(axis=1)[:, None]), axis=-1) < 0
-    normal[outward] *= -1
+    centre = faces3.mean(axis=-2)
+    middle = boxes.mean(axis=2)  # (T, B, 3)
+    inward = np.sum(normal * (centre - middle[:, :, None]), axis=-1) < 0
+    normal[inward] *= -1
     visible = np.sum(normal * (eye_m - centre), axis=-1) > 0
     shade = 0.5 + 0.5 * np.clip(normal @ LIGHT_DIR, 0.0, None)
-    box_uv = np.rint(q[: nb * 8].reshape(nb, 8, 2)).astype(np.int32)
-    dist = np.linalg.norm(shape.boxes.mean(axis=1) - eye_m, axis=1)
-    for i in np.argsort(-dist):
-        col = shape.box_bgr[i] * gain
+    order = np.argsort(-np.linalg.norm(middle - eye_m, axis=-1), axis=1)
+    return visible, shade, order
+
+
+def draw_player(
+    img: np.ndarray, origin_xy: tuple[int, int], frames: PlayerFrames, k: int, gain: float
+) -> None:
+    """Draw frame k of a player: shaded box faces facing the camera, far boxes first, then
+    the head and the racket; anti-aliased at 1/16 px (OpenCV's shift 4)."""
+    q = 16.0
+    o = np.asarray(origin_xy, float)
+    box_uv = np.rint((frames.box_uv[k] - o) * q).astype(np.int32)
+    visible, shade = frames.face_visible[k], frames.face_shade[k]
+    for i in frames.box_order[k]:
+        col = frames.box_bgr[i] * gain
         for f in np.flatnonzero(visible[i]):
             poly = box_uv[i, _BOX_FACES[f]]
             cv2.fillConvexPoly(img, poly, (col * shade[i, f]).tolist(), cv2.LINE_AA, 4)
-    k = nb * 8
-    centre_px, rim_px = q[k], q[k + 1]
+    centre_px, rim_px = (frames.head_uv[k] - o) * q, (frames.rim_uv[k] - o) * q
     r = int(round(float(np.linalg.norm(rim_px - centre_px))))
     cv2.circle(img, tuple(np.rint(centre_px).astype(int).tolist()), max(r, 1),
-               (np.asarray(shape.head_bgr) * 0.9 * gain).tolist(), -1, cv2.LINE_AA, 4)
-    s0, s1 = np.rint(q[k + 2]).astype(int), np.rint(q[k + 3]).astype(int)
+               (frames.head_bgr * 0.9 * gain).tolist(), -1, cv2.LINE_AA, 4)
+    s0, s1 = np.rint((frames.shaft_uv[k] - o) * q).astype(int)
     dark = (30.0 * gain, 30.0 * gain, 32.0 * gain)
     cv2.line(img, tuple(s0.tolist()), tuple(s1.tolist()), dark, 1, cv2.LINE_AA, 4)
-    cv2.polylines(img, [np.rint(q[k + 4 :]).astype(np.int32)], True, dark, 1, cv2.LINE_AA, 4)
+    ring = np.rint((frames.racket_uv[k] - o) * q).astype(np.int32)
+    cv2.polylines(img, [ring], True, dark, 1, cv2.LINE_AA, 4)

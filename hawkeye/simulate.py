@@ -368,33 +368,37 @@ class PlayerTrack:
     hit_times_s: np.ndarray
     hit_m: np.ndarray
 
-    def feet_at(self, t: float) -> np.ndarray:
+    def feet_at(self, t: float | np.ndarray) -> np.ndarray:
+        """Feet (2,) m at time t (s), or (T, 2) at times t (T,)."""
+        tt = np.asarray(t, float)
         kt = self.key_times_s
-        i = int(np.clip(np.searchsorted(kt, t) - 1, 0, len(kt) - 2))
-        a = float(np.clip((t - kt[i]) / max(kt[i + 1] - kt[i], 1e-9), 0.0, 1.0))
+        i = np.clip(np.searchsorted(kt, tt) - 1, 0, len(kt) - 2)
+        a = np.clip((tt - kt[i]) / np.maximum(kt[i + 1] - kt[i], 1e-9), 0.0, 1.0)[..., None]
         a = a * a * (3 - 2 * a)  # ease in and out between key positions
         return (1 - a) * self.key_xy_m[i] + a * self.key_xy_m[i + 1]
 
-    def pose(self, t: float) -> dict:
-        """feet (2,), facing (3,), hand and racket head (3,) m, stride (m) at time t."""
+    def poses(self, t: np.ndarray) -> dict:
+        """The pose at times t (T,) s: feet (T, 2), facing (3,), hand and racket head
+        (T, 3) m, stride (T,) m. The racket swings to each hit point within 0.3 s of it."""
+        t = np.asarray(t, float)
         feet = self.feet_at(t)
-        speed = float(np.linalg.norm(self.feet_at(t + 0.02) - self.feet_at(t - 0.02)) / 0.04)
+        speed = np.linalg.norm(self.feet_at(t + 0.02) - self.feet_at(t - 0.02), axis=1) / 0.04
         h = self.look.height_m
         fac, right = _facing(self.side), _right_of(self.side)
-        shoulder = np.array([feet[0], feet[1], 0.82 * h]) + 0.21 * right
+        shoulder = np.column_stack([feet, np.full(len(t), 0.82 * h)]) + 0.21 * right
         ready = shoulder + 0.35 * fac + 0.1 * right + np.array([0.0, 0.0, 0.15])
         head = ready
         if len(self.hit_times_s):
-            j = int(np.argmin(np.abs(self.hit_times_s - t)))
-            w = max(0.0, 1.0 - abs(t - self.hit_times_s[j]) / 0.3)
-            if w > 0:
-                head = (1 - w) * ready + w * self.hit_m[j]
+            j = np.argmin(np.abs(self.hit_times_s[None, :] - t[:, None]), axis=1)
+            w = np.maximum(0.0, 1.0 - np.abs(t - self.hit_times_s[j]) / 0.3)[:, None]
+            head = np.where(w > 0, (1 - w) * ready + w * self.hit_m[j], ready)
         reach = head - shoulder
-        dist = float(np.linalg.norm(reach))
-        hand = shoulder + reach * min(0.62, max(dist - 0.45, 0.2)) / max(dist, 1e-6)
-        if np.linalg.norm(head - hand) < 0.3:
-            head = hand + 0.45 * _unit(reach)
-        stride = 0.22 * math.sin(2 * math.pi * 2.2 * t) * min(speed / 3.0, 1.0)
+        dist = np.linalg.norm(reach, axis=1, keepdims=True)
+        hand = shoulder + reach * np.minimum(0.62, np.maximum(dist - 0.45, 0.2)) / np.maximum(
+            dist, 1e-6)
+        close = np.linalg.norm(head - hand, axis=1, keepdims=True) < 0.3
+        head = np.where(close, hand + 0.45 * reach / np.maximum(dist, 1e-12), head)
+        stride = 0.22 * np.sin(2 * np.pi * 2.2 * t) * np.minimum(speed / 3.0, 1.0)
         return {"feet": feet, "facing": fac, "hand": hand, "head": head, "stride": stride}
 
 
@@ -972,8 +976,10 @@ def truth_tables(scene: Scene, fps: float) -> dict[str, pd.DataFrame]:
 
 # === rendering the videos ================================================================
 
-NOISE_BANK_SIZE = 8
+NOISE_BANK_MAX = 16  # noisy copies of each camera's background
+NOISE_BANK_BYTES = 200_000_000  # ... but at most this much memory for them (4K: 8 copies)
 MAINS_LIGHT_HZ = 100.0  # lights flicker at twice the 50 Hz mains
+ITEM_BATCH_FRAMES = 120  # frames whose moving objects are built together
 
 
 @dataclass(frozen=True)
@@ -992,26 +998,37 @@ class CameraJob:
 
 
 def _noise_bank(image: np.ndarray, sigma_dn: float, rng: np.random.Generator):
-    """Pairs of uint8 frames (positive, negative parts) of signal-dependent sensor noise.
+    """Noisy copies (uint8, like ``image`` (h, w, 3)) of the background: image + n, n Gaussian
+    and independent per pixel, channel and copy, rounded and saturated.
 
-    sigma grows with the square root of the signal (shot noise), sigma_dn at mid grey.
-    A frame gets a random positive part added and a random negative part subtracted
-    (saturating), far cheaper than fresh Gaussian noise per frame.
+    sigma grows with the square root of the signal (shot noise over a read-noise floor),
+    sigma_dn (DN) at mid grey; 2 DN is the temporal noise of a machine-vision CMOS sensor at
+    moderate gain, 8-bit (EMVA 1288 data sheets). A frame starts from one copy picked by
+    :func:`_noise_picks`, so the noise costs no whole-frame pass of its own.
     """
+    n_bank = int(np.clip(NOISE_BANK_BYTES // image.nbytes, 4, NOISE_BANK_MAX))
     level = image.astype(np.float32)
     sigma = sigma_dn * np.sqrt((level + 10.0) / 138.0)
-    pos, neg = [], []
-    for _ in range(NOISE_BANK_SIZE):
-        n = rng.standard_normal(image.shape, dtype=np.float32) * sigma
-        pos.append(np.clip(np.rint(n), 0, 255).astype(np.uint8))
-        neg.append(np.clip(np.rint(-n), 0, 255).astype(np.uint8))
-    return pos, neg
+    bank = []
+    for _ in range(n_bank):
+        n = rng.standard_normal(image.shape, dtype=np.float32)
+        n *= sigma
+        n += level
+        bank.append(np.clip(np.rint(n), 0, 255).astype(np.uint8))
+    return bank
+
+
+def _noise_picks(n_bank: int, n_frames: int, rng: np.random.Generator) -> np.ndarray:
+    """(n_frames,) bank copy of each frame, never the same one twice in a row (a still
+    pixel's noise must change from one frame to the next, as a sensor's does)."""
+    return np.cumsum(rng.integers(1, n_bank, n_frames)) % n_bank
 
 
 def _gain(t: float, cfg: SimConfig, phases: np.ndarray) -> float:
     """Brightness at time t: slow drift plus mains flicker averaged over the exposure."""
     e = cfg.exposure_s
-    flicker_seen = np.sinc(MAINS_LIGHT_HZ * e)  # a sine averaged over the open shutter
+    x = math.pi * MAINS_LIGHT_HZ * e
+    flicker_seen = math.sin(x) / x if x else 1.0  # a sine averaged over the open shutter
     flicker = (
         cfg.flicker_fraction * flicker_seen * math.sin(2 * math.pi * MAINS_LIGHT_HZ * t + phases[0])
     )
@@ -1022,57 +1039,70 @@ def _gain(t: float, cfg: SimConfig, phases: np.ndarray) -> float:
     return 1.0 + flicker + drift
 
 
-def _shuttle_item(job: CameraJob, t: float):
-    """The shuttle's blurred cover in this frame, or None if it is not in the picture."""
+def _shuttle_items(job: CameraJob, times: np.ndarray) -> list:
+    """The shuttle's blurred cover in each frame at times (T,) s, or None where it is not
+    in the picture. The exposure of a frame is sampled every half pixel of the shuttle's
+    image motion (1-32 instants); all instants of all frames are placed and projected at once.
+    """
     from hawkeye import render
 
     e = job.config.exposure_s
-    ends, axes, vis = job.scene.shuttle_at(np.array([t - e / 2, t + e / 2]))
-    if not vis.any():
-        return None
-    uv_ends = job.lens.project(ends[vis])
-    blur_px = float(np.linalg.norm(uv_ends[-1] - uv_ends[0])) if vis.all() else 0.0
-    k = int(np.clip(math.ceil(blur_px / 0.5) + 1, 1, 32))
-    sub_t = t + e * ((np.arange(k) + 0.5) / k - 0.5)
+    n = len(times)
+    ends, _, vis_end = job.scene.shuttle_at(np.concatenate([times - e / 2, times + e / 2]))
+    uv_ends = job.lens.project(np.nan_to_num(ends)).reshape(2, n, 2)
+    seen = vis_end.reshape(2, n)
+    blur_px = np.where(seen.all(axis=0), np.linalg.norm(uv_ends[1] - uv_ends[0], axis=1), 0.0)
+    k = np.clip(np.ceil(np.nan_to_num(blur_px) / 0.5) + 1, 1, 32).astype(int)
+    k[~seen.any(axis=0)] = 0
+    frame = np.repeat(np.arange(n), k)
+    start = np.concatenate([[0], np.cumsum(k)])
+    step = np.arange(len(frame)) - start[frame]
+    sub_t = times[frame] + e * ((step + 0.5) / k[frame] - 0.5)
     pos, axis, vis = job.scene.shuttle_at(sub_t)
-    if not vis.any():
-        return None
-    pos, axis = pos[vis], axis[vis]
-    if (job.lens.depth_m(pos) < 0.2).any():
-        return None
+    pos, axis, frame = pos[vis], axis[vis], frame[vis]
+    items: list = [None] * n
+    if len(pos) == 0:
+        return items
     cork, skirt = render.shuttle_outline_m(pos, axis, job.lens.centre_m)
-    n_c, n_s = cork.shape[1], skirt.shape[1]
+    n_c, n_s, m = cork.shape[1], skirt.shape[1], len(pos)
     uv = job.lens.project(np.concatenate([cork.reshape(-1, 3), skirt.reshape(-1, 3)]))
-    cover = render.shuttle_coverage(
-        uv[: len(pos) * n_c].reshape(len(pos), n_c, 2),
-        uv[len(pos) * n_c :].reshape(len(pos), n_s, 2),
-    )
-    if cover is None:
-        return None
-    (x0, y0), c, _ = cover
-    bbox = (x0, y0, x0 + c.shape[1], y0 + c.shape[0])
-    depth = float(np.linalg.norm(pos.mean(axis=0) - job.lens.centre_m))
-    return depth, bool(pos[:, 1].mean() > 0), bbox, ("shuttle", cover)
+    cork_uv, skirt_uv = uv[: m * n_c].reshape(m, n_c, 2), uv[m * n_c :].reshape(m, n_s, 2)
+    near_eye = job.lens.depth_m(pos) < 0.2
+    bounds = np.searchsorted(frame, np.arange(n + 1))
+    for f in np.flatnonzero(bounds[1:] > bounds[:-1]):
+        sl = slice(bounds[f], bounds[f + 1])
+        if near_eye[sl].any():
+            continue
+        cover = render.shuttle_coverage(cork_uv[sl], skirt_uv[sl])
+        if cover is None:
+            continue
+        (x0, y0), c, _ = cover
+        bbox = (x0, y0, x0 + c.shape[1], y0 + c.shape[0])
+        depth = float(np.linalg.norm(pos[sl].mean(axis=0) - job.lens.centre_m))
+        items[f] = (depth, bool(pos[sl, 1].mean() > 0), bbox, ("shuttle", cover))
+    return items
 
 
-def _player_items(job: CameraJob, t: float) -> list:
+def _frame_items(job: CameraJob, times: np.ndarray) -> list[list]:
+    """What moves in each frame at times (T,) s: lists of (depth m, beyond the net,
+    box (x0, y0, x1, y1) px, (kind, data)). The players of all T frames are posed and
+    projected together."""
     from hawkeye import render
 
-    items = []
+    per_frame: list[list] = [[] for _ in times]
     for pl in job.scene.players:
-        pose = pl.pose(t)
-        shape = render.player_shape(
-            pose["feet"], pose["facing"], pose["hand"], pose["head"], pose["stride"], pl.look
+        p = pl.poses(times)
+        fr = render.player_frames(
+            job.lens, p["feet"], p["facing"], p["hand"], p["head"], p["stride"], pl.look
         )
-        uv = job.lens.project(shape.points())
-        if not np.isfinite(uv).all():
-            continue
-        x0, y0 = np.floor(uv.min(axis=0)).astype(int) - 3
-        x1, y1 = np.ceil(uv.max(axis=0)).astype(int) + 3
-        feet = np.array([pose["feet"][0], pose["feet"][1], 1.0])
-        depth = float(np.linalg.norm(feet - job.lens.centre_m))
-        items.append((depth, pl.side > 0, (x0, y0, x1, y1), ("player", (shape, uv))))
-    return items
+        boxes = fr.bboxes()
+        for k in np.flatnonzero(fr.ok):
+            box = tuple(boxes[k].tolist())
+            per_frame[k].append((float(fr.depth_m[k]), pl.side > 0, box, ("player", (fr, k))))
+    for k, item in enumerate(_shuttle_items(job, times)):
+        if item is not None:
+            per_frame[k].append(item)
+    return per_frame
 
 
 def _draw(img, origin, job, item, g) -> None:
@@ -1082,23 +1112,7 @@ def _draw(img, origin, job, item, g) -> None:
     if kind == "shuttle":
         render.composite_shuttle(img, origin, data, g)
     else:
-        render.draw_player(img, origin, job.lens.centre_m, data[0], data[1], g)
-
-
-GAIN_STEP = 0.0025  # brightness levels of the cached lit backgrounds (0.3 DN at white)
-_LIT_CACHE: dict = {}
-
-
-def _lit_background(bg, g: float) -> np.ndarray:
-    """A fresh copy of the background at brightness g, from a per-process cache of levels
-    GAIN_STEP apart (a copy is several times cheaper than scaling every frame)."""
-    level = int(round((g - 1.0) / GAIN_STEP))
-    key = (id(bg), level)
-    if key not in _LIT_CACHE:
-        if len(_LIT_CACHE) > 64:
-            _LIT_CACHE.clear()
-        _LIT_CACHE[key] = cv2.LUT(bg.image, _gain_lut(1.0 + level * GAIN_STEP))
-    return _LIT_CACHE[key].copy()
+        render.draw_player(img, origin, data[0], int(data[1]), g)
 
 
 def _gain_lut(g: float) -> np.ndarray:
@@ -1106,41 +1120,83 @@ def _gain_lut(g: float) -> np.ndarray:
     return np.clip(np.rint(np.arange(256) * g), 0, 255).astype(np.uint8)
 
 
-def _render_frame(job: CameraJob, bg, t: float, g: float) -> np.ndarray:
-    """One frame: background, far objects seen through the net, near objects."""
+def _overlap(a: tuple, b: tuple) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
+def _dirty_boxes(items: list, w: int, h: int) -> list:
+    """Disjoint boxes [(x0, y0, x1, y1) px, far items, near items] to redraw: each item's
+    box clipped to the image, overlapping boxes merged; items far to near in each list."""
+    boxes = []
+    for it in items:
+        b = (max(0, it[2][0]), max(0, it[2][1]), min(w, it[2][2]), min(h, it[2][3]))
+        if b[0] < b[2] and b[1] < b[3]:
+            boxes.append([b, [it] if it[1] else [], [] if it[1] else [it]])
+    i = 0
+    while i < len(boxes):
+        j = next((j for j in range(i + 1, len(boxes)) if _overlap(boxes[i][0], boxes[j][0])),
+                 None)
+        if j is None:
+            i += 1
+            continue
+        (a, fa, na), (b, fb, nb) = boxes[i], boxes.pop(j)
+        union = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+        boxes[i] = [union, fa + fb, na + nb]
+        i = 0  # the grown box may now overlap an earlier one
+    for box in boxes:
+        box[1].sort(key=lambda it: -it[0])
+        box[2].sort(key=lambda it: -it[0])
+    return boxes
+
+
+def _render_frame(
+    job: CameraJob, bg, t: float, g: float, noisy: np.ndarray | None = None,
+    out: np.ndarray | None = None, items: list | None = None,
+) -> np.ndarray:
+    """One frame (h, w, 3) uint8 at time t (s), brightness g.
+
+    The whole frame is the background (``noisy``: one noisy copy of bg.image from
+    :func:`_noise_bank`; None: noise-free) times g. Only the boxes around the moving
+    objects are redrawn: from the clean background, far objects drawn behind the net and
+    re-covered by it, then the near objects, and the box gets back the noise the frame had
+    there (so objects are as noisy as the floor and the box leaves no seam).
+    items : this frame's list from :func:`_frame_items` (None: made here). out : (h, w, 3)
+    uint8 to write into.
+    """
     w, h = job.lens.image_size
     lut = _gain_lut(g)
-    frame = _lit_background(bg, g)
-    items = _player_items(job, t)
-    shuttle = _shuttle_item(job, t)
-    if shuttle is not None:
-        items.append(shuttle)
-    far = sorted((it for it in items if it[1]), key=lambda it: -it[0])
-    near = sorted((it for it in items if not it[1]), key=lambda it: -it[0])
-    if far:
-        x0 = max(0, min(it[2][0] for it in far))
-        y0 = max(0, min(it[2][1] for it in far))
-        x1 = min(w, max(it[2][2] for it in far))
-        y1 = min(h, max(it[2][3] for it in far))
-        if x0 < x1 and y0 < y1:
+    src = bg.image if noisy is None else noisy
+    frame = src.copy() if out is None else out
+    if out is not None:
+        np.copyto(frame, src)
+    # the table's rounding; in place on a fresh copy: reading a bank copy that is not in
+    # the cache costs convertScaleAbs (and cv2.LUT) twice as much as memcpy + in place
+    cv2.convertScaleAbs(frame, dst=frame, alpha=g)
+    if items is None:
+        items = _frame_items(job, np.array([t]))[0]
+    for (x0, y0, x1, y1), far, near in _dirty_boxes(items, w, h):
+        if far:  # drawn on the floor behind the net, then covered by it
             region = cv2.LUT(bg.behind[y0:y1, x0:x1], lut)
             for it in far:
                 _draw(region, (x0, y0), job, it[3], g)
             a = bg.net_alpha[y0:y1, x0:x1, None]
-            out = region.astype(np.float32) * (1.0 - a) + g * bg.net_premult[y0:y1, x0:x1]
-            frame[y0:y1, x0:x1] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
-    for it in near:
-        _draw(frame, (0, 0), job, it[3], g)
+            out_far = region.astype(np.float32) * (1.0 - a) + g * bg.net_premult[y0:y1, x0:x1]
+            region = np.clip(out_far + 0.5, 0, 255).astype(np.uint8)
+        else:
+            region = cv2.LUT(bg.image[y0:y1, x0:x1], lut)
+        for it in near:
+            _draw(region, (x0, y0), job, it[3], g)
+        if noisy is not None:  # the noise the frame has here, on the clean lit background
+            noise = frame[y0:y1, x0:x1].astype(np.int16) - cv2.LUT(bg.image[y0:y1, x0:x1], lut)
+            region = np.clip(region + noise, 0, 255)
+        frame[y0:y1, x0:x1] = region
     return frame
 
 
 def render_camera(job: CameraJob) -> None:
     """Render one camera's whole video to job.video_path (mp4v)."""
 
-    try:
-        _render_video(job)
-    finally:
-        _LIT_CACHE.clear()
+    _render_video(job)
 
 
 def _render_video(job: CameraJob) -> None:
@@ -1149,7 +1205,7 @@ def _render_video(job: CameraJob) -> None:
     rng = job.rng
     cfg = job.config
     bg = render.render_background(job.lens, job.style, cfg.supersample)
-    pos, neg = _noise_bank(bg.image, cfg.noise_sigma_dn, rng)
+    bank = _noise_bank(bg.image, cfg.noise_sigma_dn, rng)
     phases = rng.uniform(0, 2 * np.pi, 3)
     w, h = job.lens.image_size
     writer = cv2.VideoWriter(
@@ -1157,18 +1213,22 @@ def _render_video(job: CameraJob) -> None:
     )
     if not writer.isOpened():  # pragma: no cover - depends on the OpenCV build
         raise RuntimeError(f"cannot open a video writer for {job.video_path}")
-    picks = rng.integers(0, NOISE_BANK_SIZE, (job.n_frames, 2))
+    picks = _noise_picks(len(bank), job.n_frames, rng)
+    frame = np.empty((h, w, 3), np.uint8)
     try:
         for j in range(job.n_frames):
+            if j % ITEM_BATCH_FRAMES == 0:
+                js = np.arange(j, min(j + ITEM_BATCH_FRAMES, job.n_frames))
+                batch = _frame_items(job, (js - job.time_offset_frames) / cfg.fps)
             t = (j - job.time_offset_frames) / cfg.fps
             g = _gain(t, cfg, phases)
-            frame = _render_frame(job, bg, t, g)
-            cv2.add(frame, pos[picks[j, 0]], dst=frame)
-            cv2.subtract(frame, neg[picks[j, 1]], dst=frame)
+            items = batch[j % ITEM_BATCH_FRAMES]
+            _render_frame(job, bg, t, g, bank[picks[j]], out=frame, items=items)
             if cfg.jpeg_quality is not None:
                 ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
-                frame = cv2.imdecode(buf, cv2.IMREAD_COLOR)
-            writer.write(frame)
+                writer.write(cv2.imdecode(buf, cv2.IMREAD_COLOR))
+            else:
+                writer.write(frame)
     finally:
         writer.release()
 
