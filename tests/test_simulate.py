@@ -335,3 +335,90 @@ def test_rendered_shuttle_is_a_bright_blob_of_the_expected_size():
         assert np.hypot(ix - 10, iy - 10) < 4.0
         checked += 1
     assert checked >= 2
+
+
+# --- sensor noise and redrawn boxes -----------------------------------------------------------
+
+
+def test_sensor_noise_has_the_configured_sigma_and_changes_every_frame():
+    from hawkeye.simulate import _noise_bank, _noise_picks
+
+    rng = np.random.default_rng(5)
+    image = rng.integers(0, 256, (90, 160, 3)).astype(np.uint8)
+    sigma_dn = 2.0
+    bank = _noise_bank(image, sigma_dn, rng)
+    picks = _noise_picks(len(bank), 500, rng)
+    assert len(bank) >= 4 and (np.diff(picks) != 0).all()
+    assert set(picks.tolist()) == set(range(len(bank)))
+    sigma = sigma_dn * np.sqrt((image + 10.0) / 138.0)
+    inner = (image > 10) & (image < 245)  # away from saturation
+    z = np.stack([(b.astype(float) - image) / sigma for b in bank])[:, inner]
+    # rounding to whole DN adds 1/12 DN^2 of variance
+    expected = np.sqrt(1.0 + 1.0 / (12.0 * sigma[inner] ** 2)).mean()
+    n = z.size
+    assert abs(z.mean()) < 5.0 / np.sqrt(n)
+    assert abs(z.std() - expected) < 0.01
+    # the copies are independent of each other
+    assert abs(np.corrcoef(z[0], z[1])[0, 1]) < 5.0 / np.sqrt(z.shape[1])
+
+
+def test_dirty_boxes_are_disjoint_and_cover_every_item():
+    from hawkeye.simulate import _dirty_boxes
+
+    rng = np.random.default_rng(3)
+    w, h = 320, 180
+    for _ in range(200):
+        items = []
+        for k in range(rng.integers(0, 6)):
+            x0, y0 = rng.integers(-40, w), rng.integers(-40, h)
+            box = (int(x0), int(y0), int(x0 + rng.integers(1, 80)), int(y0 + rng.integers(1, 80)))
+            items.append((float(rng.uniform(1, 20)), bool(rng.random() < 0.5), box, k))
+        boxes = _dirty_boxes(items, w, h)
+        for i, (a, _, _) in enumerate(boxes):
+            assert 0 <= a[0] < a[2] <= w and 0 <= a[1] < a[3] <= h
+            for b, _, _ in boxes[i + 1 :]:
+                assert a[2] <= b[0] or b[2] <= a[0] or a[3] <= b[1] or b[3] <= a[1]
+        drawn = [it for _, far, near in boxes for it in far + near]
+        visible = [it for it in items if it[2][2] > 0 and it[2][3] > 0 and it[2][0] < w
+                   and it[2][1] < h]
+        assert sorted(it[3] for it in drawn) == sorted(it[3] for it in visible)
+        for b, far, near in boxes:
+            assert all(it[1] for it in far) and not any(it[1] for it in near)
+            for group in (far, near):
+                assert [it[0] for it in group] == sorted((it[0] for it in group), reverse=True)
+            for it in far + near:
+                c = it[2]
+                assert b[0] <= max(c[0], 0) and b[1] <= max(c[1], 0)
+                assert min(c[2], w) <= b[2] and min(c[3], h) <= b[3]
+
+
+def test_objects_are_as_noisy_as_the_floor_and_boxes_leave_no_seam():
+    from hawkeye.simulate import CameraJob, _frame_items, _noise_bank, _render_frame, plan_match
+
+    cfg = SimConfig(rallies=1, seed=6, image_size=(320, 180), fps=120.0)
+    rng = np.random.default_rng(6)
+    lens = render.Lens(make_rig("wide", cfg.image_size, rng)["left"])
+    style = render.make_style(rng)
+    scene = plan_match(cfg, [render.make_player_look(rng) for _ in range(2)], rng)
+    bg = render.render_background(lens, style)
+    job = CameraJob("left", lens, style, scene, cfg, 1, 0, Path("/dev/null"), rng)
+    bank = _noise_bank(bg.image, cfg.noise_sigma_dn, rng)
+    t = scene.rallies[0].shots[0].hit_time_s + 0.1
+    items = _frame_items(job, np.array([t]))[0]
+    g = 1.02
+    clean = _render_frame(job, bg, t, g, items=items).astype(int)
+    noisy = _render_frame(job, bg, t, g, bank[0], items=items).astype(int)
+    lit_noise = cv2.convertScaleAbs(bank[0], alpha=g).astype(int) - cv2.convertScaleAbs(
+        bg.image, alpha=g)
+    inside = np.zeros(clean.shape[:2], bool)
+    for it in items:
+        x0, y0, x1, y1 = it[2]
+        inside[max(y0, 0) : max(y1, 0), max(x0, 0) : max(x1, 0)] = True
+    assert inside.sum() > 200  # the players are in the picture
+    moved = (clean != cv2.convertScaleAbs(bg.image, alpha=g)).any(axis=2)  # object pixels
+    # outside the objects the noise is exactly the lit background's, boxes included
+    assert ((noisy - clean)[~moved] == lit_noise[~moved]).all()
+    # on the objects it has the same spread (sigma follows the background's level there)
+    obj = (noisy - clean)[moved & inside]
+    assert obj.size > 100
+    assert 0.7 < obj.std() / lit_noise[moved & inside].std() < 1.3
