@@ -937,17 +937,154 @@ def format_report(rc: RigCalibration, worst: int = 3) -> list[str]:
                 f"({len(e['per_landmark'])} common landmarks)"
     return lines + [line]
 
+# --- uncertainty of the calibration (parametric bootstrap) ----------------------------------
+
+UNCERTAINTY_SAMPLES = 64  # re-calibrations per camera (variance known to ~18 %, 1 sigma)
+PARAM_KEYS = ("rvec", "T", "f_px", "cx", "cy", "sx", "kappa1", "kappa2")  # a sample's layout
+
+
+def _free_parameters(result: CalibrationResult, start_sx: float, config: TsaiConfig
+                     ) -> list[str]:
+    """The parameters the final refinement of ``calibrate_tsai`` left free for this result
+    (sx and kappa2 count as fitted where they moved from their start, 1 and 0)."""
+    if result.model == "fixed-intrinsics":
+        return ["rvec", "T"]
+    free = ["rvec", "T", "f", "kappa1"]
+    if config.fit_principal_point_px:
+        free += ["cx", "cy"]
+    if result.camera.sx != start_sx:
+        free.append("sx")
+    if result.camera.kappa2 != 0.0:
+        free.append("kappa2")
+    return free
+
+
+def _camera_params(cam: CameraModel) -> _Params:
+    return _Params(cam.R, cam.T, cam.f_px, cam.cx, cam.cy, cam.sx, cam.kappa1, cam.kappa2)
+
+
+def resample_camera(result: CalibrationResult, xyz_m: np.ndarray, n_samples: int,
+                    rng: np.random.Generator, start_sx: float = 1.0,
+                    config: TsaiConfig = TsaiConfig()) -> tuple[list[CameraModel], float]:
+    """Re-calibrations of one camera as its landmark clicks could have come out.
+
+    Parametric bootstrap (Efron & Tibshirani 1993, ch. 6; the Monte Carlo counterpart of
+    Hartley-Zisserman 5.2's first-order covariance): the fitted camera's projections of the
+    kept landmarks plus Gaussian noise of ``sigma`` per pixel axis, ``sigma^2 = RSS / (2N - p)``
+    (the landmarks' residual variance, p the free parameters), each refitted by the final
+    least-squares refinement of :func:`calibrate_tsai` (same free parameters and outliers).
+    The spread of the re-calibrations about the fit stands for the spread of the fit about
+    the true camera: non-linear effects (the flat f-Tz valley) are kept, and any intrinsics
+    held fixed count as exact.
+
+    xyz_m : (N, 3) the landmarks the result was fitted to (outliers included, as given).
+    Returns the sampled cameras and sigma (px).
+    """
+    cam = result.camera
+    keep = np.ones(len(xyz_m), bool)
+    keep[list(result.outliers)] = False
+    xyz = np.asarray(xyz_m, float)[keep]
+    free = _free_parameters(result, start_sx, config)
+    p_hat = _camera_params(cam)
+    uv_hat = p_hat.project(xyz)
+    n_par = {"rvec": 3, "T": 3}
+    p = sum(n_par.get(k, 1) for k in free)
+    res = result.residuals_px[keep]
+    sigma = float(np.sqrt(np.sum(res**2) / max(res.size - p, 1)))
+    r0 = 0.5 * float(np.hypot(*cam.image_size))
+    out = []
+    for _ in range(n_samples):
+        uv = uv_hat + rng.normal(0.0, sigma, uv_hat.shape)
+        out.append(_refine(p_hat, xyz, uv, free, r0, config.max_nfev).camera(cam.image_size))
+    return out, sigma
+
+
+def _as_vector(cam: CameraModel) -> list[float]:
+    return [*Rotation.from_matrix(cam.R).as_rotvec(), *cam.T, cam.f_px, cam.cx, cam.cy,
+            cam.sx, cam.kappa1, cam.kappa2]
+
+
+def _from_vector(v: Sequence[float], like: CameraModel) -> CameraModel:
+    v = np.asarray(v, dtype=float)
+    return CameraModel(like.image_size, v[6], v[7], v[8], Rotation.from_rotvec(v[:3]).as_matrix(),
+                       v[3:6], sx=v[9], kappa1=v[10], kappa2=v[11])
+
+
+def rig_uncertainty(rc: RigCalibration, rig: Rig, n_samples: int = UNCERTAINTY_SAMPLES,
+                    seed: int = 0, config: TsaiConfig = TsaiConfig()) -> dict:
+    """The ``uncertainty`` entry of cameras.json: ``n_samples`` bootstrap re-calibrations of
+    each camera (:func:`resample_camera`), each a vector laid out as ``PARAM_KEYS`` (rvec
+    rad, T m, f, cx, cy px, sx, kappa1 1/px^2, kappa2 1/px^4), and the click noise used.
+    Deterministic for ``seed`` (one Generator per rig)."""
+    rng = np.random.default_rng(seed)
+    _, pitch, _ = _rig_settings(rig)
+    start_sx = 1.0 if pitch is None else float(pitch[1]) / float(pitch[0])
+    samples, sigmas = {}, {}
+    for cam, res in rc.results.items():
+        xyz = rig.read_landmarks(cam).xyz_m
+        sx0 = res.camera.sx if res.model == "fixed-intrinsics" else start_sx
+        cams, sigmas[cam] = resample_camera(res, xyz, n_samples, rng, sx0, config)
+        samples[cam] = [_as_vector(c) for c in cams]
+    return {"method": "parametric bootstrap of the landmark calibration "
+                      "(hawkeye.calibration.resample_camera)",
+            "sigma_px": sigmas, "layout": list(PARAM_KEYS), "samples": samples}
+
+
+@dataclass(frozen=True)
+class CalibrationSpread:
+    """The calibrated rig and re-calibrations drawn from its uncertainty.
+
+    cameras : {"left", "right"} the calibration used.   samples : {"left", "right"} -> K
+    cameras each, sample k of both cameras together being one plausible rig.
+    sigma_px : the landmark click noise the samples were drawn with, per camera.
+    """
+
+    cameras: dict[str, CameraModel]
+    samples: dict[str, tuple[CameraModel, ...]]
+    sigma_px: dict[str, float]
+
+    @property
+    def n_samples(self) -> int:
+        return min(len(s) for s in self.samples.values())
+
+
+def read_uncertainty(path: Path, cameras: dict[str, CameraModel]) -> CalibrationSpread | None:
+    """The ``uncertainty`` entry of a cameras.json (None where absent, e.g. an imported
+    camera). InputError if present but malformed."""
+    data = read_json(path).get("uncertainty")
+    if data is None:
+        return None
+    try:
+        samples = {k: tuple(_from_vector(v, cameras[k]) for v in data["samples"][k])
+                   for k in CAMERAS}
+        sigma = {k: float(data["sigma_px"][k]) for k in CAMERAS}
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        raise InputError(path, f"malformed 'uncertainty' entry ({e})") from None
+    if min(len(s) for s in samples.values()) < 2:
+        raise InputError(path, "'uncertainty' needs at least 2 samples per camera")
+    return CalibrationSpread(dict(cameras), samples, sigma)
+
+
 
 def run_calibration(
     rig_path: str | Path,
     intrinsics: dict[str, Intrinsics] | None = None,
     fix_intrinsics: bool = True,
     echo: Callable[[str], None] = print,
+    n_uncertainty_samples: int = UNCERTAINTY_SAMPLES,
 ) -> RigCalibration:
-    """``hawkeye calibrate``: calibrate the rig, write ``cameras.json``, print the figures."""
+    """``hawkeye calibrate``: calibrate the rig, write ``cameras.json``, print the figures.
+
+    cameras.json also gets an ``uncertainty`` entry (beyond the contract's minimum):
+    ``n_uncertainty_samples`` bootstrap re-calibrations per camera (:func:`rig_uncertainty`),
+    which ``hawkeye process`` propagates to each landing (0: none written).
+    """
     rig = Rig(rig_path)
     rc = calibrate_rig(rig, intrinsics, fix_intrinsics)
-    rig.write_cameras(rc.cameras, {"rig": rc.info})
+    extra = {"rig": rc.info}
+    if n_uncertainty_samples > 0:
+        extra["uncertainty"] = rig_uncertainty(rc, rig, n_uncertainty_samples)
+    rig.write_cameras(rc.cameras, extra)
     for line in format_report(rc):
         echo(line)
     echo(f"wrote {rig.cameras_path}")

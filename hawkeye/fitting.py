@@ -25,7 +25,10 @@ Fit: residuals whitened by each point's covariance (``r = L^-1 (meas - pred)``,
 are taken back where they fit before the contact) and the fit repeated with a plain
 quadratic loss until the inlier set is stable. Parameter covariance
 ``(J^T J)^-1 * max(1, chi2 / dof)`` (Gauss-Newton). The contact point's covariance is that
-covariance pushed through the numerical Jacobian of the map parameters -> contact (x, y).
+covariance pushed through the numerical Jacobian of the map parameters -> contact (x, y)
+(kept as ``Contact.jac_xy``). Errors the fit cannot see (a calibration error moves every
+point of a flight together) are propagated by ``fit_response``: the linearised fit's answer
+to a displacement of the measured points.
 """
 
 from __future__ import annotations
@@ -129,6 +132,7 @@ class Contact:
     vel_mps : (3,) velocity at contact.
     extrapolated_s : time from the last inlier point to the contact (>0: beyond the data).
     last_z_m : cork height at the last inlier point.
+    jac_xy : (2, P) d(contact xy)/d(fit parameters), for propagating other errors.
     """
 
     ok: bool
@@ -140,6 +144,7 @@ class Contact:
     vel_mps: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     extrapolated_s: float = float("nan")
     last_z_m: float = float("nan")
+    jac_xy: np.ndarray = field(default_factory=lambda: np.full((2, 0), np.nan))
 
 
 # --- geometry helpers ----------------------------------------------------------------
@@ -625,6 +630,7 @@ def contact(fit: FlightFit, fps: float, frame0: float = 0.0, horizon_s: float = 
     P = len(fit.params)
     plus, minus = pc[1:P + 1, :2], pc[P + 1:, :2]
     if not (np.all(np.isfinite(plus)) and np.all(np.isfinite(minus))):
+        J = np.full((2, P), np.nan)
         cov = np.full((2, 2), np.nan)
     else:
         J = ((plus - minus) / (2 * step[:, None])).T  # (2, P)
@@ -632,7 +638,38 @@ def contact(fit: FlightFit, fps: float, frame0: float = 0.0, horizon_s: float = 
     last_z = float(fit.position(np.array([fit.t_last_s]))[0, 2])
     return Contact(ok=True, reason="", t_s=float(tc[0]), frame=frame0 + float(tc[0]) * fps,
                    xy_m=pc[0, :2].copy(), cov_xy_m2=0.5 * (cov + cov.T), vel_mps=vc[0].copy(),
-                   extrapolated_s=float(tc[0]) - fit.t_last_s, last_z_m=last_z)
+                   extrapolated_s=float(tc[0]) - fit.t_last_s, last_z_m=last_z, jac_xy=J)
+
+
+def fit_response(fit: FlightFit, time_s: np.ndarray, xyz_m: np.ndarray,
+                 cov_m2: np.ndarray | None, delta_m: np.ndarray,
+                 config: FitConfig = FitConfig()) -> np.ndarray:
+    """(K, P) first-order change of ``fit.params`` when the measured points move by
+    ``delta_m`` (K, N, 3) m: K displacement fields, e.g. the same flight seen through K
+    plausible calibrations. One Gauss-Newton step from the fitted parameters on the fit's
+    inliers with its whitening W: ``d_theta = (J^T J)^-1 J^T W delta``, J the whitened
+    Jacobian of the predicted centroids (forward differences), i.e. the linearised
+    least-squares estimator applied to the displacement (Hartley-Zisserman 5.2).
+
+    time_s, xyz_m, cov_m2 : (N,), (N, 3), (N, 3, 3) as given to :func:`fit_flight`.
+    """
+    from dataclasses import replace
+
+    t = np.asarray(time_s, dtype=float).ravel()
+    xyz = np.asarray(xyz_m, dtype=float).reshape(-1, 3)
+    delta = np.asarray(delta_m, dtype=float).reshape(-1, len(t), 3)
+    idx = np.flatnonzero(fit.inliers)
+    if not fit.ok or len(idx) == 0:
+        return np.full((len(delta), len(fit.params)), np.nan)
+    W = whitening(None if cov_m2 is None else np.asarray(cov_m2), len(t), config)
+    cfg = replace(config, blob_offset_m=fit.blob_offset_m, step_s=fit.step_s)
+    problem = _Problem(fit.model, t, xyz, W, fit.t_ref_s, cfg, fit.poly_degree)
+    x = fit.params
+    step = 1e-6 * np.maximum(1.0, np.abs(x))
+    r = problem.residuals_batch(np.vstack([x, x + np.diag(step)]), idx)
+    J = -((r[1:] - r[0]) / step[:, None]).T  # d(W centroid)/d(params), (3n, P)
+    wd = np.einsum("nij,knj->kni", W[idx], delta[:, idx]).reshape(len(delta), -1)
+    return np.linalg.lstsq(J, wd.T, rcond=None)[0].T
 
 
 def apex_z_m(fit: FlightFit, t_from_s: float, t_to_s: float) -> float:

@@ -13,8 +13,25 @@ point along the normal of the nearest edge of the in-area
 (``sqrt(n^T C n)``, C the contact point's 2x2 covariance, n the unit gradient of
 ``court.margin_m``). ``confidence = Phi(|margin| / sigma_m)`` (normal approximation), the
 probability that the call is right; a call with ``|margin| < close_sigma * sigma_m``
-is marked ``close``. The contact covariance is the fit's plus ``CallConfig.extra_sigma_m``
-(the calibration's error) in quadrature.
+is marked ``close``.
+
+The contact point's covariance is the fit's (``fitting.contact``: the measurement noise the
+flight fit sees) plus the errors common to every point of the flight, which no fit can
+average away (:func:`systematic_cov_xy`):
+
+- the calibration: each of the rig's bootstrap re-calibrations
+  (``calibration.CalibrationSpread``, from cameras.json's ``uncertainty`` entry)
+  re-triangulates the pixels of every point the flight was fitted to, a displacement field
+  over the whole flight (a calibration error deforms space smoothly, by more high up and far
+  away than at the floor); the linearised fit (``fitting.fit_response``) and the contact's
+  parameter Jacobian turn each field into a shift of the contact point, whose mean square
+  over the samples is the calibration's 2x2 covariance;
+- the detector's centroid bias across the flight: a pixel offset of
+  ``CallConfig.centroid_bias_px`` on each image axis of each camera, common to the flight,
+  propagated the same way (four independent terms).
+
+A rig without samples (an imported camera) gets ``CallConfig.extra_sigma_m`` per axis in
+their place.
 
 ``landings.status`` (``call`` is ``NONE`` unless ``landed``; ``reason`` says why):
 ``landed`` (a floor contact from the fitted flight, at most ``max_landing_gap_s`` past a
@@ -33,7 +50,16 @@ import pandas as pd
 from scipy.stats import norm
 
 from hawkeye import court, records
-from hawkeye.fitting import Contact, FitConfig, FlightFit, apex_z_m, contact, fit_flight
+from hawkeye.calibration import CalibrationSpread
+from hawkeye.fitting import (
+    Contact,
+    FitConfig,
+    FlightFit,
+    apex_z_m,
+    contact,
+    fit_flight,
+    fit_response,
+)
 
 LANDING_COLUMNS = ["rally", "frame", "time_s", "x_m", "y_m", "call", "margin_m", "sigma_m",
                    "confidence", "close", "status", "reason", "model", "n_points",
@@ -53,11 +79,17 @@ class CallConfig:
 
     fit: FitConfig = field(default_factory=FitConfig)
     close_sigma: float = 2.0  # |margin| below this many sigma: a close call
-    # Added in quadrature to the contact point's covariance: the calibration's error, common
-    # to every point of a flight and absent from the triangulation covariances. About 5 mm
-    # for a landmark calibration (RMS 0.3-0.5 px over ~30 landmarks, 1-2.5 cm per pixel on
-    # the far court); 0 isolates the fit (hawkeye bench landing's 3D level).
+    # Where the rig carries no bootstrap samples (an imported camera): added per axis to the
+    # contact point's covariance for the calibration's error, common to every point of a
+    # flight. About 5 mm for a landmark calibration (RMS 0.3-0.5 px over ~30 landmarks,
+    # 1-2.5 cm per pixel on the far court); 0 isolates the fit (the bench's 3D level).
     extra_sigma_m: float = 0.005
+    # The detector's centroid error common to a whole flight, across the flight direction
+    # (along it only shifts the flight along itself and not its floor point): 1 sigma per
+    # image axis and camera. Measured on rendered 720p flights below 1 m: the mean across-
+    # flight offset of the detections from the modelled centroid was 0.01-0.07 px per rally
+    # and camera (hawkeye bench landing prints it); 0.1 px covers that.
+    centroid_bias_px: float = 0.1
     max_landing_gap_s: float = 0.15  # a landing may be extrapolated this far past the data
     max_landing_height_m: float = 0.8  # ... from a last point no higher than this
     serve_horizon_s: float = 3.0  # how far a returned serve may be extrapolated
@@ -131,15 +163,19 @@ class _ShotFit:
     n_points: int
     tracker_end: str
     hit_xyz: np.ndarray
+    data: tuple = ()  # (time_s, xyz_m, cov_m2) the fit saw
 
 
 def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps: float,
-                config: CallConfig = CallConfig()) -> MatchCalls:
+                config: CallConfig = CallConfig(),
+                calibration: CalibrationSpread | None = None) -> MatchCalls:
     """Fit every shot, judge every rally's landing and every serve.
 
     track : the tracked frames (``measured``, ``xyz_meas_m``, ``cov_meas_m2``, ``rally``,
     ``shot``, ``frame``, ``time_s``).   shots : the tracker's segmentation.
     discipline : ``singles``/``doubles``.   fps : left-stream frame rate (frame = t * fps).
+    calibration : the rig's re-calibrations, for the calibration's share of ``sigma_m``
+    (None: ``config.extra_sigma_m``).
     """
     court.check_discipline(discipline)
     frame0 = _frame0(track, fps)
@@ -148,10 +184,11 @@ def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps
         shot_fits = _fit_rally(track, shots, rally, fps, frame0, config)
         for sf in shot_fits:
             fits[(sf.rally, sf.shot)] = sf.fit
-        landing, land_contact = _landing_row(rally, shot_fits, discipline, fps, frame0, config)
+        landing, land_contact = _landing_row(rally, shot_fits, discipline, fps, frame0, config,
+                                             calibration)
         landing_rows.append(landing)
         shot_rows += _shot_rows(shot_fits, landing, land_contact, discipline, fps, frame0,
-                                config)
+                                config, calibration)
     landings = pd.DataFrame(landing_rows, columns=LANDING_COLUMNS)
     shot_df = pd.DataFrame(shot_rows, columns=SHOT_COLUMNS)
     return MatchCalls(landings=landings, shots=shot_df, fits=fits)
@@ -185,7 +222,8 @@ def _fit_rally(track: records.Track, shots: records.Shots, rally: int, fps: floa
             float(t.min()) if len(t) else float("nan"))
         t_end = float(t.max()) if len(t) else float("nan")
         out.append(_ShotFit(rally, s, fit, hit_t, t_end, int(sel.sum()), str(shots.end[i]),
-                            np.asarray(shots.hit_xyz_m[i], dtype=float)))
+                            np.asarray(shots.hit_xyz_m[i], dtype=float),
+                            (t, track.xyz_meas_m[sel], track.cov_meas_m2[sel])))
     if len(out) >= 2 and not (out[-1].fit.ok and out[-1].fit.model == "drag"):
         out[-1] = _merged_last(track, out[-2], out[-1], config)
     return out
@@ -206,11 +244,72 @@ def _merged_last(track: records.Track, prev: _ShotFit, last: _ShotFit, config: C
     if not (fit.ok and fit.model == "drag" and explained):
         return last
     fit = replace(fit, reason=f"shots {prev.shot} and {last.shot} fitted as one flight")
-    return replace(last, fit=fit, n_points=int(sel.sum()))
+    return replace(last, fit=fit, n_points=int(sel.sum()),
+                   data=(track.time_s[sel], track.xyz_meas_m[sel], track.cov_meas_m2[sel]))
 
 
-def _with_extra_sigma(c: Contact, extra_sigma_m: float) -> np.ndarray:
-    return c.cov_xy_m2 + np.eye(2) * extra_sigma_m**2
+def _displacement_fields(spread: CalibrationSpread, xyz_m: np.ndarray, bias_px: float
+                         ) -> np.ndarray:
+    """(K + 4, N, 3) m: how the measured points xyz_m (N, 3) move under each re-calibration
+    (their pixels in the calibrated cameras triangulated with sample k's), then under a
+    pixel offset ``bias_px`` on u_left, v_left, u_right, v_right in turn. NaN where a point
+    cannot be re-triangulated."""
+    from hawkeye.stereo import refine_points
+
+    cams = spread.cameras
+    uv = [cams["left"].project(xyz_m), cams["right"].project(xyz_m)]
+    fields = []
+    for k in range(spread.n_samples):
+        rig = {c: spread.samples[c][k] for c in ("left", "right")}
+        fields.append(refine_points(rig, uv[0], uv[1], xyz_m, iterations=2)[0] - xyz_m)
+    for cam in (0, 1):
+        for axis in (0, 1):
+            moved = [u.copy() for u in uv]
+            moved[cam][:, axis] += bias_px
+            fields.append(refine_points(cams, moved[0], moved[1], xyz_m, iterations=2)[0]
+                          - xyz_m)
+    return np.array(fields)
+
+
+def systematic_cov_xy(spread: CalibrationSpread, fit: FlightFit, c: Contact,
+                      data: tuple, centroid_bias_px: float,
+                      fit_config: FitConfig | None = None) -> np.ndarray:
+    """(2, 2) covariance (m^2) of a contact point from the errors common to its whole flight:
+    the calibration (the spread's re-calibrations) and the detector's centroid bias.
+
+    fit, c : the flight and its contact (``c.jac_xy``).   data : (time_s (N,), xyz_m (N, 3),
+    cov_m2 (N, 3, 3)) the points the fit saw. Each displacement field of the fit's inliers
+    (:func:`_displacement_fields`) becomes a contact shift ``s = J_c d_theta``
+    (``fitting.fit_response``); the calibration term is the mean of ``s s^T`` over the
+    samples, the bias term the sum over the four pixel axes. NaN if it cannot be formed.
+    """
+    t, xyz, cov = data
+    xyz = np.asarray(xyz, dtype=float).reshape(-1, 3)
+    inl = np.asarray(fit.inliers, bool)
+    if not (fit.ok and c.ok and inl.any() and np.all(np.isfinite(c.jac_xy))):
+        return np.full((2, 2), np.nan)
+    fields = _displacement_fields(spread, xyz[inl], centroid_bias_px)
+    delta = np.zeros((len(fields), len(xyz), 3))
+    bad = ~np.all(np.isfinite(fields), axis=(1, 2))
+    delta[:, inl] = np.nan_to_num(fields)
+    shift = fit_response(fit, t, xyz, cov, delta, fit_config or FitConfig()) @ c.jac_xy.T
+    k = spread.n_samples
+    cal = shift[:k][~bad[:k]]
+    if len(cal) < 2:
+        return np.full((2, 2), np.nan)
+    total = cal.T @ cal / len(cal) + shift[k:].T @ shift[k:]
+    return 0.5 * (total + total.T)
+
+
+def contact_cov(c: Contact, sf: _ShotFit, config: CallConfig,
+                spread: CalibrationSpread | None) -> np.ndarray:
+    """(2, 2) total covariance of a contact point of shot ``sf``'s flight: the fit's plus the
+    systematic errors (:func:`systematic_cov_xy`), or plus ``extra_sigma_m`` per axis
+    without a spread."""
+    if spread is None:
+        return c.cov_xy_m2 + np.eye(2) * config.extra_sigma_m**2
+    return c.cov_xy_m2 + systematic_cov_xy(spread, sf.fit, c, sf.data,
+                                           config.centroid_bias_px, config.fit)
 
 
 def _crossed_net(fit: FlightFit, t_contact: float, tolerance_m: float = 0.05) -> bool:
@@ -240,7 +339,8 @@ def _crossed_net(fit: FlightFit, t_contact: float, tolerance_m: float = 0.05) ->
 
 
 def _landing_row(rally: int, shot_fits: list[_ShotFit], discipline: str, fps: float,
-                 frame0: float, config: CallConfig) -> tuple[dict, Contact | None]:
+                 frame0: float, config: CallConfig, spread: CalibrationSpread | None
+                 ) -> tuple[dict, Contact | None]:
     row = {c: np.nan for c in LANDING_COLUMNS}
     row.update(rally=rally, call="NONE", close=False, model="none", reason="",
                n_points=0, status="")
@@ -267,7 +367,7 @@ def _landing_row(rally: int, shot_fits: list[_ShotFit], discipline: str, fps: fl
         row.update(status="lost", reason=f"track ends {c.last_z_m:.2f} m up, "
                                          f"{c.extrapolated_s:.2f} s before the floor")
         return row, None
-    cov = _with_extra_sigma(c, config.extra_sigma_m)
+    cov = contact_cov(c, last, config, spread)
     lc = judge_landing(c.xy_m, cov, court.rally_area(discipline), config.close_sigma)
     row.update(frame=c.frame, time_s=c.frame / fps, x_m=c.xy_m[0], y_m=c.xy_m[1],
                call=lc.call, margin_m=lc.margin_m, sigma_m=lc.sigma_m,
@@ -278,7 +378,8 @@ def _landing_row(rally: int, shot_fits: list[_ShotFit], discipline: str, fps: fl
 
 
 def _shot_rows(shot_fits: list[_ShotFit], landing: dict, land_contact: Contact | None,
-               discipline: str, fps: float, frame0: float, config: CallConfig) -> list[dict]:
+               discipline: str, fps: float, frame0: float, config: CallConfig,
+               spread: CalibrationSpread | None) -> list[dict]:
     rows = []
     for k, sf in enumerate(shot_fits):
         is_last = k == len(shot_fits) - 1
@@ -286,7 +387,7 @@ def _shot_rows(shot_fits: list[_ShotFit], landing: dict, land_contact: Contact |
         row["end"] = _shot_end(landing["status"]) if is_last else "hit"
         if k == 0:
             row.update(_serve_call(sf, is_last, landing, land_contact, discipline, fps,
-                                   frame0, config))
+                                   frame0, config, spread))
         rows.append(row)
     return rows
 
@@ -331,7 +432,8 @@ def _server_position(sf: _ShotFit, config: CallConfig) -> np.ndarray:
 
 
 def _serve_call(sf: _ShotFit, is_last: bool, landing: dict, land_contact: Contact | None,
-                discipline: str, fps: float, frame0: float, config: CallConfig) -> dict:
+                discipline: str, fps: float, frame0: float, config: CallConfig,
+                spread: CalibrationSpread | None) -> dict:
     """Judge the serve against the receiving service court: at its landing if the rally
     ended with it, else at the floor contact of its flight extrapolated past the return."""
     fit = sf.fit
@@ -351,8 +453,7 @@ def _serve_call(sf: _ShotFit, is_last: bool, landing: dict, land_contact: Contac
         if not c.ok or not _crossed_net(fit, c.t_s):
             return {"serve_call": "NONE"}
         extrapolated = True
-    lc = judge_landing(c.xy_m, _with_extra_sigma(c, config.extra_sigma_m), area,
-                       config.close_sigma)
+    lc = judge_landing(c.xy_m, contact_cov(c, sf, config, spread), area, config.close_sigma)
     return {"serve_call": lc.call, "serve_margin_m": lc.margin_m, "serve_sigma_m": lc.sigma_m,
             "serve_confidence": lc.confidence, "serve_close": lc.close,
             "serve_extrapolated": extrapolated}

@@ -212,6 +212,7 @@ def process_match(
 ) -> MatchResult:
     """Process one match folder and write its report folder; see the module docstring."""
     from hawkeye import fitting, line_calls, tracking
+    from hawkeye.calibration import read_uncertainty
     from hawkeye.flight import blob_offset_m
 
     start = time.perf_counter()
@@ -231,7 +232,10 @@ def process_match(
     last_frame = max(int(config.start_frame), 0) + n_frames
     result = tracking.track_points(points, fps, last_frame, tracker_config)
     t0 = _stage(timings, "filter", t0)
-    calls = line_calls.judge_match(result.track, result.shots, info.discipline, fps)
+    # the rig's bootstrap re-calibrations give each call the calibration's uncertainty
+    spread = read_uncertainty(info.rig_cameras_path, cams)
+    calls = line_calls.judge_match(result.track, result.shots, info.discipline, fps,
+                                   config.calls or line_calls.CallConfig(), spread)
     t0 = _stage(timings, "fit", t0)
     track = result.track
     cork = fitting.cork_from_centroid(track.xyz_m, track.vel_mps, blob_offset_m())

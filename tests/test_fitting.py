@@ -15,6 +15,7 @@ from hawkeye.fitting import (
     contact,
     cork_from_centroid,
     fit_flight,
+    fit_response,
 )
 from hawkeye.simulate import make_rig
 
@@ -164,3 +165,23 @@ def test_long_rest_on_the_floor_with_noisy_depth_is_cut():
         c = contact(fit, FPS)
         e = c.xy_m - f.landing_xy_m
         assert e @ np.linalg.solve(c.cov_xy_m2, e) < chi2.ppf(0.999, 2)
+
+
+@pytest.mark.parametrize("name, p0, v0", SHOTS[:3])
+def test_fit_response_predicts_the_refit_under_a_smooth_deformation(rig, name, p0, v0):
+    """A calibration error deforms space smoothly (an offset plus a few mm per metre): the
+    linearised fit response times the contact Jacobian predicts the refitted contact."""
+    rng = np.random.default_rng(len(name))
+    f = _shot(p0, v0)
+    t, xyz, cov = _measured(rng, rig, f, Sim3DConfig(outlier_fraction=0.0))
+    fit = fit_flight(t, xyz, cov)
+    c = contact(fit, FPS)
+    a = rng.normal(0.0, 0.005, 3)
+    G = rng.normal(0.0, 0.003, (3, 3))
+    delta = a + xyz @ G.T
+    refit = fit_flight(t, xyz + delta, cov)
+    moved = contact(refit, FPS).xy_m - c.xy_m
+    predicted = c.jac_xy @ fit_response(fit, t, xyz, cov, delta[None])[0]
+    assert np.linalg.norm(moved) > 0.002  # the deformation does move the landing
+    assert np.linalg.norm(predicted - moved) < 0.05 * np.linalg.norm(moved) + 2e-4, (
+        moved, predicted)

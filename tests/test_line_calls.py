@@ -15,12 +15,15 @@ from hawkeye.benchmarks.landing import (
     score_3d,
     simulate_match_3d,
 )
+from hawkeye.calibration import CalibrationSpread
+from hawkeye.fitting import contact, fit_flight
 from hawkeye.line_calls import (
     LANDING_COLUMNS,
     SHOT_COLUMNS,
     CallConfig,
     judge_landing,
     judge_match,
+    systematic_cov_xy,
 )
 from hawkeye.simulate import make_rig
 
@@ -263,3 +266,130 @@ def test_confidence_of_fitted_landings_is_calibrated():
     assert sure.sum() >= 12 and (~sure).sum() >= 6  # the trials do probe the close calls
     assert right[sure].mean() >= 0.9  # ~95 %, with the slack a few dozen trials need
     assert np.mean(inside) >= 0.85
+
+
+# --- the systematic errors: calibration (bootstrap re-calibrations) and centroid bias ---
+
+
+def _shifted_world(cam, delta_m: np.ndarray):
+    """The camera as it would be calibrated if the court frame were off by delta (m): it
+    maps court point X where the nominal camera maps X - delta (T' = T - R delta)."""
+    from dataclasses import replace
+
+    return replace(cam, T=cam.T - cam.R @ delta_m)
+
+
+def _crossing_shift(v: np.ndarray, D: np.ndarray) -> np.ndarray:
+    """Where a flight translated by D (3,) crosses the floor, relative to where it did:
+    ``D_xy - v_xy D_z / v_z`` (v the velocity at the crossing; first order)."""
+    return D[:2] - v[:2] * D[2] / v[2]
+
+
+def test_systematic_cov_of_translated_courts_is_the_translated_crossing(rig):
+    """Re-calibrations that each see the court frame off by a known delta_k re-triangulate
+    every point at X + delta_k, so the flight (translation invariant) is translated and its
+    contact moves by the crossing shift: the covariance is their mean square."""
+    rng = np.random.default_rng(5)
+    part, _ = _single_shot_rally(rng, rig, [0.5, -5.0, 2.6], [0.0, 13.0, 11.0])
+    data = (part.time_s, part.xyz_meas_m, part.cov_meas_m2)
+    fit = fit_flight(*data)
+    c = contact(fit, FPS)
+    deltas = rng.normal(0.0, [0.004, 0.009, 0.003], (40, 3))
+    samples = {k: tuple(_shifted_world(rig[k], d) for d in deltas) for k in ("left", "right")}
+    spread = CalibrationSpread(dict(rig), samples, {"left": 0.3, "right": 0.3})
+    shifts = np.array([_crossing_shift(c.vel_mps, d) for d in deltas])
+    expected = shifts.T @ shifts / len(shifts)
+    got = systematic_cov_xy(spread, fit, c, data, centroid_bias_px=0.0)
+    assert np.allclose(got, expected, rtol=0.02, atol=1e-9)
+    # the centroid bias alone: four pixel axes, each a small extra term
+    still = {k: (rig[k], rig[k]) for k in ("left", "right")}
+    bias = systematic_cov_xy(CalibrationSpread(dict(rig), still, {}), fit, c, data, 0.2)
+    assert np.all(np.isfinite(bias)) and 0 < np.sqrt(np.trace(bias)) < 0.01
+
+
+def _retriangulated(part, truth, cal):
+    """The flight as a rig calibrated as ``cal`` sees it: the true cameras' pixels of every
+    measured point triangulated with cal."""
+    from dataclasses import replace
+
+    from hawkeye.stereo import refine_points
+
+    xyz = part.xyz_meas_m
+    moved = refine_points(cal, truth["left"].project(xyz), truth["right"].project(xyz), xyz,
+                          iterations=4)[0]
+    return replace(part, xyz_meas_m=moved)
+
+
+def test_bootstrap_predicts_the_landing_error_of_repeated_calibrations(rig):
+    """The bootstrap of one calibration, pushed through the fit, predicts how the called
+    landing moves over independent re-clicks of the landmarks (each re-calibrated, the same
+    flight re-triangulated and refitted): mean chi2 (2 dof) of the actual shifts ~2."""
+    from hawkeye import render
+    from hawkeye.calibration import calibrate_tsai, resample_camera
+    from hawkeye.simulate import _landmarks_for
+
+    rng = np.random.default_rng(21)
+    part, shots = _single_shot_rally(rng, rig, [-1.0, 5.0, 2.7], [-1.5, -13.0, 10.0])
+    lens = {k: render.Lens(rig[k]) for k in ("left", "right")}
+
+    def calibrate():
+        out = {}
+        for k in ("left", "right"):
+            lm = _landmarks_for(lens[k], rng, 0.4)
+            out[k] = (calibrate_tsai(lm.xyz_m, lm.uv_px, (1280, 720), names=lm.names,
+                                     principal_point_px=(639.5, 359.5)), lm)
+        return out
+
+    first = calibrate()
+    samples = {k: tuple(resample_camera(r, lm.xyz_m, 48, rng)[0]) for k, (r, lm) in first.items()}
+    spread = CalibrationSpread({k: r.camera for k, (r, _) in first.items()}, samples, {})
+    no_cal = CallConfig(extra_sigma_m=0.0, centroid_bias_px=0.0)
+    base = judge_match(part, shots, "singles", FPS, no_cal).landings.iloc[0]
+    with_cal = judge_match(part, shots, "singles", FPS, no_cal, spread).landings.iloc[0]
+
+    def cov(row):
+        return np.array([[row.cov_xx_m2, row.cov_xy_m2], [row.cov_xy_m2, row.cov_yy_m2]])
+
+    C = cov(with_cal) - cov(base)
+    chi2 = []
+    for _ in range(12):
+        cal = {k: r.camera for k, (r, _) in calibrate().items()}
+        row = judge_match(_retriangulated(part, rig, cal), shots, "singles", FPS,
+                          no_cal).landings.iloc[0]
+        e = np.array([row.x_m - base.x_m, row.y_m - base.y_m])
+        chi2.append(e @ np.linalg.solve(C, e))
+    # mean of 12 chi2(2) draws: sd 2 / sqrt(12) = 0.58; a covariance from 48 samples about one
+    # noisy calibration is itself good to ~30 %: at most 2 * 1.7 + 3 sd; below 0.4 only if
+    # the covariance were several times too large (P < 1e-3 at 1.7 times)
+    assert 0.4 < np.mean(chi2) < 2 * 1.7 + 1.7, chi2
+
+
+def test_calibration_uncertainty_round_trips_through_cameras_json(tmp_path, rig):
+    from hawkeye import render
+    from hawkeye.calibration import read_uncertainty, run_calibration
+    from hawkeye.simulate import _landmarks_for
+    from hawkeye.workspace import Rig
+
+    rng = np.random.default_rng(8)
+    r = Rig(tmp_path / "r")
+    r.path.mkdir()
+    for c in ("left", "right"):
+        r.write_landmarks(c, _landmarks_for(render.Lens(rig[c]), rng, 0.3))
+    r.write_rig_info({"image_size": [1280, 720], "principal_point_px": [639.5, 359.5]})
+    rc = run_calibration(r.path, echo=lambda _line: None, n_uncertainty_samples=6)
+    spread = read_uncertainty(r.cameras_path, r.read_cameras())
+    assert spread.n_samples == 6 and 0.15 < spread.sigma_px["left"] < 0.6
+    X = np.array([[1.0, 4.0, 0.0]])
+    for c in ("left", "right"):
+        nominal = rc.cameras[c].project(X)
+        moved = np.array([s.project(X)[0] for s in spread.samples[c]])
+        # the samples differ from the fit by a fraction of a pixel, not at all or wildly
+        assert 1e-4 < np.abs(moved - nominal).max() < 2.0
+    assert read_uncertainty(tmp_path / "r" / "cameras.json", rc.cameras) is not None
+    with_spread = judge_match(*_single_shot_rally(np.random.default_rng(6), rig,
+                                                  [0.5, -5.0, 2.6], [0.0, 13.0, 11.0]),
+                              "singles", FPS, calibration=spread).landings.iloc[0]
+    fit_only = judge_match(*_single_shot_rally(np.random.default_rng(6), rig,
+                                               [0.5, -5.0, 2.6], [0.0, 13.0, 11.0]),
+                           "singles", FPS, FIT_ONLY).landings.iloc[0]
+    assert with_spread.sigma_m > fit_only.sigma_m and with_spread.call == fit_only.call

@@ -9,9 +9,18 @@ Two modes, both over the ``wide`` and ``binocular`` rigs of ``hawkeye.simulate.m
    through both cameras' projection Jacobians: the depth direction is the worst), missed
    detections, outliers, occlusion of the last frames before the floor and the shuttle
    lying still afterwards. ``line_calls.judge_match`` runs on the resulting Track/Shots.
-2. End to end (when ``hawkeye.simulate.simulate_workspace`` and
-   ``hawkeye.pipeline.process_match`` are available): rendered matches through the whole
-   pipeline, ``reports/<m>/landings.csv`` against ``truth/landings.csv``.
+2. End to end: rendered matches (``hawkeye.simulate``, 1280x720 at 120 fps, both layouts,
+   ``EndToEndConfig``: several short matches per layout, so several rigs and calibrations,
+   with near-line landings) through ``hawkeye calibrate`` (with its bootstrap uncertainty)
+   and ``hawkeye process``, ``reports/<m>/landings.csv`` and ``shots.csv`` against
+   ``truth/``. The rendered matches are cached under ``$HAWKEYE_BENCH_CACHE`` (default
+   ``~/.cache/hawkeye``)/``bench-landing/``; calibration and processing run every time.
+
+Printed per rig and overall: median/p95 landing error, calls right (all, near-line,
+|margin| > 3 sigma, confidence >= 0.95), the coverage of the reported uncertainty (truth
+inside the 1-sigma and 95 % error ellipses, margin error within 1 and 1.96 sigma_m, against
+their nominal shares), serve calls, and the baseline. End to end also the detections'
+offset from the modelled blob centroid (the centroid bias the calls allow for).
 
 Baseline (what simple systems do): the landing is taken as the first measured point below
 5 cm height (the raw blob centroid), else the lowest measured point.
@@ -19,7 +28,7 @@ Baseline (what simple systems do): the landing is taken as the first measured po
 
 from __future__ import annotations
 
-import tempfile
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -407,26 +416,24 @@ def score_3d(landings: pd.DataFrame, shots: pd.DataFrame, truths: list[RallyTrut
 
 
 def print_figures(title: str, s: pd.DataFrame) -> None:
+    """Print one group's figures: errors, calls, coverage of sigma_m, serves, baseline."""
     landed = s[s.status == "landed"]
-    e = landed.err_m.to_numpy() * 1000
-    print(f"\n== {title}: {len(s)} rallies, {len(landed)} landings judged ==")
+    statuses = ", ".join(f"{k} {v}" for k, v in s.status.value_counts().items())
+    print(f"\n== {title}: {len(s)} rallies, {len(landed)} landings judged ({statuses}) ==")
     if len(landed) == 0:
         return
+    e = landed.err_m.to_numpy() * 1000
     print(f"landing error   median {np.median(e):6.1f} mm   p95 {np.percentile(e, 95):6.1f} mm"
           f"   max {e.max():6.1f} mm")
+    near = np.abs(landed.true_margin_m) < 0.05
+    print(f"calls right: {int(landed.right.sum())}/{len(landed)} judged; near-line (|true "
+          f"margin| < 5 cm): {int(landed[near].right.sum())}/{int(near.sum())}")
     sure = landed[np.abs(landed.margin_m) > 3 * landed.sigma_m]
     print(f"calls |margin| > 3 sigma: {int(sure.right.sum())}/{len(sure)} right")
     conf = landed[landed.confidence >= 0.95]
     print(f"calls confidence >= 0.95: {int(conf.right.sum())}/{len(conf)} right"
           f" ({100 * conf.right.mean() if len(conf) else float('nan'):.1f} %)")
-    print(f"all calls: {int(landed.right.sum())}/{len(landed)} right; "
-          f"near-line (|true margin| < 5 cm): "
-          f"{int(landed[np.abs(landed.true_margin_m) < 0.05].right.sum())}/"
-          f"{int((np.abs(landed.true_margin_m) < 0.05).sum())}")
-    if "chi2" in landed.columns and landed.chi2.notna().any():
-        inside = float(np.mean(landed.chi2.dropna() < 5.991))
-        print(f"median sigma_m {1000 * landed.sigma_m.median():.1f} mm; true landing inside "
-              f"the 95 % error ellipse: {100 * inside:.0f} % (calibrated: 95 %)")
+    _print_coverage(landed)
     judged = s[s.serve_call.isin(["IN", "OUT"])]
     print(f"serve calls: {int(judged.serve_right.sum())}/{len(judged)} right "
           f"({int(judged.serve_extrapolated.sum())} extrapolated past the return), "
@@ -437,9 +444,28 @@ def print_figures(title: str, s: pd.DataFrame) -> None:
     b = s.base_err_m.to_numpy() * 1000
     if not np.isfinite(b).any():
         return
-    print(f"baseline (first point < 5 cm): error median {np.nanmedian(b):6.1f} mm   "
+    bl = landed.base_err_m.to_numpy() * 1000
+    print(f"baseline (first measured point < 5 cm): error median {np.nanmedian(b):6.1f} mm   "
           f"p95 {np.nanpercentile(b, 95):6.1f} mm   calls {int(s.base_right.sum())}/{len(s)} "
-          "right")
+          f"right; on the {len(landed)} judged landings: error median {np.nanmedian(bl):.1f} mm,"
+          f" calls {int(landed.base_right.sum())}/{len(landed)} right")
+
+
+def _print_coverage(landed: pd.DataFrame) -> None:
+    """How often the truth lies inside the reported uncertainty: the 2D error ellipses
+    (chi2 with 2 dof: 1 sigma holds 39.3 %, the 95 % ellipse 95 %) and the margin's own
+    1-sigma ``sigma_m`` (|margin error| < sigma_m: 68.3 %, < 1.96 sigma_m: 95 %)."""
+    print(f"median sigma_m {1000 * landed.sigma_m.median():.1f} mm")
+    chi2 = landed.chi2.dropna().to_numpy() if "chi2" in landed.columns else np.zeros(0)
+    if len(chi2):
+        print(f"truth inside the 1-sigma ellipse {100 * np.mean(chi2 < 1.0):.0f} % (nominal "
+              f"39 %), inside the 95 % ellipse {100 * np.mean(chi2 < 5.991):.0f} % (nominal 95 %)"
+              f", {len(chi2)} landings")
+    z = ((landed.margin_m - landed.true_margin_m) / landed.sigma_m).dropna().to_numpy()
+    if len(z):
+        print(f"margin error within 1 sigma_m {100 * np.mean(np.abs(z) < 1):.0f} % (nominal "
+              f"68 %), within 1.96 sigma_m {100 * np.mean(np.abs(z) < 1.96):.0f} % (nominal 95 %)"
+              f"; RMS of margin error / sigma_m {np.sqrt(np.mean(z**2)):.2f} (nominal 1)")
 
 
 def run_3d(quick: bool, seed: int = 7) -> pd.DataFrame:
@@ -472,51 +498,156 @@ def run_3d(quick: bool, seed: int = 7) -> pd.DataFrame:
 
 # --- end to end ----------------------------------------------------------------------
 
+CACHE = Path(os.environ.get("HAWKEYE_BENCH_CACHE", Path.home() / ".cache" / "hawkeye"))
 
-def run_end_to_end(quick: bool, seed: int = 11) -> pd.DataFrame | None:
-    """Rendered matches through the full pipeline (simulate, calibrate from the landmarks,
-    process), scored against the simulator's truth; skipped while a stage is missing."""
+
+@dataclass(frozen=True)
+class EndToEndConfig:
+    """The rendered matches of the end-to-end mode (units in the names).
+
+    Each rig layout gets ``matches_per_rig`` matches of ``rallies`` short rallies (so many
+    independent rigs, landmark clicks and calibrations: the calibration error is common to
+    a match's landings, and the coverage of sigma_m needs many draws of it), alternating
+    singles and doubles, with ``near_line_fraction`` of the rallies ending on a shot aimed
+    within 5 cm of a line edge (the simulator's option; it needs >= 2 shots).
+    """
+
+    layouts: tuple[str, ...] = ("wide", "binocular")
+    matches_per_rig: int = 6
+    rallies: int = 4
+    shots_per_rally: tuple[int, int] = (2, 3)
+    near_line_fraction: float = 0.6
+    image_size: tuple[int, int] = (1280, 720)
+    fps: float = FPS
+    seed: int = 11
+
+
+def _e2e_matches(cfg: EndToEndConfig) -> list[tuple[str, str, int]]:
+    return [(layout, ("singles", "doubles")[i % 2], cfg.seed + 17 * i)
+            for layout in cfg.layouts for i in range(cfg.matches_per_rig)]
+
+
+def _cached_match(cfg: EndToEndConfig, layout: str, discipline: str, seed: int) -> Path | None:
+    """The workspace of one rendered match under ``CACHE`` (rendered on first use; the
+    calibration and the report are redone on every run). None if the simulator fails."""
+    from hawkeye import simulate
+
+    w, h = cfg.image_size
+    lo, hi = cfg.shots_per_rally
+    ws = CACHE / "bench-landing" / (f"{layout}-{discipline}-{w}x{h}-{cfg.fps:g}fps-"
+                                    f"{cfg.rallies}r-{lo}-{hi}s-near{cfg.near_line_fraction:g}"
+                                    f"-seed{seed}")
+    if (ws / "matches" / "bench" / "truth" / "landings.csv").exists():
+        return ws
+    t0 = time.perf_counter()
     try:
-        from hawkeye import calibration, pipeline, simulate
-        simulate_workspace, SimConfig = simulate.simulate_workspace, simulate.SimConfig
-        process_match, run_calibration = pipeline.process_match, calibration.run_calibration
-    except (ImportError, AttributeError) as e:
-        print(f"\nend to end: skipped ({e})")
+        simulate.simulate_workspace(ws, simulate.SimConfig(
+            rallies=cfg.rallies, seed=seed, image_size=cfg.image_size, fps=cfg.fps,
+            layout=layout, discipline=discipline, near_line_fraction=cfg.near_line_fraction,
+            shots_per_rally=cfg.shots_per_rally), rig_name="bench", match_name="bench",
+            force=True)
+    except (ValueError, RuntimeError) as e:  # the match planner found no shot
+        print(f"[end to end {layout}/{discipline} seed {seed}] simulate failed ({e}); skipped")
         return None
-    rows = []
-    rallies = 2 if quick else 16
-    matches = (("wide", "singles"), ("binocular", "doubles"))  # one rendered match per rig
-    with tempfile.TemporaryDirectory() as tmp:
-        # render every match before processing any: the renderer forks worker processes,
-        # which must not inherit the pipeline's threads (OpenCV pool, stereo reader)
-        for layout, discipline in matches:
-            t0 = time.perf_counter()
-            simulate_workspace(Path(tmp) / layout, SimConfig(
-                rallies=rallies, seed=seed, layout=layout, discipline=discipline,
-                near_line_fraction=0.5), rig_name="bench", match_name="bench", force=True)
-            print(f"[end to end {layout}/{discipline}] rendered in "
-                  f"{time.perf_counter() - t0:.0f} s")
-        for layout, discipline in matches:
-            ws = Path(tmp) / layout
-            t0 = time.perf_counter()
-            run_calibration(ws / "calibration" / "bench")
-            config = pipeline.PipelineConfig(write_report=False, replay_video=False)
-            process_match(ws / "matches" / "bench", config=config)
-            print(f"[end to end {layout}/{discipline}] calibrated and processed in "
-                  f"{time.perf_counter() - t0:.0f} s")
-            rows.append(_score_e2e(ws, ws / "matches" / "bench").assign(
-                layout=layout, discipline=discipline))
+    print(f"[end to end {layout}/{discipline} seed {seed}] rendered into {ws} in "
+          f"{time.perf_counter() - t0:.0f} s")
+    return ws
+
+
+def run_end_to_end(quick: bool, cfg: EndToEndConfig | None = None) -> pd.DataFrame | None:
+    """Rendered matches through the full pipeline (simulate, calibrate from the landmarks with
+    the bootstrap uncertainty, process), scored against the simulator's truth."""
+    from hawkeye import calibration, pipeline
+
+    if cfg is None:
+        cfg = EndToEndConfig(matches_per_rig=1, rallies=2) if quick else EndToEndConfig()
+    # render every match before processing any: the renderer forks worker processes,
+    # which must not inherit the pipeline's threads (OpenCV pool, stereo reader)
+    todo = [(lay, disc, seed, _cached_match(cfg, lay, disc, seed))
+            for lay, disc, seed in _e2e_matches(cfg)]
+    rows, bias = [], []
+    for layout, discipline, seed, ws in todo:
+        if ws is None:
+            continue
+        t0 = time.perf_counter()
+        calibration.run_calibration(ws / "calibration" / "bench", echo=lambda _line: None)
+        t1 = time.perf_counter()
+        config = pipeline.PipelineConfig(write_report=False, replay_video=False)
+        mdir = ws / "matches" / "bench"
+        pipeline.process_match(mdir, config=config)
+        print(f"[end to end {layout}/{discipline} seed {seed}] calibrated in {t1 - t0:.0f} s, "
+              f"processed in {time.perf_counter() - t1:.0f} s")
+        rows.append(_score_e2e(ws, mdir).assign(layout=layout, discipline=discipline,
+                                                seed=seed))
+        bias.append(centroid_offsets(ws, mdir).assign(layout=layout, seed=seed))
+    if not rows:
+        print("\nend to end: no match could be simulated")
+        return None
     s = pd.concat(rows, ignore_index=True)
-    for layout, part in s.groupby("layout"):
-        print_figures(f"end to end, {layout} rig", part)
+    for layout in cfg.layouts:
+        part = s[s.layout == layout]
+        if len(part):
+            print_figures(f"end to end, {layout} rig {cfg.image_size[0]}x{cfg.image_size[1]} "
+                          f"@ {cfg.fps:.0f} fps ({part.seed.nunique()} rigs)", part)
     print_figures("end to end, both rigs", s)
+    _print_centroid_offsets(pd.concat(bias, ignore_index=True))
     return s
 
 
+def centroid_offsets(ws: Path, mdir: Path, below_m: float = 1.0) -> pd.DataFrame:
+    """Per rally and camera: the mean offset (px) of the detections used from the modelled
+    blob centroid (the true cork minus ``flight.blob_offset_m()`` along the true velocity,
+    projected by the true camera), along the flight's image direction and across it, over
+    the frames with the cork below ``below_m``. The across part, common to a flight, is the
+    centroid bias the calls' sigma allows for (``CallConfig.centroid_bias_px``)."""
+    from hawkeye.workspace import read_cameras
+
+    cams = read_cameras(mdir / "truth" / "cameras.json")
+    tt = pd.read_csv(mdir / "truth" / "trajectory.csv")
+    tr = pd.read_csv(ws / "reports" / mdir.name / "trajectory.csv")
+    P = tt[["x", "y", "z"]].to_numpy()
+    V = np.gradient(P, tt.time_s.to_numpy(), axis=0)
+    at = pd.Series(np.arange(len(tt)), index=tt.frame.to_numpy())
+    tr = tr[(tr.measured == 1) & tr.frame.isin(at.index)]
+    k = at[tr.frame.to_numpy()].to_numpy()
+    cork, v = P[k], V[k]
+    speed = np.linalg.norm(v, axis=1)
+    use = (speed > 2.0) & (cork[:, 2] < below_m)
+    u = v / np.maximum(speed, 1e-9)[:, None]
+    centroid = cork - flight.blob_offset_m() * u
+    rows = []
+    for cam in ("left", "right"):
+        uv = tr[[f"u_{cam}", f"v_{cam}"]].to_numpy()
+        pc = cams[cam].project(centroid)
+        d = cams[cam].project(centroid + 0.01 * u) - pc
+        d /= np.linalg.norm(d, axis=1, keepdims=True) + 1e-12
+        r = uv - pc
+        along = np.sum(r * d, axis=1)
+        across = r[:, 1] * d[:, 0] - r[:, 0] * d[:, 1]
+        for rally in np.unique(tr.rally.to_numpy()[use]):
+            m = use & (tr.rally.to_numpy() == rally) & np.all(np.isfinite(r), axis=1)
+            if m.sum() >= 3:
+                rows.append(dict(rally=int(rally), camera=cam, n=int(m.sum()),
+                                 along_px=float(along[m].mean()),
+                                 across_px=float(across[m].mean())))
+    return pd.DataFrame(rows, columns=["rally", "camera", "n", "along_px", "across_px"])
+
+
+def _print_centroid_offsets(b: pd.DataFrame) -> None:
+    if not len(b):
+        return
+    a = np.abs(b.across_px.to_numpy())
+    print(f"\ndetections vs the modelled blob centroid, cork below 1 m ({len(b)} rally-cameras):"
+          f" along the flight mean {b.along_px.mean():+.2f} px (shifts a flight along itself"
+          f" only); across it |mean| median {np.median(a):.2f} px, p95 "
+          f"{np.percentile(a, 95):.2f} px, RMS {np.sqrt(np.mean(a**2)):.2f} px")
+
+
 def _score_e2e(ws: Path, mdir: Path) -> pd.DataFrame:
-    """Per truth rally: the report's landing (matched by time, else by rally number), its
-    serve call, and the baseline from the report's trajectory (first measured frame below
-    5 cm around the true landing time)."""
+    """Per truth rally: the report's landing (matched by time; else the rally's row without a
+    landing, for its status), its serve call (the report's serve nearest in hit time), and
+    the baseline from the report's trajectory (first measured frame below 5 cm around the
+    true landing time)."""
     report = ws / "reports" / mdir.name
     truth = pd.read_csv(mdir / "truth" / "landings.csv")
     est = pd.read_csv(report / "landings.csv")
@@ -532,6 +663,8 @@ def _score_e2e(ws: Path, mdir: Path) -> pd.DataFrame:
                    serve_call="", true_serve_call="", serve_right=False,
                    serve_extrapolated=False, serve_confidence=np.nan)
         e = _matching_landing(est, t)
+        row.update(_serve_e2e(tshots, eshots, int(t.rally), int(t.rally if e is None
+                                                                else e.rally)))
         if e is not None:
             row.update(status=e.status, err_m=float(np.hypot(e.x_m - t.x_m, e.y_m - t.y_m)),
                        margin_m=e.margin_m, sigma_m=e.sigma_m, confidence=e.confidence,
@@ -540,7 +673,6 @@ def _score_e2e(ws: Path, mdir: Path) -> pd.DataFrame:
             cov = np.array([[e.cov_xx_m2, e.cov_xy_m2], [e.cov_xy_m2, e.cov_yy_m2]])
             if np.all(np.isfinite(cov)) and np.all(np.isfinite(exy)):
                 row["chi2"] = float(exy @ np.linalg.solve(cov, exy))
-            row.update(_serve_e2e(tshots, eshots, int(t.rally), int(e.rally)))
         base = _baseline_e2e(traj, float(t.time_s))
         row["base_err_m"] = float(np.hypot(*(base - [t.x_m, t.y_m])))
         row["base_right"] = bool(np.all(np.isfinite(base))) and str(
@@ -561,7 +693,9 @@ def _matching_landing(est: pd.DataFrame, t: pd.Series, gate_s: float = 0.5):
         k = int(np.argmin(np.abs(landed.time_s - t.time_s)))
         if abs(landed.time_s.iloc[k] - t.time_s) < gate_s:
             return landed.iloc[k]
-    same = est[est.rally == t.rally]
+    # no landing at that time: the report's rally of that number, if it has no landing either
+    # (its status says why); a landing of another time is not this rally's
+    same = est[(est.rally == t.rally) & ~np.isfinite(est.time_s)]
     return same.iloc[0] if len(same) else None
 
 
@@ -576,23 +710,31 @@ def _baseline_e2e(traj: pd.DataFrame, t_land_s: float) -> np.ndarray:
     return np.full(2, np.nan)
 
 
-def _serve_e2e(tshots: pd.DataFrame, eshots: pd.DataFrame, rally: int, est_rally: int) -> dict:
+def _serve_e2e(tshots: pd.DataFrame, eshots: pd.DataFrame, rally: int, est_rally: int
+               ) -> dict:
+    """The truth rally's serve against the first shot of the report's matching rally."""
     t = tshots[(tshots.rally == rally) & tshots.serve_call.isin(["IN", "OUT"])]
-    e = eshots[(eshots.rally == est_rally) & (eshots.shot == eshots.shot[
-        eshots.rally == est_rally].min())] if (eshots.rally == est_rally).any() else eshots[:0]
-    if not len(t) or not len(e):
+    if not len(t):
         return {}
-    sc = str(e.iloc[0].serve_call)
-    return dict(serve_call=sc, true_serve_call=str(t.iloc[0].serve_call),
-                serve_right=sc == str(t.iloc[0].serve_call),
-                serve_extrapolated=bool(e.iloc[0].get("serve_extrapolated", False)),
-                serve_confidence=e.iloc[0].get("serve_confidence", np.nan))
+    out = {"true_serve_call": str(t.iloc[0].serve_call)}
+    e = eshots[eshots.rally == est_rally]
+    if not len(e):
+        return out
+    e = e[e.shot == e.shot.min()].iloc[0]
+    sc = str(e.serve_call) if isinstance(e.serve_call, str) else "NONE"
+    out.update(serve_call=sc, serve_right=sc == out["true_serve_call"],
+               serve_extrapolated=bool(e.get("serve_extrapolated", False)),
+               serve_confidence=e.get("serve_confidence", np.nan))
+    return out
 
 
 def run(quick: bool = False) -> None:
-    """Print the landing/call figures (3D level, then end to end when available)."""
+    """Print the landing/call figures (3D level, then end to end on rendered video)."""
     print("hawkeye bench landing -- the fit's figures; targets (wide, 1280x720, 120 fps): "
           "median <= 8 mm, p95 <= 25 mm, all calls |margin| > 3 sigma right, "
           ">= 95 % of calls with confidence >= 0.95 right; must beat the baseline")
+    t0 = time.perf_counter()
     run_3d(quick)
     run_end_to_end(quick)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"\nbench landing took {time.perf_counter() - t0:.0f} s (load average {load:.1f})")
