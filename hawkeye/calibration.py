@@ -1048,6 +1048,25 @@ class CalibrationSpread:
         return min(len(s) for s in self.samples.values())
 
 
+def floor_point_sigma_m(spread: CalibrationSpread) -> np.ndarray:
+    """(N,) RMS 3D displacement (m) of the court's floor landmarks (``court.landmark_array``,
+    z = 0) when their pixels in the calibrated cameras are triangulated with each sample rig:
+    the calibration's error at the floor, NaN where a camera does not see the point."""
+    from hawkeye import court
+    from hawkeye.stereo import refine_points
+
+    _, xyz = court.landmark_array()
+    xyz = xyz[xyz[:, 2] == 0.0]
+    uv = [spread.cameras[c].project(xyz) for c in CAMERAS]
+    seen = np.all([spread.cameras[c].in_image(u) for c, u in zip(CAMERAS, uv, strict=True)],
+                  axis=0)
+    d2 = np.zeros(len(xyz))
+    for k in range(spread.n_samples):
+        rig = {c: spread.samples[c][k] for c in CAMERAS}
+        d2 += np.sum((refine_points(rig, uv[0], uv[1], xyz, iterations=2)[0] - xyz) ** 2, 1)
+    return np.where(seen, np.sqrt(d2 / spread.n_samples), np.nan)
+
+
 def read_uncertainty(path: Path, cameras: dict[str, CameraModel]) -> CalibrationSpread | None:
     """The ``uncertainty`` entry of a cameras.json (None where absent, e.g. an imported
     camera). InputError if present but malformed."""
@@ -1087,6 +1106,13 @@ def run_calibration(
     rig.write_cameras(rc.cameras, extra)
     for line in format_report(rc):
         echo(line)
+    if n_uncertainty_samples > 0:
+        spread = read_uncertainty(rig.cameras_path, rc.cameras)
+        sd = floor_point_sigma_m(spread)
+        echo(f"uncertainty: {spread.n_samples} bootstrap re-calibrations per camera (click "
+             f"noise {spread.sigma_px['left']:.2f} / {spread.sigma_px['right']:.2f} px); a "
+             f"floor point's 1-sigma over the court lines' landmarks: median "
+             f"{1e3 * np.nanmedian(sd):.1f} mm, max {1e3 * np.nanmax(sd):.1f} mm")
     echo(f"wrote {rig.cameras_path}")
     return rc
 

@@ -513,7 +513,7 @@ class EndToEndConfig:
     """
 
     layouts: tuple[str, ...] = ("wide", "binocular")
-    matches_per_rig: int = 6
+    matches_per_rig: int = 5
     rallies: int = 4
     shots_per_rally: tuple[int, int] = (2, 3)
     near_line_fraction: float = 0.6
@@ -523,8 +523,9 @@ class EndToEndConfig:
 
 
 def _e2e_matches(cfg: EndToEndConfig) -> list[tuple[str, str, int]]:
+    """(layout, discipline, seed) of every match, the layouts interleaved."""
     return [(layout, ("singles", "doubles")[i % 2], cfg.seed + 17 * i)
-            for layout in cfg.layouts for i in range(cfg.matches_per_rig)]
+            for i in range(cfg.matches_per_rig) for layout in cfg.layouts]
 
 
 def _cached_match(cfg: EndToEndConfig, layout: str, discipline: str, seed: int) -> Path | None:
@@ -595,11 +596,12 @@ def run_end_to_end(quick: bool, cfg: EndToEndConfig | None = None) -> pd.DataFra
 
 
 def centroid_offsets(ws: Path, mdir: Path, below_m: float = 1.0) -> pd.DataFrame:
-    """Per rally and camera: the mean offset (px) of the detections used from the modelled
+    """Per rally and camera: the median offset (px) of the detections used from the modelled
     blob centroid (the true cork minus ``flight.blob_offset_m()`` along the true velocity,
     projected by the true camera), along the flight's image direction and across it, over
-    the frames with the cork below ``below_m``. The across part, common to a flight, is the
-    centroid bias the calls' sigma allows for (``CallConfig.centroid_bias_px``)."""
+    the frames with the cork below ``below_m`` (the median: a frame whose detection is
+    another object is the fit's outlier, not a bias). The across part, common to a flight,
+    is the centroid bias the calls' sigma allows for (``CallConfig.centroid_bias_px``)."""
     from hawkeye.workspace import read_cameras
 
     cams = read_cameras(mdir / "truth" / "cameras.json")
@@ -628,18 +630,23 @@ def centroid_offsets(ws: Path, mdir: Path, below_m: float = 1.0) -> pd.DataFrame
             m = use & (tr.rally.to_numpy() == rally) & np.all(np.isfinite(r), axis=1)
             if m.sum() >= 3:
                 rows.append(dict(rally=int(rally), camera=cam, n=int(m.sum()),
-                                 along_px=float(along[m].mean()),
-                                 across_px=float(across[m].mean())))
+                                 along_px=float(np.median(along[m])),
+                                 across_px=float(np.median(across[m]))))
     return pd.DataFrame(rows, columns=["rally", "camera", "n", "along_px", "across_px"])
 
 
-def _print_centroid_offsets(b: pd.DataFrame) -> None:
+def _print_centroid_offsets(b: pd.DataFrame, other_px: float = 5.0) -> None:
+    """Summary of ``centroid_offsets``; a rally-camera offset by more than other_px is the
+    tracker following another object (counted, not a bias)."""
+    other = np.hypot(b.along_px, b.across_px) > other_px if len(b) else np.zeros(0, bool)
+    b = b[~other]
     if not len(b):
         return
     a = np.abs(b.across_px.to_numpy())
-    print(f"\ndetections vs the modelled blob centroid, cork below 1 m ({len(b)} rally-cameras):"
-          f" along the flight mean {b.along_px.mean():+.2f} px (shifts a flight along itself"
-          f" only); across it |mean| median {np.median(a):.2f} px, p95 "
+    print(f"\ndetections vs the modelled blob centroid, cork below 1 m ({len(b)} rally-cameras,"
+          f" {int(other.sum())} more > {other_px:.0f} px off: another object tracked):"
+          f" along the flight median {b.along_px.median():+.2f} px (shifts a flight along "
+          f"itself only); across it |median| median {np.median(a):.2f} px, p95 "
           f"{np.percentile(a, 95):.2f} px, RMS {np.sqrt(np.mean(a**2)):.2f} px")
 
 
