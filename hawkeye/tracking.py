@@ -69,7 +69,9 @@ class TrackerConfig:
     flight_check_s : a track's first points over this long must fit one drag flight.
     min_flight_s, slow_flight_speed_mps, min_slow_flight_s : a track that no other flight
         adjoins (within max_coast_s) needs measured points over at least min_flight_s
-        (min_slow_flight_s if never faster than slow_flight_speed_mps) to count as a flight.
+        (min_slow_flight_s if never faster than slow_flight_speed_mps) to count as a flight;
+        adjoining also means the shuttle could have got from one track's end to the other's
+        start: within both speeds times the gap plus meet_slack_m.
     rally_gap_s : tracks further apart in time than this belong to different rallies.
     (a new track whose first init_frames points the previous track's filter accepts within
         gate_chi2 continues the same shot: the track was lost, not hit.)
@@ -97,6 +99,7 @@ class TrackerConfig:
     min_flight_speed_mps: float = 3.0
     flight_check_s: float = 0.25
     min_flight_s: float = 0.06
+    meet_slack_m: float = 0.3
     slow_flight_speed_mps: float = 5.0
     min_slow_flight_s: float = 0.15
     rally_gap_s: float = 4.0
@@ -694,8 +697,10 @@ def _select_flights(segments: list[_Segment], store: list, fps: float,
 
 def _drop_lone_glimpses(flights: list[_Segment], fps: float,
                         cfg: TrackerConfig) -> list[_Segment]:
-    """Drop short tracks that no longer flight adjoins: a few points of a hand or a racket
-    fit a drag flight as well as a shuttle's. Slow tracks must be longer (min_slow_flight_s),
+    """Drop short tracks that no longer flight adjoins (ends within max_coast_s of it, where
+    the shuttle could have got to in the gap), or that sit between two flights which meet
+    each other: a few points of a hand, a head or a racket fit a drag flight as well as a
+    shuttle's. Slow tracks must be longer (min_slow_flight_s),
     long enough for gravity to bend them visibly."""
     def solid(seg: _Segment) -> bool:
         n = sum(r.point >= 0 for r in seg.rows)
@@ -705,11 +710,33 @@ def _drop_lone_glimpses(flights: list[_Segment], fps: float,
     strong = [s for s in flights if solid(s)]
     reach = cfg.max_coast_s * fps
 
-    def adjoins(seg: _Segment) -> bool:
-        return any(0 <= seg.rows[0].frame - o.rows[-1].frame <= reach
-                   or 0 <= o.rows[0].frame - seg.rows[-1].frame <= reach for o in strong)
+    def meets(end: _Row, start: _Row) -> bool:
+        # the shuttle cannot jump: from one track's end to the other's start it covers at
+        # most both speeds times the gap (a hit in between), plus the filters' slack
+        gap_frames = start.frame - end.frame
+        if not 0 <= gap_frames <= reach:
+            return False
+        speeds = np.linalg.norm(end.x[3:]) + np.linalg.norm(start.x[3:])
+        reach_m = speeds * max(gap_frames, 1) / fps + cfg.meet_slack_m
+        return bool(np.linalg.norm(start.x[:3] - end.x[:3]) <= reach_m)
 
-    return [s for s in flights if s in strong or adjoins(s)]
+    def adjoins(seg: _Segment) -> bool:
+        return any(meets(o.rows[-1], seg.rows[0]) or meets(seg.rows[-1], o.rows[0])
+                   for o in strong)
+
+    def bridged(seg: _Segment) -> bool:
+        # the strong flights before and after it meet each other: one hit explains the
+        # gap, so the glimpse is something else (a racket, a hand near the hitter)
+        before = [o for o in strong if o.rows[-1].frame <= seg.rows[0].frame]
+        after = [o for o in strong if o.rows[0].frame >= seg.rows[-1].frame]
+        if not before or not after:
+            return False
+        a = max(before, key=lambda o: o.rows[-1].frame)
+        b = min(after, key=lambda o: o.rows[0].frame)
+        return meets(a.rows[-1], b.rows[0])
+
+    return [s for s in flights if s in strong or (adjoins(s) and not bridged(s))]
+
 
 
 def _rest_after(seg: _Segment, stills: list[_Segment], fps: float, cfg: TrackerConfig):
