@@ -12,23 +12,24 @@ Per rally:
    Hartley-Zisserman 11.4.3), median and 90th percentile, under hawkeye's calibration, under
    the shipped cfg calibration (imported by ``hawkeye.interop``) and under a fundamental
    matrix fitted to the labels themselves by RANSAC (3 px, on our undistorted pixels: the
-   floor any calibration could reach on these labels). Also the label offset that minimises
-   the median (are the two videos in step?).
+   floor any calibration could reach on these labels). Also the whole-frame label offset
+   that minimises the median, and the sub-frame one (right labels interpolated linearly
+   between frames): are the two videos in step?
 2. Detection against the labels (within 8 px): our detector (``ShuttleDetector`` with our
-   camera) per camera, recall (labelled-visible frames with a candidate near the label) and
-   precision (candidates near a label / all candidates); the stereo matcher on those
-   candidates (frames with a 3D candidate, share whose two pixels are both on the labels);
-   ``hawkeye.sync.estimate_offset`` on the same candidates; and after the tracker's choice
-   (the pixels of trajectory.csv written by ``process_match``): precision and recall.
-3. ``process_match`` on the rally (replay video off): frames with a 3D point, the z range of
-   the trajectory, the landings (on or near the court: within 0.5 m of the doubles court)
-   and the report page.
-   Each rally is processed twice: as ``hawkeye process`` does (default stereo gate, 3 px)
-   and with the stereo gate widened to the calibration's measured error (WIDE_GATE), with
-   ``right_offset_frames`` set from the sync estimate as ``hawkeye sync --write`` does.
-Frames: the first ``--quick`` 450 of 2 rallies, else the first FULL_FRAMES of every rally
-(the full length takes ~5 min a rally at full resolution on this shared 2-core machine).
-Detection runs at DOWNSCALE (the videos are read at their native 2048x1536).
+   camera) per camera over the whole rally, recall (labelled-visible frames with a candidate
+   near the label) and precision (candidates near a label / all candidates); the stereo
+   matcher on those candidates at the rig's gate; ``hawkeye.sync.estimate_offset`` on the
+   same candidates and on the labels themselves (perfect detections: can the method work
+   on this rig at all?).
+3. ``process_match`` on the whole rally, as ``hawkeye process`` does (stereo gate from the
+   rig, ``stereo.epipolar_gate_px``; replay video off; detection at DOWNSCALE), with
+   ``right_offset_frames`` set from the sync estimate as ``hawkeye sync --write`` does:
+   frames with a 3D point, the z range of the measured points, the landings (on or near
+   the court: within NEAR_COURT_M of the doubles court), the tracker's pixels against the
+   labels, and the report page. The same candidates are also matched and tracked with the
+   old constant gate (3 px, reprojection 2.5 px) and 5 px, without re-reading the videos.
+Frames: the first ``--quick`` 450 of 2 rallies, else every frame of every rally (11,867
+pairs at 2048x1536: 36 min on the shared 2-core machine at load average 8-12).
 """
 
 from __future__ import annotations
@@ -52,11 +53,12 @@ MATCH_PX = 8.0
 DOWNSCALE = 2
 QUICK_RALLIES = ("2024-12-19_11-47-21", "2024-12-19_11-48-00")  # in flight early
 QUICK_FRAMES = 450
-FULL_FRAMES = 600
 NEAR_COURT_M = 0.5
-# the stereo gate widened to the calibration's measured epipolar error on the labels
-# (median ~3 px, 90th percentile ~8 px), for comparison with the default 3 px
-WIDE_GATE = {"max_epipolar_px": 8.0, "max_reproj_px": 5.0}
+# constant gates compared with the rig's (epipolar px, reprojection px): the old defaults,
+# and one between them and the rig's (~8.8 px at DOWNSCALE 2)
+OTHER_GATES = {"3px": {"max_epipolar_px": 3.0, "max_reproj_px": 2.5},
+               "5px": {"max_epipolar_px": 5.0, "max_reproj_px": 2.5}}
+SUBFRAME_SHIFTS = np.round(np.arange(-2.0, 2.001, 0.1), 2)
 
 
 def build_workspace(ws: Path = WORKSPACE) -> Rig:
@@ -140,24 +142,49 @@ def epipolar_rows(name: str, ours: dict, shipped: dict, labels: dict) -> dict:
     best = int(np.argmin(meds))
     row["label_offset"] = list(shifts)[best]
     row["ours_med@offset"] = meds[best]
+    sub = [subframe_median_px(ours, labels, float(a)) for a in SUBFRAME_SHIFTS]
+    b = int(np.nanargmin(sub))
+    row["label_subframe"] = float(SUBFRAME_SHIFTS[b])
+    row["ours_med@subframe"] = sub[b]
     return row
 
 
-def detect_streams(match: Match, cams: dict, n_frames: int) -> dict[str, Detections]:
-    """Our detector over the first n_frames of both streams (each in its own frame numbers)."""
+def subframe_median_px(cams: dict[str, CameraModel], labels: dict, shift: float) -> float:
+    """Median epipolar distance of left label i and the right label at i + shift, linearly
+    interpolated between the two whole frames around it (both labelled)."""
+    k = int(np.floor(shift))
+    a = shift - k
+    left, right = labels["left"], labels["right"]
+    frames = np.intersect1d(np.intersect1d(left.index, right.index - k), right.index - k - 1)
+    if not len(frames):
+        return float("nan")
+    ur = cams["right"].undistort(right.loc[frames + k].to_numpy(float))
+    ur1 = cams["right"].undistort(right.loc[frames + k + 1].to_numpy(float))
+    F = fundamental_matrix(cams["left"], cams["right"])
+    ul = cams["left"].undistort(left.loc[frames].to_numpy(float))
+    return float(np.median(epipolar_distance_px(F, ul, (1 - a) * ur + a * ur1)))
+
+
+def detect_streams(match: Match, cams: dict, n_frames: int | None
+                   ) -> tuple[dict[str, Detections], int, float]:
+    """Our detector over the first n_frames (None: all) of both streams (each in its own
+    frame numbers); also the frames read and the fps."""
     from hawkeye.detection import DetectorConfig, ShuttleDetector
     from hawkeye.video import StereoReader
 
     parts: dict[str, list] = {"left": [], "right": []}
+    n = 0
     with StereoReader(match.video_path("left"), match.video_path("right"), 0) as reader:
+        fps = reader.fps
         dets = {k: ShuttleDetector(cams[k], reader.fps, DetectorConfig(downscale=DOWNSCALE))
                 for k in cams}
         for i, a, b in reader:
             parts["left"].append(dets["left"].detect(a, i))
             parts["right"].append(dets["right"].detect(b, i))
-            if i + 1 >= n_frames:
+            n = i + 1
+            if n_frames is not None and n >= n_frames:
                 break
-    return {k: Detections.concat(v) for k, v in parts.items()}
+    return {k: Detections.concat(v) for k, v in parts.items()}, n, fps
 
 
 def _near_label(frame: np.ndarray, uv: np.ndarray, labels: pd.DataFrame) -> np.ndarray:
@@ -180,10 +207,11 @@ def detection_row(det: Detections, labels: pd.DataFrame, n_frames: int) -> dict:
             "cand/frame": len(det) / max(n_frames, 1)}
 
 
-def stereo_row(cams: dict, det: dict[str, Detections], labels: dict) -> dict:
+def stereo_row(cams: dict, det: dict[str, Detections], labels: dict, config) -> dict:
+    """The stereo matcher on the candidates (streams paired frame for frame, offset 0)."""
     from hawkeye.stereo import match_frames
 
-    pts = match_frames(cams, det["left"], det["right"])
+    pts = match_frames(cams, det["left"], det["right"], config)
     f = pts.frame.astype(int)
     both = _near_label(f, pts.uv_left, labels["left"]) & _near_label(f, pts.uv_right,
                                                                       labels["right"])
@@ -207,34 +235,85 @@ def tracked_row(traj: pd.DataFrame, labels: dict, n_frames: int, offset: int) ->
     return row
 
 
-def process_row(match: Match, n_frames: int, wide_gate: bool = False
-                ) -> tuple[dict, pd.DataFrame, pd.DataFrame]:
+def process_row(match: Match, n_frames: int | None) -> tuple[dict, pd.DataFrame, pd.DataFrame]:
+    """``process_match`` as ``hawkeye process --no-replay`` runs it (detection at DOWNSCALE)."""
     from hawkeye.detection import DetectorConfig
     from hawkeye.pipeline import PipelineConfig, process_match
-    from hawkeye.stereo import StereoConfig
 
-    out = WORKSPACE / "reports" / (match.name + ("-wide-gate" if wide_gate else ""))
+    out = WORKSPACE / "reports" / match.name
     config = PipelineConfig(replay_video=False, max_frames=n_frames,
-                            detection=DetectorConfig(downscale=DOWNSCALE),
-                            stereo=StereoConfig(**WIDE_GATE) if wide_gate else None)
+                            detection=DetectorConfig(downscale=DOWNSCALE))
     r = process_match(match.path, out, config)
-    z = r.trajectory.z.to_numpy(float)
-    land = r.landings
+    row = {"gate_px": r.epipolar_gate_px, "frames": r.frames_processed,
+           "pt_share": r.frames_with_point / max(r.frames_processed, 1)}
+    row |= height_landing_row(r.trajectory, r.landings)
+    row |= {"seconds": r.seconds, "report": str(out / "report.html")}
+    return row, r.trajectory, r.landings
+
+
+def height_landing_row(traj: pd.DataFrame, land: pd.DataFrame) -> dict:
+    """z range of the measured frames (5th-95th percentile and extremes) and the landings
+    on or near the court (within NEAR_COURT_M of the doubles court)."""
+    z = traj.z.to_numpy(float)[traj.measured.to_numpy(int) == 1]
     near = 0
     if len(land):
         near = int(np.count_nonzero((np.abs(land.x_m) <= 3.05 + NEAR_COURT_M)
                                     & (np.abs(land.y_m) <= 6.70 + NEAR_COURT_M)))
-    row = {"gate_px": WIDE_GATE["max_epipolar_px"] if wide_gate else 3.0,
-           "frames": r.frames_processed,
-           "pt_share": r.frames_with_point / max(r.frames_processed, 1),
-           "z_min": float(np.nanmin(z)) if len(z) else float("nan"),
-           "z_max": float(np.nanmax(z)) if len(z) else float("nan"),
-           "landings": len(land), "near_court": near, "seconds": r.seconds,
-           "report": str(out / "report.html")}
-    return row, r.trajectory, land
+    q = np.percentile(z, [0, 5, 95, 100]) if len(z) else np.full(4, np.nan)
+    return {"z_min": q[0], "z_p5": q[1], "z_p95": q[2], "z_max": q[3],
+            "landings": len(land), "near_court": near}
+
+
+def gate_rows(cams: dict, det: dict[str, Detections], labels: dict, fps: float,
+              n_frames: int, offset: int) -> dict:
+    """The cached candidates matched (right renumbered by ``offset``) and tracked under the
+    constant OTHER_GATES: frames with a 3D point and the tracker's pixels vs the labels."""
+    from hawkeye.stereo import StereoConfig, match_frames, shift_right_frames
+    from hawkeye.tracking import track_points
+
+    row = {}
+    right = shift_right_frames(det["right"], offset)
+    for name, gate in OTHER_GATES.items():
+        pts = match_frames(cams, det["left"], right, StereoConfig(**gate))
+        track = track_points(pts, fps, n_frames).track
+        traj = pd.DataFrame({"frame": track.frame.astype(int),
+                             "u_left": track.uv_left[:, 0], "v_left": track.uv_left[:, 1],
+                             "u_right": track.uv_right[:, 0], "v_right": track.uv_right[:, 1]})
+        row[f"pt_share_{name}"] = int(np.count_nonzero(track.measured)) / max(n_frames, 1)
+        row |= {f"{k}_{name}": v for k, v in tracked_row(traj, labels, n_frames, offset).items()}
+    return row
+
+
+def both_visible_share(traj: pd.DataFrame, labels: dict, offset: int) -> float:
+    """Share of the frames where both cameras' labels are visible (left i, right i + offset)
+    that have a measured 3D point in trajectory.csv."""
+    both = label_pairs(labels, offset).frame
+    measured = traj.frame.to_numpy(int)[traj.measured.to_numpy(int) == 1]
+    return float(np.isin(both, measured).mean()) if len(both) else float("nan")
+
+
+def label_sync(cams: dict, labels: dict) -> str:
+    """``estimate_offset`` on the labels as if they were perfect detections."""
+    from hawkeye.sync import estimate_offset
+
+    def as_det(tab: pd.DataFrame) -> Detections:
+        z = np.zeros(len(tab))
+        return Detections(tab.index.to_numpy(int), tab.to_numpy(float), z, z, z, z)
+
+    s = estimate_offset(as_det(labels["left"]), as_det(labels["right"]), cams)
+    return f"{s.offset_frames}{s.remainder_frames:+.2f}" if s.ok else "failed"
+
+
+def sync_margin(s) -> float:
+    """How clearly the chosen offset wins: frames agreeing at the best offset over the most
+    agreeing at any offset 3 or more frames away (1: no better than a wrong offset)."""
+    far = np.abs(s.offsets - s.offset_frames) >= 3
+    best = s.scores[s.offsets == s.offset_frames]
+    return float(best[0] / max(s.scores[far].max(), 1)) if len(best) else float("nan")
 
 
 def run(quick: bool = False) -> None:
+    from hawkeye.stereo import StereoConfig, with_gate
     from hawkeye.sync import estimate_offset, whole_offset_frames
 
     if not DATA.is_dir():
@@ -243,41 +322,48 @@ def run(quick: bool = False) -> None:
     t0 = time.perf_counter()
     rig = build_workspace()
     ours, shipped = rig.read_cameras(), shipped_cameras()
+    from hawkeye.pipeline import rig_landmark_epipolar_px
+
+    gate_cfg = with_gate(ours, StereoConfig(), rig_landmark_epipolar_px(rig.cameras_path),
+                         DOWNSCALE)
     print(f"workspace {WORKSPACE} (calibrated in {time.perf_counter() - t0:.0f} s);"
-          f" detection at 1/{DOWNSCALE} of 2048x1536")
+          f" detection at 1/{DOWNSCALE} of 2048x1536; rig stereo gate"
+          f" {gate_cfg.max_epipolar_px:.2f} px", flush=True)
     matches = sorted((WORKSPACE / "matches").glob("nycu-*"))
     if quick:
         matches = [m for m in matches if m.name.removeprefix("nycu-") in QUICK_RALLIES]
-    n_frames = QUICK_FRAMES if quick else FULL_FRAMES
-    print(f"frames per rally: the first {n_frames} (of ~760-1810)")
+    n_frames = QUICK_FRAMES if quick else None
+    print(f"frames per rally: {f'the first {n_frames}' if quick else 'all'}", flush=True)
     epi, det_rows, proc_rows, landings = [], [], [], []
     for path in matches:
         match = Match(path)
         labels = label_tables(match)
         epi.append(epipolar_rows(match.name, ours, shipped, labels))
-        det = detect_streams(match, ours, n_frames)
-        row = {"rally": match.name[-8:]}
+        det, n_read, fps = detect_streams(match, ours, n_frames)
+        labels = {k: v[v.index < n_read] for k, v in labels.items()}
+        row = {"rally": match.name[-8:], "frames": n_read}
         for cam in ("left", "right"):
             row.update({f"{k}_{cam}": v for k, v in
-                        detection_row(det[cam], labels[cam], n_frames).items()})
-        row.update(stereo_row(ours, det, labels))
+                        detection_row(det[cam], labels[cam], n_read).items()})
+        row.update(stereo_row(ours, det, labels, gate_cfg))
         s = estimate_offset(det["left"], det["right"], ours)
         row["sync"] = f"{s.offset_frames}{s.remainder_frames:+.2f}" if s.ok else "failed"
+        row["sync_margin"] = sync_margin(s)
+        row["sync_labels"] = label_sync(ours, labels)
         offset = whole_offset_frames(s) if s.ok else 0
         info = match.read_info()  # as `hawkeye sync --write` does
         match.write_info(info.rig_cameras_path, info.discipline, offset)
-        for wide in (False, True):
-            proc, traj, land = process_row(match, n_frames, wide)
-            name = match.name[-8:] + (" wide" if wide else "")
-            row.update({f"{k}{'_wide' if wide else ''}": v
-                        for k, v in tracked_row(traj, labels, n_frames, offset).items()})
-            proc_rows.append({"rally": name} | proc)
-            for lr in land.itertuples():
-                landings.append(f"  {name} rally {lr.rally}: ({lr.x_m:+.2f}, {lr.y_m:+.2f}) m"
-                                f" {lr.call} status {getattr(lr, 'status', '')}")
+        proc, traj, land = process_row(match, n_frames)
+        proc["pt_share_both_vis"] = both_visible_share(traj, labels, offset)
+        row.update(tracked_row(traj, labels, n_read, offset))
+        row.update(gate_rows(ours, det, labels, fps, n_read, offset))
+        proc_rows.append({"rally": match.name[-8:], "offset": offset} | proc)
+        for lr in land.itertuples():
+            landings.append(f"  {match.name[-8:]} rally {lr.rally}: ({lr.x_m:+.2f},"
+                            f" {lr.y_m:+.2f}) m {lr.call} status {getattr(lr, 'status', '')}")
         det_rows.append(row)
         print(f"{match.name}: done ({time.perf_counter() - t0:.0f} s)", epi[-1], row,
-              proc_rows[-2:], flush=True)
+              proc_rows[-1], flush=True)
     _print_tables(epi, det_rows, proc_rows, landings)
 
 
@@ -289,12 +375,13 @@ def _print_tables(epi: list, det_rows: list, proc_rows: list, landings: list) ->
     print(table.to_string(index=False, float_format="%.2f"))
     print(f"   all rallies: median of medians ours {table.ours_med.median():.2f} px,"
           f" cfg {table.cfg_med.median():.2f} px, ransacF {table.ransacF_med.median():.2f} px")
-    print("\n2. Detection against the labels (8 px), our detector, then the stereo matcher,"
-          " the sync estimate, and the tracker's choice (trajectory.csv):")
+    print("\n2. Detection against the labels (8 px), our detector, then the stereo matcher"
+          " (rig gate), the sync estimate (on our candidates; on the labels):")
     det = pd.DataFrame(det_rows)
-    cols = [c for c in det.columns if c.startswith("trk_")]
+    cols = [c for c in det.columns if c.startswith(("trk_", "pt_share"))]
     print(det.drop(columns=cols).to_string(index=False, float_format=fmt))
-    print("   tracker's choice (trajectory.csv pixels; _wide: the wider stereo gate):")
+    print("   tracker's choice (trajectory.csv pixels at the rig gate; _3px, _5px: the same"
+          " candidates under constant gates):")
     print(det[["rally"] + cols].to_string(index=False, float_format=fmt))
     print("\n3. process_match (replay off; right_offset_frames from the sync estimate):")
     print(pd.DataFrame(proc_rows).to_string(index=False, float_format=fmt))
