@@ -163,7 +163,8 @@ def cork_from_centroid(xyz_m: np.ndarray, vel_mps: np.ndarray,
 
 def _unit(v: np.ndarray) -> np.ndarray:
     speed = np.linalg.norm(v, axis=-1, keepdims=True)
-    return np.where(speed > 1e-6, v / np.maximum(speed, 1e-12), 0.0)
+    with np.errstate(invalid="ignore"):  # a diverged trial state (NaN) stays NaN, quietly
+        return np.where(speed > 1e-6, v / np.maximum(speed, 1e-12), 0.0)
 
 
 def whitening(cov_m2: np.ndarray | None, n: int, config: FitConfig) -> np.ndarray:

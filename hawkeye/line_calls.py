@@ -93,6 +93,10 @@ class CallConfig:
     max_landing_gap_s: float = 0.15  # a landing may be extrapolated this far past the data
     max_landing_height_m: float = 0.8  # ... from a last point no higher than this
     serve_horizon_s: float = 3.0  # how far a returned serve may be extrapolated
+    # a "serve" whose flight meets the floor farther than this outside the doubles court is
+    # not one the players played (a segmentation whose first shot is a fragment of another
+    # flight): no serve call rather than a confident wrong one
+    serve_max_outside_m: float = 1.5
     centre_ambiguity_m: float = 0.25  # serve hit this close to the centre line: side from vx
 
 
@@ -305,11 +309,13 @@ def contact_cov(c: Contact, sf: _ShotFit, config: CallConfig,
                 spread: CalibrationSpread | None) -> np.ndarray:
     """(2, 2) total covariance of a contact point of shot ``sf``'s flight: the fit's plus the
     systematic errors (:func:`systematic_cov_xy`), or plus ``extra_sigma_m`` per axis
-    without a spread."""
+    without a spread (or where the propagation cannot be formed)."""
+    fallback = c.cov_xy_m2 + np.eye(2) * config.extra_sigma_m**2
     if spread is None:
-        return c.cov_xy_m2 + np.eye(2) * config.extra_sigma_m**2
-    return c.cov_xy_m2 + systematic_cov_xy(spread, sf.fit, c, sf.data,
-                                           config.centroid_bias_px, config.fit)
+        return fallback
+    sys_cov = systematic_cov_xy(spread, sf.fit, c, sf.data, config.centroid_bias_px,
+                                config.fit)
+    return c.cov_xy_m2 + sys_cov if np.all(np.isfinite(sys_cov)) else fallback
 
 
 def _crossed_net(fit: FlightFit, t_contact: float, tolerance_m: float = 0.05) -> bool:
@@ -451,6 +457,9 @@ def _serve_call(sf: _ShotFit, is_last: bool, landing: dict, land_contact: Contac
         c = contact(fit, fps, frame0, horizon_s=config.serve_horizon_s,
                     floor_z_m=config.fit.floor_z_m)
         if not c.ok or not _crossed_net(fit, c.t_s):
+            return {"serve_call": "NONE"}
+        if court.margin_m(c.xy_m[0], c.xy_m[1], court.rally_area("doubles")) < \
+                -config.serve_max_outside_m:  # not a serve the players played
             return {"serve_call": "NONE"}
         extrapolated = True
     lc = judge_landing(c.xy_m, contact_cov(c, sf, config, spread), area, config.close_sigma)

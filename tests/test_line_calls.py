@@ -393,3 +393,34 @@ def test_calibration_uncertainty_round_trips_through_cameras_json(tmp_path, rig)
                                                [0.5, -5.0, 2.6], [0.0, 13.0, 11.0]),
                            "singles", FPS, FIT_ONLY).landings.iloc[0]
     assert with_spread.sigma_m > fit_only.sigma_m and with_spread.call == fit_only.call
+
+
+def test_a_first_shot_landing_far_outside_the_court_gets_no_serve_call(rig):
+    """A segmentation whose first 'shot' would meet the floor 3 m behind the court (a
+    fragment of another flight, not a serve anyone played) gets serve_call NONE, not a
+    confident OUT; the same rally with a real serve is judged."""
+    rng = np.random.default_rng(12)
+    config = Sim3DConfig(outlier_fraction=0.0)
+    parts = []
+    for v0 in ([-2.0, -50.0, 20.0], [-2.0, -14.0, 12.0]):  # lands at y ~ -10.0 / inside
+        p0 = np.array([0.5, 2.5, 1.0])
+        _, ps, _, tc = flight.integrate_until_floor(p0, np.array(v0))
+        serve = ShotFlight(1.0, p0, np.array(v0), 1.0 + 0.5 * tc, 1.0 + tc, ps[-1, :2].copy())
+        p1, v1 = ps[len(ps) // 2], np.array([0.5, 12.0, 9.0])  # returned half way
+        _, ps2, _, tc2 = flight.integrate_until_floor(p1, v1)
+        back = ShotFlight(serve.t_end_s, p1, v1, serve.t_end_s + tc2, serve.t_end_s + tc2,
+                          ps2[-1, :2].copy())
+        track = records.Track.concat([measure_flight(rng, rig, serve, 1, 1, False, config),
+                                      measure_flight(rng, rig, back, 1, 2, True, config)])
+        first = track.frame[track.shot == 2].min()
+        shots = records.Shots(np.array([1, 1]), np.array([1, 2]),
+                              np.array([track.frame.min(), first]),
+                              np.array([first - 1, track.frame.max()]),
+                              np.array([FPS, float(first)]), np.vstack([p0, p1]),
+                              np.array(["hit", "still"], dtype=object))
+        parts.append([judge_match(track, shots, "singles", FPS, cfg).shots.iloc[0] for cfg in
+                      (FIT_ONLY, CallConfig(extra_sigma_m=0.0, serve_max_outside_m=10.0))])
+    (far, far_unchecked), (real, _) = parts
+    assert far.serve_call == "NONE"
+    assert far_unchecked.serve_call == "OUT"  # what it would have been called without the gate
+    assert real.serve_call == "IN" and bool(real.serve_extrapolated)
