@@ -807,6 +807,8 @@ class SimConfig:
     exposure_s : shutter time (motion blur). flicker_fraction : amplitude of the 100 Hz
     light flicker; drift_fraction : slow brightness drift. jpeg_quality : an extra lossy
     JPEG pass per frame before the mp4 encoder (None: the encoder's loss only).
+    video_bits_per_px : the mp4v encoder's target bit rate per pixel and frame (None:
+    OpenCV's default, so high that the quantiser stays at its floor, qmin 3).
     players : 2 or 4 (None: 2 for singles, 4 for doubles). supersample : background
     sub-pixel rays per axis. shots_per_rally : (min, max) shots of a rally whose serve is
     not a fault (a fault serve ends the rally at once).
@@ -827,6 +829,7 @@ class SimConfig:
     flicker_fraction: float = 0.015
     drift_fraction: float = 0.03
     jpeg_quality: int | None = None
+    video_bits_per_px: float | None = None
     players: int | None = None
     supersample: int = 3
     shots_per_rally: tuple[int, int] = (3, 10)
@@ -879,6 +882,8 @@ def validate_config(config: SimConfig) -> None:
         bad("noise levels must not be negative")
     if config.jpeg_quality is not None and not 5 <= config.jpeg_quality <= 100:
         bad(f"jpeg_quality {config.jpeg_quality} outside 5 .. 100")
+    if config.video_bits_per_px is not None and not 0.001 <= config.video_bits_per_px <= 10:
+        bad(f"video_bits_per_px {config.video_bits_per_px} outside 0.001 .. 10")
     lo, hi = config.shots_per_rally
     if not 1 <= lo <= hi <= 40:
         bad(f"shots_per_rally {config.shots_per_rally} must be 1 <= min <= max <= 40")
@@ -1208,8 +1213,13 @@ def _render_video(job: CameraJob) -> None:
     bank = _noise_bank(bg.image, cfg.noise_sigma_dn, rng)
     phases = rng.uniform(0, 2 * np.pi, 3)
     w, h = job.lens.image_size
+    params = []
+    if cfg.video_bits_per_px is not None:
+        bps = cfg.video_bits_per_px * w * h * cfg.fps
+        params = [cv2.VIDEOWRITER_PROP_BITRATE, int(round(bps))]
     writer = cv2.VideoWriter(
-        str(job.video_path), cv2.VideoWriter_fourcc(*"mp4v"), float(cfg.fps), (w, h)
+        str(job.video_path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"mp4v"), float(cfg.fps),
+        (w, h), params,
     )
     if not writer.isOpened():  # pragma: no cover - depends on the OpenCV build
         raise RuntimeError(f"cannot open a video writer for {job.video_path}")

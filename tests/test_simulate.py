@@ -422,3 +422,18 @@ def test_objects_are_as_noisy_as_the_floor_and_boxes_leave_no_seam():
     obj = (noisy - clean)[moved & inside]
     assert obj.size > 100
     assert 0.7 < obj.std() / lit_noise[moved & inside].std() < 1.3
+
+
+def test_video_bits_per_px_sets_the_encoders_rate(tmp_path):
+    tiny = dict(rallies=1, seed=4, image_size=(160, 90), fps=24.0, shots_per_rally=(2, 3))
+    sizes = {}
+    for bpp in (None, 0.02):
+        r = simulate_workspace(tmp_path / str(bpp), SimConfig(**tiny, video_bits_per_px=bpp))
+        sizes[bpp] = (r.match_dir / "left.mp4").stat().st_size
+        seconds = r.n_frames / tiny["fps"]
+    rate_bps = 8 * sizes[0.02] / seconds
+    target_bps = 0.02 * 160 * 90 * tiny["fps"]
+    assert 0.5 * target_bps < rate_bps < 2.0 * target_bps  # MPEG-4 rate control, loosely
+    assert sizes[0.02] < 0.7 * sizes[None]
+    with pytest.raises(InputError, match="video_bits_per_px"):
+        simulate_workspace(tmp_path / "bad", SimConfig(**tiny, video_bits_per_px=0.0))
