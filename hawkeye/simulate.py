@@ -1225,6 +1225,7 @@ def _render_video(job: CameraJob) -> None:
         raise RuntimeError(f"cannot open a video writer for {job.video_path}")
     picks = _noise_picks(len(bank), job.n_frames, rng)
     frame = np.empty((h, w, 3), np.uint8)
+    visible = np.full(job.n_frames, np.nan)
     try:
         for j in range(job.n_frames):
             if j % ITEM_BATCH_FRAMES == 0:
@@ -1233,6 +1234,7 @@ def _render_video(job: CameraJob) -> None:
             t = (j - job.time_offset_frames) / cfg.fps
             g = _gain(t, cfg, phases)
             items = batch[j % ITEM_BATCH_FRAMES]
+            visible[j] = _shuttle_visible(job, bg, items)
             _render_frame(job, bg, t, g, bank[picks[j]], out=frame, items=items)
             if cfg.jpeg_quality is not None:
                 ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
@@ -1241,6 +1243,48 @@ def _render_video(job: CameraJob) -> None:
                 writer.write(frame)
     finally:
         writer.release()
+    _write_visibility(job, visible)
+
+
+def _shuttle_visible(job: CameraJob, bg, items: list) -> float:
+    """Share (0..1) of the drawn shuttle (cork + skirt cover) that the camera sees: not
+    behind a nearer player, and through the net's mesh where the shuttle is beyond the net.
+    NaN when no shuttle is drawn (out of the image, or none in play)."""
+    shuttle = next((it for it in items if it[3][0] == "shuttle"), None)
+    if shuttle is None:
+        return float("nan")
+    (x0, y0), cork, skirt = shuttle[3][1]
+    cover = np.clip(cork + skirt, 0.0, 1.0)
+    ph, pw = cover.shape
+    w, h = job.lens.image_size
+    ax0, ay0, ax1, ay1 = max(x0, 0), max(y0, 0), min(x0 + pw, w), min(y0 + ph, h)
+    if ax0 >= ax1 or ay0 >= ay1 or cover.sum() <= 0:
+        return float("nan")
+    seen = np.zeros_like(cover)
+    seen[ay0 - y0 : ay1 - y0, ax0 - x0 : ax1 - x0] = 1.0  # inside the image
+    box = (x0, y0, x0 + pw, y0 + ph)
+    mask = np.zeros((ph, pw, 3), np.uint8)
+    for depth, _, pbox, item in items:
+        if item[0] == "player" and depth < shuttle[0] and _overlap(pbox, box):
+            _draw(mask, (x0, y0), job, item, 1.0)
+    seen *= mask.max(axis=2) == 0  # anti-aliased edges count as hidden
+    if shuttle[1] and ax0 < ax1:  # beyond the net: its mesh hides part
+        net = np.zeros_like(cover)
+        net[ay0 - y0 : ay1 - y0, ax0 - x0 : ax1 - x0] = bg.net_alpha[ay0:ay1, ax0:ax1]
+        seen *= 1.0 - net
+    return float((cover * np.clip(seen, 0.0, 1.0)).sum() / cover.sum())
+
+
+def _write_visibility(job: CameraJob, visible: np.ndarray) -> None:
+    """truth/visible_<camera>.csv: frame (this stream's), visible (share of the shuttle
+    the camera sees, empty when none is drawn). Not in the data contract: it lets a
+    benchmark count only frames where the shuttle can be seen (players hide it)."""
+    import pandas as pd
+
+    from hawkeye.workspace import write_csv
+
+    table = pd.DataFrame({"frame": np.arange(len(visible)), "visible": np.round(visible, 3)})
+    write_csv(job.video_path.parent / "truth" / f"visible_{job.name}.csv", table)
 
 
 def _landmarks_for(lens, rng: np.random.Generator, noise_px: float):

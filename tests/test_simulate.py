@@ -437,3 +437,39 @@ def test_video_bits_per_px_sets_the_encoders_rate(tmp_path):
     assert sizes[0.02] < 0.7 * sizes[None]
     with pytest.raises(InputError, match="video_bits_per_px"):
         simulate_workspace(tmp_path / "bad", SimConfig(**tiny, video_bits_per_px=0.0))
+
+
+def test_visibility_truth_says_when_players_hide_the_shuttle(small_ws):
+    """truth/visible_<camera>.csv: a share in [0, 1] per frame, empty when no shuttle is
+    drawn; where it says hidden, the video shows no white shuttle at its projection, and
+    where it says seen, it does (the cork is white, the players are not)."""
+    import cv2
+    import pandas as pd
+
+    from hawkeye.workspace import Match
+
+    ws, result = small_ws
+    match = Match(result.match_dir)
+    traj = pd.read_csv(match.truth_path("trajectory.csv")).set_index("frame")
+    cam = result.cameras["left"]
+    share = pd.read_csv(match.truth_path("visible_left.csv"))["visible"].to_numpy(float)
+    assert len(share) == result.n_frames
+    drawn = share[np.isfinite(share)]
+    assert len(drawn) > 0.5 * len(traj) and np.all((drawn >= 0) & (drawn <= 1))
+    peak = {}
+    cap = cv2.VideoCapture(str(match.video_path("left")))
+    for i in range(result.n_frames):
+        ok, frame = cap.read()
+        if not ok:
+            break
+        if i in traj.index and np.isfinite(share[i]):
+            u, v = np.rint(cam.project(traj.loc[i, ["x", "y", "z"]].to_numpy(float)[None])[0])
+            grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+            patch = grey[max(int(v) - 1, 0):int(v) + 2, max(int(u) - 1, 0):int(u) + 2]
+            if patch.size:
+                peak[i] = (share[i], int(patch.max()))
+    cap.release()
+    seen = [p for s, p in peak.values() if s >= 0.95]
+    hidden = [p for s, p in peak.values() if s <= 0.05]
+    assert len(seen) > 20 and len(hidden) >= 3  # this clip's players do hide it
+    assert np.median(hidden) < np.median(seen) - 30

@@ -253,7 +253,8 @@ def score(truth_frame, truth_xyz, both_visible, hits, n_rallies, points, result,
 class VideoTruth:
     """Truth of a simulated match, per left frame in flight: the cork centre and the blob
     centroid (cork shifted back by ``flight.blob_offset_m`` along the velocity).
-    both_visible: the cork projects inside both images (players may still hide it)."""
+    both_visible: the cork projects inside both images and the shuttle is at least half
+    unhidden in both (the simulator's truth/visible_*.csv, where present)."""
 
     frame: np.ndarray
     cork_m: np.ndarray
@@ -281,10 +282,35 @@ def read_video_truth(match, cams: dict[str, CameraModel]) -> VideoTruth:
     vis = np.ones(len(cork), bool)
     for cam in cams.values():
         vis &= cam.in_image(cam.project(cork), 2.0)
+    vis &= _unhidden(match, traj["frame"].to_numpy(int))
     hits = [(int(r.rally), int(r.shot), float(r.hit_frame), None) for r in shots.itertuples()]
     landings = land[["frame", "x_m", "y_m"]].to_numpy(float)
     return VideoTruth(traj["frame"].to_numpy(int), cork, centroid, vis, hits,
                       int(land["rally"].nunique()), landings)
+
+
+VISIBLE_SHARE = 0.5  # a shuttle at least half unhidden counts as visible
+
+
+def _unhidden(match, frames: np.ndarray) -> np.ndarray:
+    """(N,) bool: at these left-stream frames the shuttle is at least VISIBLE_SHARE unhidden
+    in both cameras (players, the net's mesh), from the simulator's truth/visible_*.csv;
+    all True for a match simulated before those files existed."""
+    import pandas as pd
+
+    offset = int(round(match.read_info().right_offset_frames))
+    out = np.ones(len(frames), bool)
+    for name, shift in (("left", 0), ("right", offset)):
+        path = match.truth_path(f"visible_{name}.csv")
+        if not path.exists():
+            continue
+        share = pd.read_csv(path)["visible"].to_numpy(float)
+        idx = frames + shift
+        ok = (idx >= 0) & (idx < len(share))
+        seen = np.zeros(len(frames), bool)
+        seen[ok] = np.nan_to_num(share[idx[ok]]) >= VISIBLE_SHARE
+        out &= seen
+    return out
 
 
 def _truth_with_rest(truth: VideoTruth, n_frames: int):
