@@ -389,7 +389,7 @@ def _shot_rows(shot_fits: list[_ShotFit], landing: dict, land_contact: Contact |
     rows = []
     for k, sf in enumerate(shot_fits):
         is_last = k == len(shot_fits) - 1
-        row = _shot_basics(sf, land_contact if is_last else None)
+        row = _shot_basics(sf, land_contact if is_last else None, fps, frame0)
         row["end"] = _shot_end(landing["status"]) if is_last else "hit"
         if k == 0:
             row.update(_serve_call(sf, is_last, landing, land_contact, discipline, fps,
@@ -402,9 +402,12 @@ def _shot_end(landing_status: str) -> str:
     return {"landed": "landed", "net": "net"}.get(landing_status, "lost")
 
 
-def _shot_basics(sf: _ShotFit, land_contact: Contact | None) -> dict:
+def _shot_basics(sf: _ShotFit, land_contact: Contact | None, fps: float, frame0: float
+                 ) -> dict:
     fit = sf.fit
     row = {c: np.nan for c in SHOT_COLUMNS}
+    # the tracker's hit frame, else the shot's first tracked point
+    row.update(hit_time_s=sf.hit_t, hit_frame=frame0 + sf.hit_t * fps)
     row.update(rally=sf.rally, shot=sf.shot, model=fit.model, n_points=sf.n_points,
                serve_call="", serve_close=False, serve_extrapolated=False,
                status="ok" if fit.ok else fit.reason, rms_m=fit.rms_m)

@@ -107,6 +107,9 @@ def test_match_tables_follow_the_contract(simulated_match):
     np.testing.assert_allclose(landed.time_s, landed.frame / FPS)
     assert set(landed.call) <= {"IN", "OUT"}
     assert set(calls.shots.end) <= {"hit", "landed", "net", "lost"}
+    # each shot's hit time and frame: the segmentation's hit frame, on the left-stream clock
+    assert np.all(np.isfinite(calls.shots.hit_time_s))
+    np.testing.assert_allclose(calls.shots.hit_time_s, calls.shots.hit_frame / FPS)
 
 
 def test_simulated_rallies_are_called_right(simulated_match):

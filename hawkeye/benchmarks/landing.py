@@ -717,17 +717,26 @@ def _baseline_e2e(traj: pd.DataFrame, t_land_s: float) -> np.ndarray:
     return np.full(2, np.nan)
 
 
-def _serve_e2e(tshots: pd.DataFrame, eshots: pd.DataFrame, rally: int, est_rally: int
-               ) -> dict:
-    """The truth rally's serve against the first shot of the report's matching rally."""
+def _serve_e2e(tshots: pd.DataFrame, eshots: pd.DataFrame, rally: int, est_rally: int,
+               gate_s: float = 0.5) -> dict:
+    """The truth rally's serve against the report's first shot of a rally hit within
+    gate_s of the true serve (a report whose rallies run together has fewer serves), or,
+    where the report gives no hit times, the first shot of the matching rally."""
     t = tshots[(tshots.rally == rally) & tshots.serve_call.isin(["IN", "OUT"])]
     if not len(t):
         return {}
     out = {"true_serve_call": str(t.iloc[0].serve_call)}
-    e = eshots[eshots.rally == est_rally]
-    if not len(e):
-        return out
-    e = e[e.shot == e.shot.min()].iloc[0]
+    first = eshots[eshots.shot == eshots.groupby("rally").shot.transform("min")]
+    if len(first) and np.isfinite(first.hit_time_s.to_numpy(dtype=float)).any():
+        dt = np.abs(first.hit_time_s.to_numpy(dtype=float) - float(t.iloc[0].hit_time_s))
+        if not np.nanmin(dt) < gate_s:
+            return out
+        e = first.iloc[int(np.nanargmin(dt))]
+    else:
+        e = eshots[eshots.rally == est_rally]
+        if not len(e):
+            return out
+        e = e[e.shot == e.shot.min()].iloc[0]
     sc = str(e.serve_call) if isinstance(e.serve_call, str) else "NONE"
     out.update(serve_call=sc, serve_right=sc == out["true_serve_call"],
                serve_extrapolated=bool(e.get("serve_extrapolated", False)),
