@@ -392,8 +392,11 @@ class ShuttleTracker:
 
     # -- track initiation ---------------------------------------------------------------------
 
-    def _extends(self, chain: list[int], i: int) -> float:
-        """chi-square score of appending point i to a chain (inf if implausible).
+    def _extension_scores(self, chain: list[int], free: list[int],
+                          prediction: tuple | None = None) -> np.ndarray:
+        """(len(free),) chi-square scores of appending each of this frame's free points to a
+        chain (inf where implausible). The prediction depends only on the chain and the
+        frame, so it is made once for all the points.
 
         Two points: within reach of the fastest shuttle. Three: the drag prediction from the
         last two, gated with the covariance of the second difference and a generous model
@@ -401,38 +404,61 @@ class ShuttleTracker:
         the last three points extrapolated, corrected by the drag flight's jerk; this test
         does not depend on the drag coefficient and is tight.
         """
-        f_p, p = self._store[i][:2]
+        f_p = self._store[free[0]][0]
+        p = np.array([self._store[i][1] for i in free])  # (K, 3)
         f_q, q = self._store[chain[-1]][:2]
         if len(chain) == 1:
-            dist = np.linalg.norm(p - q)
-            return 0.0 if dist <= self.cfg.init_max_speed_mps * (f_p - f_q) * self.dt else np.inf
-        if len(chain) == 2:
-            y, S = self._second_difference_test(chain, i)
+            dist = np.linalg.norm(p - q, axis=1)
+            reach = self.cfg.init_max_speed_mps * (f_p - f_q) * self.dt
+            return np.where(dist <= reach, 0.0, np.inf)
+        if prediction is not None:
+            pred, S0 = prediction
+        elif len(chain) == 2:
+            pred, S0 = self._second_difference_prediction(chain, f_p)
         else:
-            y, S = self._third_difference_test(chain, i)
-        d2 = float(y @ np.linalg.solve(S, y))
-        return d2 if d2 <= self.cfg.gate_chi2 else np.inf
+            pred, S0 = self._third_difference_prediction(chain, f_p)
+        R = np.array([self._measurement(i)[1] for i in free])  # (K, 3, 3)
+        y = p - pred
+        d2 = np.einsum("ki,ki->k", y, np.linalg.solve(S0[None] + R, y[:, :, None])[:, :, 0])
+        return np.where(d2 <= self.cfg.gate_chi2, d2, np.inf)
 
-    def _second_difference_test(self, chain: list[int], i: int):
+    def _second_difference_prediction(self, chain: list[int], f_p: int):
+        """Predicted position at frame f_p from the chain's last two points, and the
+        covariance of the second difference without the new point's own (3, 3)."""
+        return self._second_difference_predictions([chain], f_p)[0]
+
+    def _second_difference_predictions(self, chains: list[list[int]], f_p: int) -> list:
+        """_second_difference_prediction for many two-point chains, the drag flights
+        integrated together (one RK4 run per gap length)."""
         cfg, dt = self.cfg, self.dt
-        (f_o, o), (f_q, q), (f_p, p) = (self._store[j][:2] for j in (chain[-2], chain[-1], i))
-        dt1, dt2 = (f_q - f_o) * dt, (f_p - f_q) * dt
-        v_mid = (q - o) / dt1
-        v_q = v_mid + 0.5 * dt1 * flight.acceleration(v_mid, cfg.terminal_speed_mps)
-        pred = propagate(np.hstack([q, v_q])[None], dt2, cfg)[0, :3]
-        drag = flight.acceleration(v_mid, cfg.terminal_speed_mps) - flight.GRAVITY
-        model_m = (cfg.accel_sigma_mps2 + 0.5 * np.linalg.norm(drag)) * dt2 * (dt1 + dt2) / 2
-        r = dt2 / dt1
-        S = (self._measurement(i)[1] + (1 + r) ** 2 * self._measurement(chain[-1])[1]
-             + r**2 * self._measurement(chain[-2])[1] + model_m**2 * np.eye(3))
-        return p - pred, S
+        out: list = [None] * len(chains)
+        by_gap: dict[int, list[int]] = {}
+        parts = []
+        for k, chain in enumerate(chains):
+            (f_o, o), (f_q, q) = (self._store[j][:2] for j in (chain[-2], chain[-1]))
+            dt1, dt2 = (f_q - f_o) * dt, (f_p - f_q) * dt
+            v_mid = (q - o) / dt1
+            acc = flight.acceleration(v_mid, cfg.terminal_speed_mps)
+            drag = acc - flight.GRAVITY
+            model_m = (cfg.accel_sigma_mps2 + 0.5 * np.linalg.norm(drag)) * dt2 * (dt1 + dt2) / 2
+            r = dt2 / dt1
+            S = ((1 + r) ** 2 * self._measurement(chain[-1])[1]
+                 + r**2 * self._measurement(chain[-2])[1] + model_m**2 * np.eye(3))
+            parts.append((np.hstack([q, v_mid + 0.5 * dt1 * acc]), S))
+            by_gap.setdefault(f_p - f_q, []).append(k)
+        for gap, ks in by_gap.items():
+            pred = propagate(np.array([parts[k][0] for k in ks]), gap * dt, cfg)[:, :3]
+            for k, x in zip(ks, pred, strict=True):
+                out[k] = (x, parts[k][1])
+        return out
 
-    def _third_difference_test(self, chain: list[int], i: int):
+    def _third_difference_prediction(self, chain: list[int], f_p: int):
+        """Predicted position at frame f_p from the quadratic through the chain's last three
+        points plus the drag flight's jerk, and its covariance without the new point's."""
         cfg, dt = self.cfg, self.dt
         ids = chain[-3:]
         t = np.array([self._store[j][0] for j in ids], float) * dt
         x = np.array([self._store[j][1] for j in ids])
-        f_p, p = self._store[i][:2]
         tp = f_p * dt
         w = np.array([np.prod([(tp - t[m]) / (t[k] - t[m]) for m in range(3) if m != k])
                       for k in range(3)])  # Lagrange weights of the quadratic at tp
@@ -442,23 +468,27 @@ class ShuttleTracker:
         jerk = (flight.acceleration(v + h * a, cfg.terminal_speed_mps) - a) / h
         span = np.prod(tp - t)
         model_m = cfg.accel_sigma_mps2 * dt * dt + 0.5 * np.linalg.norm(jerk) * abs(span) / 6
-        S = self._measurement(i)[1] + model_m**2 * np.eye(3)
+        S = model_m**2 * np.eye(3)
         for wk, j in zip(w, ids, strict=True):
             S = S + wk**2 * self._measurement(j)[1]
-        return p - w @ x - jerk * span / 6, S
+        return w @ x + jerk * span / 6, S
 
     def _grow_chains(self, frame: int, free: list[int]) -> None:
         """Extend candidate chains with this frame's free points (gaps up to init_gap_frames)."""
         oldest = frame - 1 - self.cfg.init_gap_frames
         alive = [c for c in self._chains if self._store[c[-1]][0] >= oldest]
         grown: list[tuple[float, list[int]]] = []
-        for c in alive:
-            if len(c) >= self.cfg.init_frames:
-                continue
-            for i in free:
-                s = self._extends(c, i)
-                if np.isfinite(s):
-                    grown.append((s, c + [i]))
+        if free:
+            two = [c for c in alive if len(c) == 2]
+            f_p = self._store[free[0]][0]
+            predicted = dict(zip(map(id, two), self._second_difference_predictions(two, f_p),
+                                 strict=True))
+            for c in alive:
+                if len(c) >= self.cfg.init_frames:
+                    continue
+                scores = self._extension_scores(c, free, predicted.get(id(c)))
+                grown.extend((float(sc), c + [i])
+                             for sc, i in zip(scores, free, strict=True) if np.isfinite(sc))
         grown.sort(key=lambda t: (-len(t[1]), t[0]))
         waiting = [c for c in alive if len(c) < self.cfg.init_frames]
         self._chains = [c for _, c in grown[:200]] + waiting[:200] + [[i] for i in free]
