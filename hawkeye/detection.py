@@ -637,8 +637,7 @@ class ShuttleDetector:
             x, y, w, h = (int(v) for v in stats[label, :4])
             x0, y0, x1, y1 = max(x - 2, 0), max(y - 2, 0), min(x + w + 2, wid), min(y + h + 2, hgt)
             centre = _to_full(np.array([[0.5 * (x0 + x1), 0.5 * (y0 + y1)]]), self.d)
-            smax = self.sizes.lookup(centre)[1][0] / self.d
-            typical = self.sizes.lookup(centre)[4][0] / self.d
+            _, smax, _, _, typical = (x[0] / self.d for x in self.sizes.lookup(centre))
             k = int(np.clip(2 * round(min(smax, typical)) + 1, 3, 21))
             disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
             hat = cv2.morphologyEx(gray[y0:y1, x0:x1], cv2.MORPH_TOPHAT, disc)
