@@ -571,8 +571,7 @@ class ShuttleDetector:
     def _candidates(self, n: int, fg: np.ndarray, labels: np.ndarray, stats: np.ndarray,
                     diff: np.ndarray) -> tuple[list[_Blob], list[int], dict[int, _Blob]]:
         """Shuttle-like components, the labels too big to be a shuttle (players), and the
-        player-sized blobs by label (searched for a bright spot; the value is the blob when
-        it is also a candidate itself, else None)."""
+        player-sized candidates by label (also searched for a bright spot)."""
         c = self.config
         if n <= 1:
             return [], [], {}
@@ -592,7 +591,7 @@ class ShuttleDetector:
             keep = keep[np.argsort(extent[keep], kind="stable")[: c.max_measured]]
         measured = measure_components(fg, labels, stats, idx[keep], diff, self.sigma)
         blobs = []
-        searched: dict[int, _Blob | None] = {}
+        searched: dict[int, _Blob] = {}
         not_shuttle = [int(i) for i in idx[big]]
         for j, b in zip(keep, measured, strict=True):
             if (b.area > max_area[j] or b.width > c.max_width_factor * smax_w[j] + 2.0
@@ -608,21 +607,20 @@ class ShuttleDetector:
             blobs.append(b)
         return blobs, not_shuttle, searched
 
-    def _with_spots(self, blobs: list[_Blob], big: list[int], searched: dict[int, _Blob | None],
+    def _with_spots(self, blobs: list[_Blob], big: list[int], searched: dict[int, _Blob],
                     labels: np.ndarray, stats: np.ndarray, gray: np.ndarray,
                     diff: np.ndarray, fg: np.ndarray) -> list[_Blob]:
         """The candidates plus the bright spots found inside players; a player-sized
         candidate in which a spot is found is replaced by its spots (the blob was the
         shuttle merged with a player, or the player alone: either way not the shuttle)."""
-        labels_searched = list(searched) + big
-        spots = self._bright_spots_in(labels_searched, labels, stats, gray, diff, fg)
+        spots = self._bright_spots_in(list(searched) + big, labels, stats, gray, diff, fg)
         if not spots:
             return blobs
         owners = {int(labels[int(s.v + 0.5), int(s.u + 0.5)]) for s in spots}
-        replaced = {id(b) for label, b in searched.items() if label in owners and b is not None}
+        replaced = {id(b) for label, b in searched.items() if label in owners}
         return [b for b in blobs if id(b) not in replaced] + spots
 
-    def _bright_spots_in(self, big: list[int], labels: np.ndarray, stats: np.ndarray,
+    def _bright_spots_in(self, players: list[int], labels: np.ndarray, stats: np.ndarray,
                          gray: np.ndarray, diff: np.ndarray, fg: np.ndarray) -> list[_Blob]:
         """Shuttle-sized bright spots inside player-sized blobs (a white shuttle in the
         server's hand, or just off the racket): the white top-hat of the frame (Meyer 1979)
@@ -632,12 +630,12 @@ class ShuttleDetector:
         c = self.config
         hgt, wid = diff.shape
         spots: list[_Blob] = []
-        largest = sorted(big, key=lambda k: -int(stats[k, cv2.CC_STAT_AREA]))
+        largest = sorted(players, key=lambda k: -int(stats[k, cv2.CC_STAT_AREA]))
         for label in largest[: c.max_players_searched]:
             x, y, w, h = (int(v) for v in stats[label, :4])
             x0, y0, x1, y1 = max(x - 2, 0), max(y - 2, 0), min(x + w + 2, wid), min(y + h + 2, hgt)
             centre = _to_full(np.array([[0.5 * (x0 + x1), 0.5 * (y0 + y1)]]), self.d)
-            _, smax, _, _, typical = (x[0] / self.d for x in self.sizes.lookup(centre))
+            _, smax, _, _, typical = (a[0] / self.d for a in self.sizes.lookup(centre))
             k = int(np.clip(2 * round(min(smax, typical)) + 1, 3, 21))
             disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
             hat = cv2.morphologyEx(gray[y0:y1, x0:x1], cv2.MORPH_TOPHAT, disc)

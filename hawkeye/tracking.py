@@ -393,10 +393,11 @@ class ShuttleTracker:
     # -- track initiation ---------------------------------------------------------------------
 
     def _extension_scores(self, chain: list[int], free: list[int],
-                          prediction: tuple | None = None) -> np.ndarray:
+                          prediction: tuple | None) -> np.ndarray:
         """(len(free),) chi-square scores of appending each of this frame's free points to a
-        chain (inf where implausible). The prediction depends only on the chain and the
-        frame, so it is made once for all the points.
+        chain (inf where implausible). ``prediction`` (position, covariance without the new
+        point's; None for a one-point chain) depends only on the chain and the frame, so
+        the caller makes it once for all the points.
 
         Two points: within reach of the fastest shuttle. Three: the drag prediction from the
         last two, gated with the covariance of the second difference and a generous model
@@ -411,25 +412,16 @@ class ShuttleTracker:
             dist = np.linalg.norm(p - q, axis=1)
             reach = self.cfg.init_max_speed_mps * (f_p - f_q) * self.dt
             return np.where(dist <= reach, 0.0, np.inf)
-        if prediction is not None:
-            pred, S0 = prediction
-        elif len(chain) == 2:
-            pred, S0 = self._second_difference_prediction(chain, f_p)
-        else:
-            pred, S0 = self._third_difference_prediction(chain, f_p)
+        pred, S0 = prediction
         R = np.array([self._measurement(i)[1] for i in free])  # (K, 3, 3)
         y = p - pred
         d2 = np.einsum("ki,ki->k", y, np.linalg.solve(S0[None] + R, y[:, :, None])[:, :, 0])
         return np.where(d2 <= self.cfg.gate_chi2, d2, np.inf)
 
-    def _second_difference_prediction(self, chain: list[int], f_p: int):
-        """Predicted position at frame f_p from the chain's last two points, and the
-        covariance of the second difference without the new point's own (3, 3)."""
-        return self._second_difference_predictions([chain], f_p)[0]
-
     def _second_difference_predictions(self, chains: list[list[int]], f_p: int) -> list:
-        """_second_difference_prediction for many two-point chains, the drag flights
-        integrated together (one RK4 run per gap length)."""
+        """For each two-point chain: the predicted position at frame f_p from its points,
+        and the covariance of the second difference without the new point's own (3, 3).
+        The drag flights are integrated together (one RK4 run per gap length)."""
         cfg, dt = self.cfg, self.dt
         out: list = [None] * len(chains)
         by_gap: dict[int, list[int]] = {}
@@ -486,7 +478,13 @@ class ShuttleTracker:
             for c in alive:
                 if len(c) >= self.cfg.init_frames:
                     continue
-                scores = self._extension_scores(c, free, predicted.get(id(c)))
+                if len(c) == 1:
+                    prediction = None
+                elif len(c) == 2:
+                    prediction = predicted[id(c)]
+                else:
+                    prediction = self._third_difference_prediction(c, f_p)
+                scores = self._extension_scores(c, free, prediction)
                 grown.extend((float(sc), c + [i])
                              for sc, i in zip(scores, free, strict=True) if np.isfinite(sc))
         grown.sort(key=lambda t: (-len(t[1]), t[0]))
