@@ -1268,7 +1268,7 @@ def _shuttle_visible(job: CameraJob, bg, items: list) -> float:
         if item[0] == "player" and depth < shuttle[0] and _overlap(pbox, box):
             _draw(mask, (x0, y0), job, item, 1.0)
     seen *= mask.max(axis=2) == 0  # anti-aliased edges count as hidden
-    if shuttle[1] and ax0 < ax1:  # beyond the net: its mesh hides part
+    if shuttle[1]:  # beyond the net: its mesh hides part
         net = np.zeros_like(cover)
         net[ay0 - y0 : ay1 - y0, ax0 - x0 : ax1 - x0] = bg.net_alpha[ay0:ay1, ax0:ax1]
         seen *= 1.0 - net
