@@ -2,7 +2,10 @@
 
 For each shot of the tracker's segmentation (``records.Shots``) the measured blob
 centroids (``records.Track.xyz_meas_m``/``cov_meas_m2``) are fitted
-(``fitting.fit_flight``); the last shot of a rally gives the rally's landing
+(``fitting.fit_flight``). A tracked rally is cut after every shot whose flight meets the
+floor before the next shot starts (a rally ends at its first floor contact), and each part
+starts at its first flight over the net (what came before is no play: rally 0 in the
+returned track). The last shot of a rally gives the rally's landing
 (``fitting.contact``), judged against ``court.rally_area``; the first shot is the serve,
 judged against the service court diagonally opposite the server
 (``court.receiving_service_court``) at its contact, or, when the receiver returned it, at
@@ -43,7 +46,7 @@ the net), ``lost`` (the track ends high up or the flight never reaches the floor
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
@@ -98,6 +101,16 @@ class CallConfig:
     # flight): no serve call rather than a confident wrong one
     serve_max_outside_m: float = 1.5
     centre_ambiguity_m: float = 0.25  # serve hit this close to the centre line: side from vx
+    # a shot whose flight meets the floor this long before the next shot starts ends the
+    # rally (hit times are known to a frame or two; a shuttle on the floor is not played)
+    landing_split_s: float = 0.05
+    # a flight over the net starts the play of a rally: a physical fit of at least this many
+    # points, crossing the net plane or first seen leaving it at least this fast
+    serve_min_points: int = 10
+    serve_min_speed_mps: float = 4.0
+    # a serve is judged only if seen from below this height (the rules: 1.15 m at the hit,
+    # plus the shuttle's first frames after it) to over the net
+    serve_max_hit_z_m: float = 1.6
 
 
 @dataclass(frozen=True)
@@ -115,11 +128,14 @@ class LineCall:
 @dataclass(frozen=True)
 class MatchCalls:
     """``landings``: one row per rally (LANDING_COLUMNS). ``shots``: one row per shot
-    (SHOT_COLUMNS). ``fits``: (rally, shot) -> FlightFit, for trajectory output."""
+    (SHOT_COLUMNS). ``fits``: (rally, shot) -> FlightFit, for trajectory output.
+    ``track``: the tracker's track renumbered to these rallies and shots (frames outside
+    any played rally: rally 0, shot 0)."""
 
     landings: pd.DataFrame
     shots: pd.DataFrame
     fits: dict = field(default_factory=dict)
+    track: records.Track | None = None  # the input track with the played rallies' numbers
 
 
 def margin_normal(xy_m: np.ndarray, area: court.Area, eps_m: float = 1e-5) -> np.ndarray:
@@ -183,19 +199,114 @@ def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps
     """
     court.check_discipline(discipline)
     frame0 = _frame0(track, fps)
-    landing_rows, shot_rows, fits = [], [], {}
-    for rally in _rallies(track, shots):
-        shot_fits = _fit_rally(track, shots, rally, fps, frame0, config)
-        for sf in shot_fits:
-            fits[(sf.rally, sf.shot)] = sf.fit
-        landing, land_contact = _landing_row(rally, shot_fits, discipline, fps, frame0, config,
-                                             calibration)
-        landing_rows.append(landing)
-        shot_rows += _shot_rows(shot_fits, landing, land_contact, discipline, fps, frame0,
-                                config, calibration)
+    landing_rows, shot_rows, fits, renumber = [], [], {}, {}
+    for tracked in _rallies(track, shots):
+        shot_fits = _fit_rally(track, shots, tracked, fps, frame0, config)
+        rallies, groups = [], _split_at_landings(track, shot_fits, fps, frame0, config)
+        for group in groups:
+            landing, land_contact = _landing_row(len(landing_rows) + 1, group, discipline,
+                                                 fps, frame0, config, calibration)
+            played = _in_play(group, landing["status"] == "landed", config)
+            if played:
+                rallies.append((played, landing, land_contact))
+        if not rallies:  # nothing in play: one row that says what was tracked
+            whole = [sf for g in groups for sf in g]
+            landing, land_contact = _landing_row(len(landing_rows) + 1, whole, discipline,
+                                                 fps, frame0, config, calibration)
+            rallies = [(whole, landing, land_contact)]
+        for played, landing, land_contact in rallies:
+            rally = len(landing_rows) + 1
+            landing["rally"] = rally
+            renumber.update({(sf.rally, sf.shot): (rally, k) for k, sf in enumerate(played, 1)})
+            played = [replace(sf, rally=rally, shot=k) for k, sf in enumerate(played, start=1)]
+            fits.update({(sf.rally, sf.shot): sf.fit for sf in played})
+            landing_rows.append(landing)
+            shot_rows += _shot_rows(played, landing, land_contact, discipline, fps, frame0,
+                                    config, calibration)
     landings = pd.DataFrame(landing_rows, columns=LANDING_COLUMNS)
     shot_df = pd.DataFrame(shot_rows, columns=SHOT_COLUMNS)
-    return MatchCalls(landings=landings, shots=shot_df, fits=fits)
+    return MatchCalls(landings=landings, shots=shot_df, fits=fits,
+                      track=_renumbered(track, renumber))
+
+
+def _renumbered(track: records.Track, renumber: dict) -> records.Track:
+    """The track with the played rallies' numbers; frames of no played rally get 0, 0."""
+    keys = zip(track.rally.tolist(), track.shot.tolist(), strict=True)
+    pairs = np.array([renumber.get(k, (0, 0)) for k in keys], dtype=int).reshape(-1, 2)
+    return replace(track, rally=pairs[:, 0], shot=pairs[:, 1])
+
+
+def _split_at_landings(track: records.Track, shot_fits: list[_ShotFit], fps: float,
+                       frame0: float, config: CallConfig) -> list[list[_ShotFit]]:
+    """A tracked rally cut after every shot whose fitted flight reaches the floor before the
+    next shot starts: a rally ends at its first floor contact, so whatever the tracker
+    followed after it (the next serve, players) belongs to another rally. A last shot too
+    short for the physics is first joined to the one before (:func:`_merged_last`)."""
+    groups: list[list[_ShotFit]] = [[]]
+    for k, sf in enumerate(shot_fits):
+        group = groups[-1]
+        group.append(sf)
+        if len(group) >= 2 and not (sf.fit.ok and sf.fit.model == "drag"):
+            group[-1] = _merged_last(track, group[-2], sf, config)
+        if k + 1 < len(shot_fits) and _lands_before(group[-1], shot_fits[k + 1].hit_t, fps,
+                                                    frame0, config):
+            groups.append([])
+    return [g for g in groups if g]
+
+
+def _lands_before(sf: _ShotFit, next_hit_t: float, fps: float, frame0: float,
+                  config: CallConfig) -> bool:
+    """The shot's drag flight meets the floor (a landing by ``_landing_row``'s rules: near
+    the data, from a low last point) at least ``landing_split_s`` before ``next_hit_t``."""
+    fit = sf.fit
+    if not (fit.ok and fit.model == "drag" and np.isfinite(next_hit_t)):
+        return False
+    c = contact(fit, fps, frame0, horizon_s=config.max_landing_gap_s,
+                floor_z_m=config.fit.floor_z_m)
+    return bool(c.ok and c.extrapolated_s <= config.max_landing_gap_s
+                and c.last_z_m <= config.max_landing_height_m
+                and c.t_s + config.landing_split_s < next_hit_t)
+
+
+def _in_play(group: list[_ShotFit], landed: bool, config: CallConfig) -> list[_ShotFit]:
+    """The shots of a rally from its first flight over the net on. Tracks before it (a
+    player's racket or hand followed before the serve) are not play; a group with no such
+    flight is not a rally unless it ends on the floor (``judge_match`` still gives a tracked
+    rally with nothing in play one row, which says what was tracked)."""
+    first = next((k for k, sf in enumerate(group) if _over_the_net(sf, config)), None)
+    if first is None:
+        return list(group) if landed else []
+    return group[first:]
+
+
+def _over_the_net(sf: _ShotFit, config: CallConfig) -> bool:
+    """A physical flight of at least ``serve_min_points`` points that crosses the net
+    plane within its data, or is first seen leaving the net at ``serve_min_speed_mps``."""
+    fit = sf.fit
+    if not (fit.ok and fit.model == "drag" and sf.n_points >= config.serve_min_points):
+        return False
+    y = _measured_span(fit)[:, 1]
+    if np.any(np.sign(y) != np.sign(y[0])):
+        return True
+    v0 = fit.velocity(np.array([fit.t_first_s]))[0]
+    return bool(v0[1] * np.sign(y[0]) > 0 and np.linalg.norm(v0) >= config.serve_min_speed_mps)
+
+
+def _measured_span(fit: FlightFit, step_s: float = 0.004) -> np.ndarray:
+    """(K, 3) fitted positions over the measured span, every step_s."""
+    n = max(3, int((fit.t_last_s - fit.t_first_s) / step_s))
+    return fit.position(np.linspace(fit.t_first_s, fit.t_last_s, n))
+
+
+def _serve_seen_from_hit(sf: _ShotFit, config: CallConfig) -> bool:
+    """The serve's flight is seen from below ``serve_max_hit_z_m`` to over the net: only
+    then do its first points say where the server stood."""
+    fit = sf.fit
+    if not (fit.ok and fit.model == "drag"):
+        return False
+    p = _measured_span(fit)
+    crosses = np.any(np.sign(p[:, 1]) != np.sign(p[0, 1]))
+    return bool(p[0, 2] <= config.serve_max_hit_z_m and crosses)
 
 
 def _frame0(track: records.Track, fps: float) -> float:
@@ -228,8 +339,6 @@ def _fit_rally(track: records.Track, shots: records.Shots, rally: int, fps: floa
         out.append(_ShotFit(rally, s, fit, hit_t, t_end, int(sel.sum()), str(shots.end[i]),
                             np.asarray(shots.hit_xyz_m[i], dtype=float),
                             (t, track.xyz_meas_m[sel], track.cov_meas_m2[sel])))
-    if len(out) >= 2 and not (out[-1].fit.ok and out[-1].fit.model == "drag"):
-        out[-1] = _merged_last(track, out[-2], out[-1], config)
     return out
 
 
@@ -237,8 +346,6 @@ def _merged_last(track: records.Track, prev: _ShotFit, last: _ShotFit, config: C
                  ) -> _ShotFit:
     """A last shot too short for the physics may be the tail of the previous flight cut by
     a spurious hit: if both together fit one drag flight, use it for the landing."""
-    from dataclasses import replace
-
     sel = ((track.rally == last.rally) & np.isin(track.shot, [prev.shot, last.shot])
            & track.measured.astype(bool) & np.all(np.isfinite(track.xyz_meas_m), axis=1))
     fit = fit_flight(track.time_s[sel], track.xyz_meas_m[sel], track.cov_meas_m2[sel],
@@ -424,15 +531,18 @@ def _shot_basics(sf: _ShotFit, land_contact: Contact | None, fps: float, frame0:
 
 
 def _server_position(sf: _ShotFit, config: CallConfig) -> np.ndarray:
-    """(3,) where the serve starts, standing in for the server: the tracker's hit point
-    (else the fit's first point). A hit within ``centre_ambiguity_m`` of the centre line
-    says little about the server's half (the racket reaches across it), so there the side
-    comes from the flight: serves go cross-court, so the server's side is opposite to the
-    shuttle's sideways velocity."""
+    """(3,) where the serve starts, standing in for the server: the fitted flight at the
+    hit (at most 0.1 s before its first point; the tracker's hit point is where this flight
+    met the track before it, which for a serve is no flight at all), else the tracker's hit
+    point. A hit within ``centre_ambiguity_m`` of the centre line says little about the
+    server's half (the racket reaches across it), so there the side comes from the flight:
+    serves go cross-court, so the server's side is opposite to the shuttle's sideways
+    velocity."""
     fit = sf.fit
     p = np.asarray(sf.hit_xyz, dtype=float).copy()
-    if not np.all(np.isfinite(p[:2])) and fit.ok:
-        p = fit.position(np.array([fit.t_first_s]))[0]
+    if fit.ok:
+        t_hit = sf.hit_t if np.isfinite(sf.hit_t) else fit.t_first_s
+        p = fit.position(np.array([np.clip(t_hit, fit.t_first_s - 0.1, fit.t_first_s)]))[0]
     if fit.ok and np.isfinite(p[0]) and abs(p[0]) < config.centre_ambiguity_m:
         vx = fit.velocity(np.array([fit.t_first_s]))[0, 0]
         if abs(vx) > 0.1:
@@ -447,7 +557,7 @@ def _serve_call(sf: _ShotFit, is_last: bool, landing: dict, land_contact: Contac
     ended with it, else at the floor contact of its flight extrapolated past the return."""
     fit = sf.fit
     server = _server_position(sf, config)
-    if not np.all(np.isfinite(server[:2])):
+    if not (np.all(np.isfinite(server[:2])) and _serve_seen_from_hit(sf, config)):
         return {"serve_call": "NONE"}
     area = court.receiving_service_court(discipline, float(server[0]), float(server[1]))
     if is_last:

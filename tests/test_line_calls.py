@@ -3,7 +3,10 @@ whole simulated rallies (landings, serves, the rows that say why there is no cal
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
+import pandas as pd
 import pytest
 from scipy.stats import norm
 
@@ -137,6 +140,50 @@ def test_serves_are_judged_against_the_receiving_service_court(simulated_match):
         row = serves[serves.rally == rally].iloc[0]
         assert bool(row.serve_extrapolated) == (not only_serve)
     assert (calls.shots[calls.shots.shot > 1].serve_call == "").all()
+
+
+def _junk_track(frame0: int, n: int, y_m: float) -> records.Track:
+    """A tracked object that is not the shuttle in play: a hand or racket moving ~1.5 m/s
+    at 1 m height on one side of the net (no flight fits it)."""
+    t = (frame0 + np.arange(n)) / FPS
+    xyz = np.c_[1.5 * (t - t[0]), np.full(n, y_m), 1.0 + 0.1 * np.sin(8 * (t - t[0]))]
+    cov = np.tile(np.eye(3) * 0.01**2, (n, 1, 1))
+    nan2 = np.full((n, 2), np.nan)
+    return records.Track(frame0 + np.arange(n), t, xyz, np.zeros((n, 3)), np.ones(n, bool),
+                         nan2, nan2, xyz, cov, np.ones(n, int), np.ones(n, int))
+
+
+def test_rallies_the_tracker_ran_together_are_split_at_the_landing(rig):
+    """Two rallies and a junk track between them handed over as one tracked rally: the
+    rally ends at its floor contact, the junk is no play (rally 0), and the next rally
+    starts with its serve, judged as a serve."""
+    rng = np.random.default_rng(12)
+    track, shots, truths = simulate_match_3d(rng, rig, "singles", 2, Sim3DConfig(max_shots=2))
+    gap = (int(track.frame[track.rally == 1].max()) + int(track.frame[track.rally == 2].min()))
+    junk = _junk_track(gap // 2, 40, -3.0)
+    merged = records.Track.concat([track.select(track.rally == 1), junk,
+                                   track.select(track.rally == 2)])
+    n1 = int(shots.shot[shots.rally == 1].max())
+    shot = np.r_[track.shot[track.rally == 1], np.full(len(junk), n1 + 1),
+                 track.shot[track.rally == 2] + n1 + 1]
+    merged = replace(merged, rally=np.ones(len(merged), int), shot=shot)
+    one = records.Shots(
+        np.ones(len(shots) + 1, int), np.arange(1, len(shots) + 2),
+        np.r_[shots.first_frame[:n1], junk.frame[0], shots.first_frame[n1:]],
+        np.r_[shots.last_frame[:n1], junk.frame[-1], shots.last_frame[n1:]],
+        np.r_[shots.hit_frame[:n1], junk.frame[0], shots.hit_frame[n1:]],
+        np.vstack([shots.hit_xyz_m[:n1], junk.xyz_m[:1], shots.hit_xyz_m[n1:]]),
+        np.array(["hit"] * len(shots) + ["still"], dtype=object))
+    calls = judge_match(merged, one, "singles", FPS, FIT_ONLY)
+    apart = judge_match(track, shots, "singles", FPS, FIT_ONLY)
+    assert list(calls.landings.status) == ["landed", "landed"]
+    np.testing.assert_allclose(calls.landings[["x_m", "y_m"]], apart.landings[["x_m", "y_m"]])
+    pd.testing.assert_series_equal(calls.shots.serve_call, apart.shots.serve_call)
+    assert list(calls.shots.rally) == list(apart.shots.rally)
+    is_junk = np.isin(calls.track.frame, junk.frame)
+    assert (calls.track.rally[is_junk] == 0).all() and (calls.track.shot[is_junk] == 0).all()
+    np.testing.assert_array_equal(calls.track.rally[~is_junk], track.rally)
+    np.testing.assert_array_equal(calls.track.shot[~is_junk], track.shot)
 
 
 def _single_shot_rally(rng, cams, p0, v0, keep=slice(None), occluded=(0, 6)):
