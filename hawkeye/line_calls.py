@@ -108,6 +108,7 @@ class CallConfig:
     # points, crossing the net plane or first seen leaving it at least this fast
     serve_min_points: int = 10
     serve_min_speed_mps: float = 4.0
+    first_seen_from_net_m: float = 3.0
     # a serve is judged only if seen from below this height (the rules: 1.15 m at the hit,
     # plus the shuttle's first frames after it) to over the net
     serve_max_hit_z_m: float = 1.6
@@ -281,7 +282,9 @@ def _in_play(group: list[_ShotFit], landed: bool, config: CallConfig) -> list[_S
 
 def _over_the_net(sf: _ShotFit, config: CallConfig) -> bool:
     """A physical flight of at least ``serve_min_points`` points that crosses the net
-    plane within its data, or is first seen leaving the net at ``serve_min_speed_mps``."""
+    plane within its data; or, with twice as many points, one first seen leaving the net
+    at ``serve_min_speed_mps`` within ``first_seen_from_net_m`` of it (a flight whose start
+    the tracker missed; a racket swung away from the net is shorter or farther back)."""
     fit = sf.fit
     if not (fit.ok and fit.model == "drag" and sf.n_points >= config.serve_min_points):
         return False
@@ -289,7 +292,9 @@ def _over_the_net(sf: _ShotFit, config: CallConfig) -> bool:
     if np.any(np.sign(y) != np.sign(y[0])):
         return True
     v0 = fit.velocity(np.array([fit.t_first_s]))[0]
-    return bool(v0[1] * np.sign(y[0]) > 0 and np.linalg.norm(v0) >= config.serve_min_speed_mps)
+    return bool(sf.n_points >= 2 * config.serve_min_points
+                and abs(y[0]) <= config.first_seen_from_net_m and v0[1] * np.sign(y[0]) > 0
+                and np.linalg.norm(v0) >= config.serve_min_speed_mps)
 
 
 def _measured_span(fit: FlightFit, step_s: float = 0.004) -> np.ndarray:
