@@ -109,8 +109,8 @@ class CallConfig:
     serve_min_points: int = 10
     serve_min_speed_mps: float = 4.0
     first_seen_from_net_m: float = 3.0
-    # a serve is judged only if seen from below this height (the rules: 1.15 m at the hit,
-    # plus the shuttle's first frames after it) to over the net
+    # a serve is judged only if seen crossing the net and hit below this height (the rules:
+    # 1.15 m at the hit, plus the error of a hit time known to a frame or two)
     serve_max_hit_z_m: float = 1.6
 
 
@@ -304,14 +304,14 @@ def _measured_span(fit: FlightFit, step_s: float = 0.004) -> np.ndarray:
 
 
 def _serve_seen_from_hit(sf: _ShotFit, config: CallConfig) -> bool:
-    """The serve's flight is seen from below ``serve_max_hit_z_m`` to over the net: only
-    then do its first points say where the server stood."""
+    """The serve's flight is seen crossing the net, and hit (:func:`_server_position`)
+    below ``serve_max_hit_z_m``: only then does its start say where the server stood."""
     fit = sf.fit
     if not (fit.ok and fit.model == "drag"):
         return False
-    p = _measured_span(fit)
-    crosses = np.any(np.sign(p[:, 1]) != np.sign(p[0, 1]))
-    return bool(p[0, 2] <= config.serve_max_hit_z_m and crosses)
+    y = _measured_span(fit)[:, 1]
+    crosses = np.any(np.sign(y) != np.sign(y[0]))
+    return bool(crosses and _server_position(sf, config)[2] <= config.serve_max_hit_z_m)
 
 
 def _frame0(track: records.Track, fps: float) -> float:
