@@ -199,6 +199,19 @@ def _single_shot_rally(rng, cams, p0, v0, keep=slice(None), occluded=(0, 6)):
     return part, shots
 
 
+def test_a_serve_seen_late_is_judged_from_its_fitted_hit(rig):
+    """A long serve unseen for its first 8 frames (0.07 s, a metre of climb) is first seen
+    above the serve height; the fitted flight at the hit is below it, so it is judged."""
+    rng = np.random.default_rng(5)
+    p0, v0 = [1.0, -2.5, 1.0], [-1.0, 14.0, 15.0]
+    part, shots = _single_shot_rally(rng, rig, p0, v0, keep=slice(8, None))
+    assert part.xyz_meas_m[part.measured.astype(bool), 2][0] > 1.6
+    row = judge_match(part, shots, "singles", FPS, FIT_ONLY).shots.iloc[0]
+    _, ps, _, _ = flight.integrate_until_floor(np.asarray(p0), np.asarray(v0))
+    area = court.receiving_service_court("singles", p0[0], p0[1])
+    assert row.serve_call == court.call_for(court.margin_m(*ps[-1, :2], area))
+
+
 def test_calibration_sigma_widens_the_contact_uncertainty(rig):
     """The default config adds the calibration's error (common to the whole flight, absent
     from the triangulation covariances) in quadrature to the fit's."""
