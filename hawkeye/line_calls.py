@@ -205,18 +205,18 @@ def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps
         shot_fits = _fit_rally(track, shots, tracked, fps, frame0, config)
         rallies, groups = [], _split_at_landings(track, shot_fits, fps, frame0, config)
         for group in groups:
-            landing, land_contact = _landing_row(len(landing_rows) + 1, group, discipline,
-                                                 fps, frame0, config, calibration)
+            landing, land_contact = _landing_row(0, group, discipline, fps, frame0, config,
+                                                 calibration)
             played = _in_play(group, landing["status"] == "landed", config)
             if played:
                 rallies.append((played, landing, land_contact))
         if not rallies:  # nothing in play: one row that says what was tracked
             whole = [sf for g in groups for sf in g]
-            landing, land_contact = _landing_row(len(landing_rows) + 1, whole, discipline,
-                                                 fps, frame0, config, calibration)
+            landing, land_contact = _landing_row(0, whole, discipline, fps, frame0, config,
+                                                 calibration)
             rallies = [(whole, landing, land_contact)]
         for played, landing, land_contact in rallies:
-            rally = len(landing_rows) + 1
+            rally = len(landing_rows) + 1  # numbered once kept
             landing["rally"] = rally
             renumber.update({(sf.rally, sf.shot): (rally, k) for k, sf in enumerate(played, 1)})
             played = [replace(sf, rally=rally, shot=k) for k, sf in enumerate(played, start=1)]
@@ -264,9 +264,14 @@ def _lands_before(sf: _ShotFit, next_hit_t: float, fps: float, frame0: float,
         return False
     c = contact(fit, fps, frame0, horizon_s=config.max_landing_gap_s,
                 floor_z_m=config.fit.floor_z_m)
-    return bool(c.ok and c.extrapolated_s <= config.max_landing_gap_s
-                and c.last_z_m <= config.max_landing_height_m
-                and c.t_s + config.landing_split_s < next_hit_t)
+    return c.ok and _near_the_data(c, config) and c.t_s + config.landing_split_s < next_hit_t
+
+
+def _near_the_data(c: Contact, config: CallConfig) -> bool:
+    """A contact a landing may be called at: at most ``max_landing_gap_s`` past a last point
+    no higher than ``max_landing_height_m``."""
+    return bool(c.extrapolated_s <= config.max_landing_gap_s
+                and c.last_z_m <= config.max_landing_height_m)
 
 
 def _in_play(group: list[_ShotFit], landed: bool, config: CallConfig) -> list[_ShotFit]:
@@ -288,12 +293,12 @@ def _over_the_net(sf: _ShotFit, config: CallConfig) -> bool:
     fit = sf.fit
     if not (fit.ok and fit.model == "drag" and sf.n_points >= config.serve_min_points):
         return False
-    y = _measured_span(fit)[:, 1]
-    if np.any(np.sign(y) != np.sign(y[0])):
+    if _crosses_net_plane(fit):
         return True
+    y0 = _measured_span(fit)[0, 1]
     v0 = fit.velocity(np.array([fit.t_first_s]))[0]
     return bool(sf.n_points >= 2 * config.serve_min_points
-                and abs(y[0]) <= config.first_seen_from_net_m and v0[1] * np.sign(y[0]) > 0
+                and abs(y0) <= config.first_seen_from_net_m and v0[1] * np.sign(y0) > 0
                 and np.linalg.norm(v0) >= config.serve_min_speed_mps)
 
 
@@ -303,15 +308,18 @@ def _measured_span(fit: FlightFit, step_s: float = 0.004) -> np.ndarray:
     return fit.position(np.linspace(fit.t_first_s, fit.t_last_s, n))
 
 
+def _crosses_net_plane(fit: FlightFit) -> bool:
+    y = _measured_span(fit)[:, 1]
+    return bool(np.any(np.sign(y) != np.sign(y[0])))
+
+
 def _serve_seen_from_hit(sf: _ShotFit, config: CallConfig) -> bool:
     """The serve's flight is seen crossing the net, and hit (:func:`_server_position`)
     below ``serve_max_hit_z_m``: only then does its start say where the server stood."""
     fit = sf.fit
-    if not (fit.ok and fit.model == "drag"):
+    if not (fit.ok and fit.model == "drag" and _crosses_net_plane(fit)):
         return False
-    y = _measured_span(fit)[:, 1]
-    crosses = np.any(np.sign(y) != np.sign(y[0]))
-    return bool(crosses and _server_position(sf, config)[2] <= config.serve_max_hit_z_m)
+    return bool(_server_position(sf, config)[2] <= config.serve_max_hit_z_m)
 
 
 def _frame0(track: records.Track, fps: float) -> float:
@@ -480,8 +488,7 @@ def _landing_row(rally: int, shot_fits: list[_ShotFit], discipline: str, fps: fl
     if not _crossed_net(fit, c.t_s):
         row.update(status="net", reason="the flight does not cross over the net")
         return row, None
-    gap_ok = c.extrapolated_s <= config.max_landing_gap_s
-    if not (gap_ok and c.last_z_m <= config.max_landing_height_m):
+    if not _near_the_data(c, config):
         row.update(status="lost", reason=f"track ends {c.last_z_m:.2f} m up, "
                                          f"{c.extrapolated_s:.2f} s before the floor")
         return row, None
