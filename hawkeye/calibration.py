@@ -937,6 +937,7 @@ def format_report(rc: RigCalibration, worst: int = 3) -> list[str]:
                 f"({len(e['per_landmark'])} common landmarks)"
     return lines + [line]
 
+
 # --- uncertainty of the calibration (parametric bootstrap) ----------------------------------
 
 UNCERTAINTY_SAMPLES = 64  # re-calibrations per camera (variance known to ~18 %, 1 sigma)
@@ -1047,24 +1048,31 @@ class CalibrationSpread:
     def n_samples(self) -> int:
         return min(len(s) for s in self.samples.values())
 
+    def displacements_m(self, xyz_m: np.ndarray) -> np.ndarray:
+        """(K, N, 3) m: how court points xyz_m (N, 3) move when their pixels in the
+        calibrated cameras are triangulated with each sample rig (NaN where they cannot)."""
+        from hawkeye.stereo import refine_points
+
+        uv = [self.cameras[c].project(xyz_m) for c in CAMERAS]
+        out = []
+        for k in range(self.n_samples):
+            rig = {c: self.samples[c][k] for c in CAMERAS}
+            out.append(refine_points(rig, uv[0], uv[1], xyz_m, iterations=2)[0] - xyz_m)
+        return np.array(out).reshape(-1, len(xyz_m), 3)
+
 
 def floor_point_sigma_m(spread: CalibrationSpread) -> np.ndarray:
     """(N,) RMS 3D displacement (m) of the court's floor landmarks (``court.landmark_array``,
     z = 0) when their pixels in the calibrated cameras are triangulated with each sample rig:
     the calibration's error at the floor, NaN where a camera does not see the point."""
     from hawkeye import court
-    from hawkeye.stereo import refine_points
 
     _, xyz = court.landmark_array()
     xyz = xyz[xyz[:, 2] == 0.0]
-    uv = [spread.cameras[c].project(xyz) for c in CAMERAS]
-    seen = np.all([spread.cameras[c].in_image(u) for c, u in zip(CAMERAS, uv, strict=True)],
-                  axis=0)
-    d2 = np.zeros(len(xyz))
-    for k in range(spread.n_samples):
-        rig = {c: spread.samples[c][k] for c in CAMERAS}
-        d2 += np.sum((refine_points(rig, uv[0], uv[1], xyz, iterations=2)[0] - xyz) ** 2, 1)
-    return np.where(seen, np.sqrt(d2 / spread.n_samples), np.nan)
+    seen = np.all([spread.cameras[c].in_image(spread.cameras[c].project(xyz))
+                   for c in CAMERAS], axis=0)
+    d2 = np.sum(spread.displacements_m(xyz) ** 2, axis=2).mean(axis=0)
+    return np.where(seen, np.sqrt(d2), np.nan)
 
 
 def read_uncertainty(path: Path, cameras: dict[str, CameraModel]) -> CalibrationSpread | None:
@@ -1082,7 +1090,6 @@ def read_uncertainty(path: Path, cameras: dict[str, CameraModel]) -> Calibration
     if min(len(s) for s in samples.values()) < 2:
         raise InputError(path, "'uncertainty' needs at least 2 samples per camera")
     return CalibrationSpread(dict(cameras), samples, sigma)
-
 
 
 def run_calibration(

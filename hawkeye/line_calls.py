@@ -135,8 +135,8 @@ class MatchCalls:
 
     landings: pd.DataFrame
     shots: pd.DataFrame
+    track: records.Track  # the input track with the played rallies' numbers
     fits: dict = field(default_factory=dict)
-    track: records.Track | None = None  # the input track with the played rallies' numbers
 
 
 def margin_normal(xy_m: np.ndarray, area: court.Area, eps_m: float = 1e-5) -> np.ndarray:
@@ -382,10 +382,7 @@ def _displacement_fields(spread: CalibrationSpread, xyz_m: np.ndarray, bias_px: 
 
     cams = spread.cameras
     uv = [cams["left"].project(xyz_m), cams["right"].project(xyz_m)]
-    fields = []
-    for k in range(spread.n_samples):
-        rig = {c: spread.samples[c][k] for c in ("left", "right")}
-        fields.append(refine_points(rig, uv[0], uv[1], xyz_m, iterations=2)[0] - xyz_m)
+    fields = list(spread.displacements_m(xyz_m))
     for cam in (0, 1):
         for axis in (0, 1):
             moved = [u.copy() for u in uv]

@@ -237,7 +237,7 @@ def process_match(
     calls = line_calls.judge_match(result.track, result.shots, info.discipline, fps,
                                    config.calls or line_calls.CallConfig(), spread)
     t0 = _stage(timings, "fit", t0)
-    track = calls.track if calls.track is not None else result.track
+    track = calls.track
     cork = fitting.cork_from_centroid(track.xyz_m, track.vel_mps, blob_offset_m())
     trajectory = trajectory_table(track, cork)
     frames_with_point = int(np.count_nonzero(track.measured))

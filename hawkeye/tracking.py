@@ -766,7 +766,6 @@ def _drop_lone_glimpses(flights: list[_Segment], fps: float,
     return [s for s in flights if s in strong or (adjoins(s) and not bridged(s))]
 
 
-
 def _rest_after(seg: _Segment, stills: list[_Segment], fps: float, cfg: TrackerConfig):
     """The still segment where this flight came to rest (starts soon after, close by)."""
     end = seg.rows[-1]
