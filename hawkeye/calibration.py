@@ -68,6 +68,9 @@ class TsaiConfig:
         determine it: its 1-sigma from the fit must be at most ``sx_max_sigma``).
     fit_kappa2 : the wide-angle extension, a second radial term kappa2 (1/px^4) in the final
         refinement: "auto" keeps it where it exceeds ``kappa2_min_sigma`` of its uncertainty.
+    click_sigma_px : the precision assumed for a landmark without its own ``sigma_px`` (a
+        click), which sets the weights 1/sigma when some landmarks carry one; the weights of a
+        file of clicks alone are equal whatever this is, and their noise is estimated.
     """
 
     outlier_threshold_sigma: float = 5.0
@@ -83,6 +86,7 @@ class TsaiConfig:
     optimiser: str = "converged"  # or "willson-lmdif", see _refine_willson
     fit_kappa2: str = "auto"  # "auto" (where significant), "always" or "never"
     kappa2_min_sigma: float = 4.0
+    click_sigma_px: float = 0.5  # assumed 1-sigma of a click, against landmarks' own sigma_px
 
 
 @dataclass(frozen=True)
@@ -407,10 +411,12 @@ PENALTY_PX = 1e4  # residual for a parameter vector that puts a landmark behind 
 
 
 def _refine(p: _Params, xyz: np.ndarray, uv: np.ndarray, free: Sequence[str], r0: float,
-            max_nfev: int, with_cov: bool = False,
-            robust_px: float = 0.0) -> _Params | tuple[_Params, np.ndarray]:
+            max_nfev: int, with_cov: bool = False, robust_px: float = 0.0,
+            weights: np.ndarray | None = None) -> _Params | tuple[_Params, np.ndarray]:
     """Least squares on the named parameters (rvec, T, f, kappa1, cx, cy, sx, tz).
 
+    weights : (N,) per landmark, click sigma / landmark sigma (None: all 1); residuals are
+    multiplied by them, so s^2 below is the variance of a click.
     with_cov : also return the (n, n) covariance of the free parameters, s^2 (J^T J)^-1 with
     s^2 the residual variance (Gauss-Newton approximation at the minimum).
     robust_px : > 0 uses the soft-L1 loss with this scale (pixels), so that a wrongly clicked
@@ -438,9 +444,11 @@ def _refine(p: _Params, xyz: np.ndarray, uv: np.ndarray, free: Sequence[str], r0
                        float(vals["kappa1"][0]) / r0**2 if "kappa1" in vals else p.kappa1,
                        float(vals["kappa2"][0]) / r0**4 if "kappa2" in vals else p.kappa2)
 
+    w2 = np.ones(uv.size) if weights is None else np.repeat(np.asarray(weights, float), 2)
+
     def residuals(x: np.ndarray) -> np.ndarray:
         uv_hat = unpack(x).project(xyz)
-        return np.full(uv.size, PENALTY_PX) if uv_hat is None else (uv_hat - uv).ravel()
+        return np.full(uv.size, PENALTY_PX) if uv_hat is None else (uv_hat - uv).ravel() * w2
 
     # max_nfev: trf counts residual evaluations only, lm also those of its Jacobian
     if robust_px > 0 or uv.size <= len(x0):
@@ -550,7 +558,7 @@ def _stage1(xyz: np.ndarray, uv: np.ndarray, cx: float, cy: float, sx0: float,
 
 
 def _fit_once(xyz: np.ndarray, uv: np.ndarray, start: Intrinsics, fixed: bool,
-              config: TsaiConfig, robust: bool = False) -> _Fit:
+              config: TsaiConfig, robust: bool = False, w: np.ndarray | None = None) -> _Fit:
     coplanar = is_coplanar(xyz, config.coplanar_thickness_ratio)
     model = "fixed-intrinsics" if fixed else ("coplanar" if coplanar else "non-coplanar")
     uv_s1 = uv
@@ -577,30 +585,32 @@ def _fit_once(xyz: np.ndarray, uv: np.ndarray, start: Intrinsics, fixed: bool,
         if p.project(xyz) is None:
             return _Fit(False, "the court lies behind the camera with these intrinsics",
                         model=model)
-        full, cov = _refine(p, xyz, uv, ["rvec", "T"], r0, config.max_nfev, True, rob)
+        full, cov = _refine(p, xyz, uv, ["rvec", "T"], r0, config.max_nfev, True, rob, w)
         return _finish(full, p, p, xyz, model, _centre_sigma(full, cov))
     linear = _Params(R, T, f, start.cx, start.cy, sx, 0.0)
     if config.optimiser == "willson-lmdif":
         return _willson_sequence(linear, xyz, uv, coplanar, model)
     basic = _refine(_Params(R, T, f, start.cx, start.cy, sx, start.kappa1), xyz, uv,
-                    ["f", "tz", "kappa1"], r0, config.max_nfev, robust_px=rob)
+                    ["f", "tz", "kappa1"], r0, config.max_nfev, robust_px=rob, weights=w)
     free = ["rvec", "T", "f", "kappa1"]
     if config.fit_principal_point_px:
         free += ["cx", "cy"]
     known_sx = _Params(basic.R, basic.T, basic.f, basic.cx, basic.cy, start.sx, basic.kappa1)
-    full, cov = _refine(known_sx, xyz, uv, free, r0, config.max_nfev, True, rob)
+    full, cov = _refine(known_sx, xyz, uv, free, r0, config.max_nfev, True, rob, w)
     if config.fit_sx and not coplanar:
-        with_sx, cov_sx = _refine(basic, xyz, uv, free + ["sx"], r0, config.max_nfev, True, rob)
+        with_sx, cov_sx = _refine(basic, xyz, uv, free + ["sx"], r0, config.max_nfev, True,
+                                  rob, w)
         # fit sx only where the landmarks determine it (a few off-plane points do not)
         if np.sqrt(cov_sx[-1, -1]) <= config.sx_max_sigma:
             full, cov = with_sx, cov_sx
             free = free + ["sx"]
-    full, cov = _maybe_kappa2(full, cov, free, xyz, uv, r0, config, rob)
+    full, cov = _maybe_kappa2(full, cov, free, xyz, uv, r0, config, rob, w)
     return _finish(full, linear, basic, xyz, model, _centre_sigma(full, cov))
 
 
 def _maybe_kappa2(full: _Params, cov: np.ndarray, free: list[str], xyz, uv, r0: float,
-                  config: TsaiConfig, rob: float) -> tuple[_Params, np.ndarray]:
+                  config: TsaiConfig, rob: float, w: np.ndarray | None = None
+                  ) -> tuple[_Params, np.ndarray]:
     """A second radial term for wide-angle lenses, fitted in the final refinement.
 
     ``fit_kappa2 = "auto"`` keeps it only where the landmarks determine it: its value must
@@ -609,7 +619,8 @@ def _maybe_kappa2(full: _Params, cov: np.ndarray, free: list[str], xyz, uv, r0: 
     """
     if config.fit_kappa2 == "never":
         return full, cov
-    with_k2, cov_k2 = _refine(full, xyz, uv, free + ["kappa2"], r0, config.max_nfev, True, rob)
+    with_k2, cov_k2 = _refine(full, xyz, uv, free + ["kappa2"], r0, config.max_nfev, True,
+                              rob, w)
     value, sigma = with_k2.kappa2 * r0**4, float(np.sqrt(max(cov_k2[-1, -1], 0.0)))
     if with_k2.project(xyz) is None:
         return full, cov
@@ -666,6 +677,7 @@ def calibrate_tsai(
     intrinsics: Intrinsics | None = None,
     fix_intrinsics: bool = True,
     config: TsaiConfig = TsaiConfig(),
+    sigma_px: np.ndarray | None = None,
 ) -> CalibrationResult:
     """Calibrate one camera from landmarks by Tsai's method (see the module docstring).
 
@@ -676,6 +688,8 @@ def calibrate_tsai(
         coplanar case); results stay in pixels (f_mm = f_px * dy).
     intrinsics : known f, cx, cy, sx, kappa1 (e.g. from a chessboard). With fix_intrinsics only
         the pose is fitted; otherwise they seed the principal point, sx and kappa1.
+    sigma_px : (N,) each landmark's own 1-sigma per axis (NaN: a click, ``config.
+        click_sigma_px``); the fits weight residuals by 1/sigma (weighted least squares).
     Returns a :class:`CalibrationResult`; on failure ``success`` is False with the reason.
     """
     xyz = np.asarray(xyz_m, dtype=float)
@@ -690,16 +704,27 @@ def calibrate_tsai(
         return _fail(problem, names)
     start = _start_intrinsics((w, h), principal_point_px, pixel_pitch_mm, intrinsics)
     fixed = intrinsics is not None and fix_intrinsics
+    wt = landmark_weights(sigma_px, len(xyz), config)
     keep = np.ones(len(xyz), bool)
-    fit = _fit_once(xyz, uv, start, fixed, config, robust=True)
+    fit = _fit_once(xyz, uv, start, fixed, config, robust=True, w=wt)
     if not fit.ok:
-        fit, keep = _leave_one_out(xyz, uv, start, fixed, config, fit)
+        fit, keep = _leave_one_out(xyz, uv, start, fixed, config, fit, wt)
     if not fit.ok:
         return _fail(fit.reason, names)
-    fit, keep = _drop_outliers(fit, keep, xyz, uv, start, fixed, config)
-    final = _fit_once(xyz[keep], uv[keep], start, fixed, config)  # plain least squares
+    fit, keep = _drop_outliers(fit, keep, xyz, uv, start, fixed, config, wt)
+    final = _fit_once(xyz[keep], uv[keep], start, fixed, config, w=wt[keep])  # plain LS
     fit = final if final.ok else fit
     return _result(fit, _residuals(fit, xyz, uv), keep, names, (w, h), pixel_pitch_mm)
+
+
+def landmark_weights(sigma_px: np.ndarray | None, n: int, config: TsaiConfig) -> np.ndarray:
+    """(n,) least-squares weights, click sigma / landmark sigma (1 for a click)."""
+    if sigma_px is None:
+        return np.ones(n)
+    sigma = np.asarray(sigma_px, dtype=float)
+    if sigma.shape != (n,):
+        raise ValueError(f"sigma_px has shape {sigma.shape}, expected ({n},)")
+    return np.where(np.isfinite(sigma) & (sigma > 0), config.click_sigma_px / sigma, 1.0)
 
 
 def _residuals(fit: _Fit, xyz: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -708,8 +733,10 @@ def _residuals(fit: _Fit, xyz: np.ndarray, uv: np.ndarray) -> np.ndarray:
 
 
 def _drop_outliers(fit: _Fit, keep: np.ndarray, xyz, uv, start, fixed,
-                   config: TsaiConfig) -> tuple[_Fit, np.ndarray]:
+                   config: TsaiConfig, wt: np.ndarray) -> tuple[_Fit, np.ndarray]:
     """Greedy: leave out the worst landmark above the robust threshold, refit, repeat.
+    Residuals are compared weighted (in clicks' pixels), so a precise landmark counts as off
+    sooner than a click.
 
     If the refit without the worst one fails, the next candidates are tried (a gross outlier
     can make an innocent landmark look worst in the fit it spoiled).
@@ -719,10 +746,12 @@ def _drop_outliers(fit: _Fit, keep: np.ndarray, xyz, uv, start, fixed,
         n_min = min_landmarks(is_coplanar(xyz[keep], config.coplanar_thickness_ratio), fixed)
         if keep.sum() - 1 < n_min + 1:
             break
-        for i in _outlier_candidates(_residuals(fit, xyz, uv), keep, config)[:3]:
+        weighted = _residuals(fit, xyz, uv) * wt[:, None]
+        for i in _outlier_candidates(weighted, keep, config)[:3]:
             trial = keep.copy()
             trial[i] = False
-            refit = _fit_once(xyz[trial], uv[trial], start, fixed, config, robust=True)
+            refit = _fit_once(xyz[trial], uv[trial], start, fixed, config, robust=True,
+                              w=wt[trial])
             if refit.ok:
                 fit, keep = refit, trial
                 break
@@ -752,7 +781,8 @@ def _outlier_candidates(res: np.ndarray, keep: np.ndarray, config: TsaiConfig) -
     return [int(i) for i in order if keep[i] and norm[i] > limit]
 
 
-def _leave_one_out(xyz, uv, start, fixed, config, failed: _Fit) -> tuple[_Fit, np.ndarray]:
+def _leave_one_out(xyz, uv, start, fixed, config, failed: _Fit,
+                   wt: np.ndarray) -> tuple[_Fit, np.ndarray]:
     """When the fit on all landmarks fails, leave each one out of the (cheap, linear) stage 1;
     fully fit the few removals whose stage 1 works best and keep the best fit."""
     coplanar = is_coplanar(xyz, config.coplanar_thickness_ratio)
@@ -768,7 +798,7 @@ def _leave_one_out(xyz, uv, start, fixed, config, failed: _Fit) -> tuple[_Fit, n
     best, best_keep, best_rms = failed, np.ones(len(xyz), bool), np.inf
     for _, i in sorted(scored)[:3]:
         keep = np.arange(len(xyz)) != i
-        fit = _fit_once(xyz[keep], uv[keep], start, fixed, config, robust=True)
+        fit = _fit_once(xyz[keep], uv[keep], start, fixed, config, robust=True, w=wt[keep])
         if fit.ok:
             rms = float(np.sqrt(np.mean((_residuals(fit, xyz[keep], uv[keep])) ** 2)))
             if rms < best_rms:
@@ -888,7 +918,8 @@ def calibrate_rig(
         cam_size = size or (intr.image_size if intr else guess_image_size(lm.uv_px))
         res = calibrate_tsai(lm.xyz_m, lm.uv_px, cam_size, names=lm.names,
                              principal_point_px=pp, pixel_pitch_mm=pitch, intrinsics=intr,
-                             fix_intrinsics=fix_intrinsics, config=config)
+                             fix_intrinsics=fix_intrinsics, config=config,
+                             sigma_px=lm.sigma_px)
         if not res.success:
             raise InputError(rig.landmarks_path(cam), res.reason)
         if res.camera.centre_m[2] <= 0:
@@ -966,7 +997,8 @@ def _camera_params(cam: CameraModel) -> _Params:
 
 def resample_camera(result: CalibrationResult, xyz_m: np.ndarray, n_samples: int,
                     rng: np.random.Generator, start_sx: float = 1.0,
-                    config: TsaiConfig = TsaiConfig()) -> tuple[list[CameraModel], float]:
+                    config: TsaiConfig = TsaiConfig(),
+                    sigma_px: np.ndarray | None = None) -> tuple[list[CameraModel], float]:
     """Re-calibrations of one camera as its landmark clicks could have come out.
 
     Parametric bootstrap (Efron & Tibshirani 1993, ch. 6; the Monte Carlo counterpart of
@@ -979,7 +1011,12 @@ def resample_camera(result: CalibrationResult, xyz_m: np.ndarray, n_samples: int
     held fixed count as exact.
 
     xyz_m : (N, 3) the landmarks the result was fitted to (outliers included, as given).
-    Returns the sampled cameras and sigma (px).
+    sigma_px : (N,) their own sigmas as given to :func:`calibrate_tsai` (None: clicks only).
+    With landmarks of known sigma, each landmark's noise is its sigma times
+    s = max(1, sqrt(weighted RSS / (2N - p)) / click sigma): a fit worse than the stated
+    sigmas widens them all, a better one does not shrink them (landmarks projected from a
+    line fit agree with a camera model by construction).
+    Returns the sampled cameras and sigma (px) of a click.
     """
     cam = result.camera
     keep = np.ones(len(xyz_m), bool)
@@ -990,13 +1027,17 @@ def resample_camera(result: CalibrationResult, xyz_m: np.ndarray, n_samples: int
     uv_hat = p_hat.project(xyz)
     n_par = {"rvec": 3, "T": 3}
     p = sum(n_par.get(k, 1) for k in free)
-    res = result.residuals_px[keep]
+    wt = landmark_weights(sigma_px, len(xyz_m), config)[keep]
+    res = result.residuals_px[keep] * wt[:, None]
     sigma = float(np.sqrt(np.sum(res**2) / max(res.size - p, 1)))
+    if sigma_px is not None and np.isfinite(np.asarray(sigma_px, float)).any():
+        sigma = max(sigma, config.click_sigma_px)
     r0 = 0.5 * float(np.hypot(*cam.image_size))
     out = []
     for _ in range(n_samples):
-        uv = uv_hat + rng.normal(0.0, sigma, uv_hat.shape)
-        out.append(_refine(p_hat, xyz, uv, free, r0, config.max_nfev).camera(cam.image_size))
+        uv = uv_hat + rng.normal(0.0, 1.0, uv_hat.shape) * (sigma / wt)[:, None]
+        out.append(_refine(p_hat, xyz, uv, free, r0, config.max_nfev, weights=wt)
+                   .camera(cam.image_size))
     return out, sigma
 
 
@@ -1022,9 +1063,10 @@ def rig_uncertainty(rc: RigCalibration, rig: Rig, n_samples: int = UNCERTAINTY_S
     start_sx = 1.0 if pitch is None else float(pitch[1]) / float(pitch[0])
     samples, sigmas = {}, {}
     for cam, res in rc.results.items():
-        xyz = rig.read_landmarks(cam).xyz_m
+        lm = rig.read_landmarks(cam)
         sx0 = res.camera.sx if res.model == "fixed-intrinsics" else start_sx
-        cams, sigmas[cam] = resample_camera(res, xyz, n_samples, rng, sx0, config)
+        cams, sigmas[cam] = resample_camera(res, lm.xyz_m, n_samples, rng, sx0, config,
+                                            lm.sigma_px)
         samples[cam] = [_as_vector(c) for c in cams]
     return {"method": "parametric bootstrap of the landmark calibration "
                       "(hawkeye.calibration.resample_camera)",

@@ -187,11 +187,14 @@ def landmarks(
     overlay: Annotated[Path | None, typer.Option(help="PNG of the fitted court")] = None,
     frames: Annotated[int | None, typer.Option(help="frames in the background median")] = None,
     end: Annotated[str, typer.Option(help="automatic start: camera beyond near|far end")] = "near",
+    merge: Annotated[Path | None, typer.Option(
+        help="clicked landmark CSV: the start, and its net posts etc. are kept")] = None,
 ) -> None:
     """Find the court lines, fit the court with lens distortion, write the landmark CSV."""
     from hawkeye.landmarks import run_landmarks
 
-    r = run_landmarks(source, out, clicks, overlay, frames, camera, camera_end=end)
+    r = run_landmarks(source, out, clicks, overlay, frames, camera, camera_end=end,
+                      merge_path=merge)
     typer.echo(f"{len(r.landmarks.names)} landmarks -> {out}; line fit RMS {r.rms_px:.2f} px "
                f"over {r.n_line_points} line points")
 

@@ -752,9 +752,12 @@ def visible_landmarks(camera: CameraModel, fit: dict, evidence: np.ndarray,
     (locally) to cross clearly elsewhere -- farther than ``local_override_px`` and 3 line
     RMS -- where the lens model does not follow the real lens (a wide-angle image's rim);
     then at the measured crossing. Also returns (N,) measured-vs-model px (NaN: not measured).
+    Each landmark carries its ``sigma_px`` (:func:`projected_landmark_sigma_px`, or the
+    measured crossing's standard error where that is larger).
     """
-    names, xyz, uv, gaps = [], [], [], []
+    names, xyz, uv, gaps, sigmas = [], [], [], [], []
     rms = float(np.sqrt(np.mean(fit["resid"] ** 2)))
+    model_sigma = projected_landmark_sigma_px(rms, len(fit["resid"]), camera.kappa2 != 0.0)
     min_contrast = config.min_peak_contrast * _noise_level(evidence)
     for lm in court.LANDMARKS:
         if not lm.on_floor:
@@ -777,16 +780,46 @@ def visible_landmarks(camera: CameraModel, fit: dict, evidence: np.ndarray,
         m, se = meas if meas is not None else (q, np.inf)
         gap = float(np.linalg.norm(m - q)) if meas is not None else np.inf
         floor_px = max(config.local_override_px, 3.0 * rms, 4.0 * se)
-        if floor_px < gap < config.search_halfwidth_px[1]:
-            q_out = m
-        else:
-            q_out = q
+        local = floor_px < gap < config.search_halfwidth_px[1]
+        q_out = m if local else q
         names.append(lm.name)
         xyz.append(p)
         uv.append(q_out)
         gaps.append(gap if np.isfinite(gap) else float("nan"))
-    lms = Landmarks(tuple(names), np.array(xyz).reshape(-1, 3), np.array(uv).reshape(-1, 2))
+        sigmas.append(max(model_sigma, float(se)) if local else model_sigma)
+    lms = Landmarks(tuple(names), np.array(xyz).reshape(-1, 3), np.array(uv).reshape(-1, 2),
+                    np.array(sigmas, dtype=float))
     return lms, np.array(gaps)
+
+
+LINE_POINTS_PER_INDEPENDENT = 16  # see projected_landmark_sigma_px
+
+
+def projected_landmark_sigma_px(rms_px: float, n_points: int, with_kappa2: bool) -> float:
+    """1-sigma per axis of a landmark placed by projecting the fitted court (pixels).
+
+    A least-squares fit of p parameters to n independent points of residual RMS s predicts
+    the model at the data with a mean variance s^2 p / n. Points 4 px apart along a painted
+    strip are not independent (the strip's blur and its edges' texture span many of them):
+    on the simulated rigs the landmarks' actual error was 0.8-6x that formula (median 1.6x),
+    so n counts as n / LINE_POINTS_PER_INDEPENDENT (4x the formula). Errors of the court
+    itself (lines painted off their nominal place) are not in it.
+    """
+    n_par = 11 if with_kappa2 else 10  # pose 6, f, kappa1, principal point 2 (+ kappa2)
+    n_eff = max(n_points / LINE_POINTS_PER_INDEPENDENT, n_par + 1.0)
+    return float(rms_px * np.sqrt(n_par / n_eff))
+
+
+def merge_clicked(found: Landmarks, clicked: Landmarks) -> Landmarks:
+    """The found landmarks plus the clicked ones the finder does not give (net-post tops and
+    tape, crossings it could not verify), those without a ``sigma_px`` of their own (clicks)."""
+    extra = np.array([n not in set(found.names) for n in clicked.names], dtype=bool)
+    more = clicked.subset(extra)
+    sig_found = found.sigma_px if found.sigma_px is not None else np.full(len(found.names),
+                                                                          np.nan)
+    sig_more = more.sigma_px if more.sigma_px is not None else np.full(len(more.names), np.nan)
+    return Landmarks(found.names + more.names, np.r_[found.xyz_m, more.xyz_m].reshape(-1, 3),
+                     np.r_[found.uv_px, more.uv_px].reshape(-1, 2), np.r_[sig_found, sig_more])
 
 
 def draw_overlay(image_bgr: np.ndarray, camera: CameraModel | None,
@@ -933,15 +966,29 @@ def read_clicks(path: str | Path) -> dict[str, tuple[float, float]]:
     return {n: (float(u), float(v)) for n, (u, v) in zip(names, uv, strict=True)}
 
 
+def _floor_clicks(path: str | Path, clicked: Landmarks) -> dict[str, tuple[float, float]]:
+    """The floor landmarks of a landmark file as the finder's start (>= 4 needed)."""
+    floor = {n: (float(u), float(v)) for n, xyz, (u, v)
+             in zip(clicked.names, clicked.xyz_m, clicked.uv_px, strict=True)
+             if n in court.LANDMARKS_BY_NAME and court.LANDMARKS_BY_NAME[n].on_floor}
+    if len(floor) < 4:
+        raise InputError(path, f"only {len(floor)} known floor landmarks; the start needs 4")
+    return floor
+
+
 def run_landmarks(source: str | Path, out: str | Path, clicks_path: str | Path | None = None,
                   overlay_path: str | Path | None = None, frames: int | None = None,
                   camera_path: str | Path | None = None,
                   config: LandmarkConfig | None = None,
-                  camera_end: str | None = None) -> LandmarkResult:
+                  camera_end: str | None = None,
+                  merge_path: str | Path | None = None) -> LandmarkResult:
     """The ``hawkeye landmarks`` command: find, then write the CSV (and overlay) atomically.
 
     Without clicks or a rough camera the start is automatic; ``camera_end`` (near|far) then
     says beyond which end of the court the camera stands (the court looks the same from both).
+    ``merge_path`` : a landmark CSV of clicks (e.g. the rig's own): its floor landmarks are
+    the start when neither clicks nor a camera are given, and the written file keeps those of
+    its landmarks the finder does not give (:func:`merge_clicked`). It may be ``out`` itself.
     Raises InputError (naming SOURCE) when the court cannot be fitted; nothing is written then.
     """
     config = config or LandmarkConfig()
@@ -952,14 +999,23 @@ def run_landmarks(source: str | Path, out: str | Path, clicks_path: str | Path |
             raise InputError(None, f"--end must be near or far, not {camera_end!r}")
         config = replace(config, auto_camera_end=camera_end)
     clicks = read_clicks(clicks_path) if clicks_path is not None else None
+    clicked = None
+    if merge_path is not None:
+        from hawkeye.workspace import read_landmarks
+
+        clicked = read_landmarks(Path(merge_path))
     initial = None
     if camera_path is not None:
         from hawkeye.interop import read_camera_file
 
         initial = read_camera_file(camera_path).camera
+    if clicks is None and initial is None and clicked is not None:
+        clicks = _floor_clicks(merge_path, clicked)
     result = landmarks_from_video(source, config, clicks, initial)
     if not result.ok:
         raise InputError(source, f"court not found: {result.reason}")
+    if clicked is not None:
+        result = replace(result, landmarks=merge_clicked(result.landmarks, clicked))
     encoded = None
     if overlay_path is not None:
         overlay_path = Path(overlay_path)

@@ -94,14 +94,20 @@ def write_csv(path: Path, frame: pd.DataFrame) -> None:
 
 @dataclass(frozen=True)
 class Landmarks:
-    """One camera's landmark file: names (N,), xyz_m (N, 3) court frame, uv_px (N, 2) raw."""
+    """One camera's landmark file: names (N,), xyz_m (N, 3) court frame, uv_px (N, 2) raw.
+
+    sigma_px : (N,) or None, the 1-sigma of each pixel position per axis where it is known
+    (the optional ``sigma_px`` column, beyond the contract's six: landmarks measured from the
+    court lines are far more precise than clicks); NaN or None: a click of unknown precision.
+    """
 
     names: tuple[str, ...]
     xyz_m: np.ndarray
     uv_px: np.ndarray
+    sigma_px: np.ndarray | None = None
 
     def to_frame(self) -> pd.DataFrame:
-        return pd.DataFrame(
+        frame = pd.DataFrame(
             {
                 "name": list(self.names),
                 "X": self.xyz_m[:, 0],
@@ -111,6 +117,15 @@ class Landmarks:
                 "v": self.uv_px[:, 1],
             }
         )
+        if self.sigma_px is not None:
+            frame["sigma_px"] = self.sigma_px
+        return frame
+
+    def subset(self, keep: np.ndarray) -> Landmarks:
+        """The landmarks where the boolean mask ``keep`` (N,) is true."""
+        names = tuple(n for n, k in zip(self.names, keep, strict=True) if k)
+        sigma = None if self.sigma_px is None else self.sigma_px[keep]
+        return Landmarks(names, self.xyz_m[keep], self.uv_px[keep], sigma)
 
 
 def read_table(path: Path, columns: list[str], what: str) -> pd.DataFrame:
@@ -145,7 +160,18 @@ def read_landmarks(path: Path) -> Landmarks:
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
         raise InputError(path, f"repeated landmark name(s): {', '.join(dup)}")
-    return Landmarks(names, xyz, uv)
+    return Landmarks(names, xyz, uv, _read_sigma(path, df))
+
+
+def _read_sigma(path: Path, df: pd.DataFrame) -> np.ndarray | None:
+    """The optional ``sigma_px`` column: positive where given, NaN (a click) where empty."""
+    if "sigma_px" not in df.columns:
+        return None
+    sigma = pd.to_numeric(df["sigma_px"], errors="coerce").to_numpy(dtype=float)
+    given = df["sigma_px"].notna().to_numpy()
+    if (given & ~(sigma > 0)).any():
+        raise InputError(path, "sigma_px must be a positive number where given")
+    return sigma
 
 
 def write_landmarks(path: Path, landmarks: Landmarks) -> None:

@@ -29,6 +29,7 @@ Baseline (what simple systems do): the landing is taken as the first measured po
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -510,6 +511,10 @@ class EndToEndConfig:
     a match's landings, and the coverage of sigma_m needs many draws of it), alternating
     singles and doubles, with ``near_line_fraction`` of the rallies ending on a shot aimed
     within 5 cm of a line edge (the simulator's option; it needs >= 2 shots).
+    landmarks : "lines" -- the simulated clicks start ``hawkeye landmarks --merge`` on each
+    video, which places the floor landmarks from the court lines and keeps the clicked net
+    posts and tape (what a user with the videos would do); "clicks" -- the clicks alone.
+    The environment's ``HAWKEYE_BENCH_LANDMARKS`` overrides it.
     """
 
     layouts: tuple[str, ...] = ("wide", "binocular")
@@ -520,6 +525,27 @@ class EndToEndConfig:
     image_size: tuple[int, int] = (1280, 720)
     fps: float = FPS
     seed: int = 11
+    landmarks: str = os.environ.get("HAWKEYE_BENCH_LANDMARKS", "lines")
+
+
+def _landmarks_from_lines(rig_dir: Path, mdir: Path) -> None:
+    """Each camera's landmark file from its video's court lines, started from (and keeping
+    the net posts of) the simulated clicks, which stay in ``<camera>.clicks.csv``."""
+    from hawkeye.landmarks import run_landmarks
+
+    for cam in ("left", "right"):
+        clicks = rig_dir / f"{cam}.clicks.csv"
+        if not clicks.exists():
+            shutil.copyfile(rig_dir / f"{cam}.csv", clicks)
+        video = next(p for p in sorted(mdir.glob(f"{cam}.*")) if p.suffix != ".csv")
+        run_landmarks(video, rig_dir / f"{cam}.csv", merge_path=clicks)
+
+
+def _clicks_only(rig_dir: Path) -> None:
+    for cam in ("left", "right"):
+        clicks = rig_dir / f"{cam}.clicks.csv"
+        if clicks.exists():
+            shutil.copyfile(clicks, rig_dir / f"{cam}.csv")
 
 
 def _e2e_matches(cfg: EndToEndConfig) -> list[tuple[str, str, int]]:
@@ -571,13 +597,17 @@ def run_end_to_end(quick: bool, cfg: EndToEndConfig | None = None) -> pd.DataFra
         if ws is None:
             continue
         t0 = time.perf_counter()
-        calibration.run_calibration(ws / "calibration" / "bench", echo=lambda _line: None)
+        rig_dir, mdir = ws / "calibration" / "bench", ws / "matches" / "bench"
+        if cfg.landmarks == "lines":
+            _landmarks_from_lines(rig_dir, mdir)
+        else:
+            _clicks_only(rig_dir)
+        calibration.run_calibration(rig_dir, echo=lambda _line: None)
         t1 = time.perf_counter()
         config = pipeline.PipelineConfig(write_report=False, replay_video=False)
-        mdir = ws / "matches" / "bench"
         pipeline.process_match(mdir, config=config)
-        print(f"[end to end {layout}/{discipline} seed {seed}] calibrated in {t1 - t0:.0f} s, "
-              f"processed in {time.perf_counter() - t1:.0f} s")
+        print(f"[end to end {layout}/{discipline} seed {seed}] landmarks ({cfg.landmarks}) and "
+              f"calibration in {t1 - t0:.0f} s, processed in {time.perf_counter() - t1:.0f} s")
         rows.append(_score_e2e(ws, mdir).assign(layout=layout, discipline=discipline,
                                                 seed=seed))
         bias.append(centroid_offsets(ws, mdir).assign(layout=layout, seed=seed))
