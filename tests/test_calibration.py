@@ -446,3 +446,70 @@ def test_wide_angle_lens_gets_a_second_radial_term():
     assert two.camera.kappa2 == pytest.approx(truth.kappa2, rel=0.1)
     assert two.rms_px < 0.6  # 0.3 px noise per axis, 33 landmarks, ~14 parameters
     assert "kappa2" in two.camera.to_dict()
+
+
+# --- landmarks of known precision (weighted least squares) ----------------------------------
+
+PRECISE_PX = 0.02  # landmarks placed from the court lines (hawkeye.landmarks)
+
+
+def mixed_landmarks(cam, rng):
+    """Floor landmarks of PRECISE_PX noise carrying that sigma; raised ones clicked (0.3 px)."""
+    names, xyz = court.landmark_array()
+    floor = xyz[:, 2] == 0
+    noise = np.where(floor, PRECISE_PX, NOISE_PX)[:, None]
+    uv = cam.project(xyz) + rng.normal(0.0, 1.0, (len(xyz), 2)) * noise
+    return names, xyz, uv, np.where(floor, PRECISE_PX, np.nan)
+
+
+def test_precise_landmarks_weigh_more():
+    floor = held_out_points()[:, 2] == 0
+    total_w = total_p = 0.0
+    for layout, seed in [("wide", 21), ("binocular", 22)]:
+        rng = np.random.default_rng(seed)
+        for cam in make_rig(layout, (1280, 720), rng).values():
+            names, xyz, uv, sigma = mixed_landmarks(cam, rng)
+            weighted = calibrate_tsai(xyz, uv, cam.image_size, names=names, sigma_px=sigma)
+            plain = calibrate_tsai(xyz, uv, cam.image_size, names=names)
+            assert weighted.success and plain.success and not weighted.outliers
+            pts = held_out_points()[floor]
+            seen = cam.in_image(cam.project(pts))
+            err = np.linalg.norm(weighted.camera.project(pts[seen]) - cam.project(pts[seen]),
+                                 axis=1)
+            assert np.median(err) < 3 * PRECISE_PX  # the floor is fixed by the precise ones
+            total_w += held_out_error_px(weighted.camera, cam).mean()
+            total_p += held_out_error_px(plain.camera, cam).mean()
+    # weights 1/sigma give the efficient estimate; equal weights let the clicks' noise into
+    # the fit of the whole camera, off the floor most (measured: mean held-out error 0.33 px
+    # weighted, 0.76 px plain over these 4 cameras)
+    assert total_w < 0.7 * total_p
+
+
+def test_a_precise_landmark_off_by_two_pixels_is_an_outlier():
+    rng = np.random.default_rng(23)
+    cam = make_rig("wide", (1280, 720), rng)["left"]
+    names, xyz, uv, sigma = mixed_landmarks(cam, rng)
+    seen = [i for i in range(len(names)) if xyz[i, 2] == 0 and cam.in_image(uv[i])]
+    bad = seen[len(seen) // 2]
+    uv[bad] += [2.0, 0.0]  # a click's error, but 100 sigma of a line-placed landmark
+    r = calibrate_tsai(xyz, uv, cam.image_size, names=names, sigma_px=sigma)
+    assert r.success and r.outlier_names == (names[bad],)
+
+
+def test_bootstrap_draws_each_landmarks_own_noise():
+    from hawkeye.calibration import resample_camera
+
+    rng = np.random.default_rng(24)
+    cam = make_rig("wide", (1280, 720), rng)["right"]
+    names, xyz, uv, sigma = mixed_landmarks(cam, rng)
+    r = calibrate_tsai(xyz, uv, cam.image_size, names=names, sigma_px=sigma)
+    samples, click_sigma = resample_camera(r, xyz, 24, np.random.default_rng(0), sigma_px=sigma)
+    assert click_sigma >= TsaiConfig().click_sigma_px  # stated sigmas are never shrunk
+    floor = xyz[:, 2] == 0
+    spread = np.std([s.project(xyz) for s in samples], axis=0)  # (N, 2) px
+    # a floor landmark moves by about its own sigma across the samples, not by a click's
+    assert np.median(spread[floor]) < 2 * PRECISE_PX
+    clicks_only, _ = resample_camera(calibrate_tsai(xyz, uv, cam.image_size, names=names),
+                                     xyz, 24, np.random.default_rng(0))
+    assert np.median(np.std([s.project(xyz) for s in clicks_only], axis=0)[floor]) > \
+        3 * np.median(spread[floor])

@@ -93,6 +93,11 @@ def test_click_seeded_landmarks_match_truth(layout, seed, floor, line):
     assert len(res.landmarks.names) >= 15
     assert np.sqrt(np.mean(err**2)) < 0.15 and err.max() < 0.3
     assert res.rms_px < 0.2
+    # each landmark's stated sigma (per axis) covers its actual error: measured 0.4-1.0x of
+    # the sigma (0.05 px) on these scenes, and far below a click's
+    axis_rms = np.sqrt(np.mean((res.landmarks.uv_px - cam.project(xyz)) ** 2))
+    assert (res.landmarks.sigma_px > 0).all() and res.landmarks.sigma_px.max() < 0.1
+    assert axis_rms < 1.5 * np.median(res.landmarks.sigma_px)
     assert res.overlay_bgr.shape == img.shape
 
 
@@ -185,6 +190,34 @@ def test_cli_writes_csv_and_overlay(tmp_path):
     r = runner.invoke(app, ["landmarks", str(blank), "--out", str(out2),
                             "--clicks", str(clicks_path)])
     assert r.exit_code == 2 and not out2.exists()
+
+
+def test_cli_merge_keeps_the_clicked_net_posts(tmp_path):
+    """--merge: the clicks start the finder, their net posts and tape stay (as clicks)."""
+    from hawkeye.workspace import Landmarks, write_landmarks
+
+    rng = np.random.default_rng(5)
+    cam = make_rig("wide", (640, 360), rng)["left"]
+    img_path = tmp_path / "frame.png"
+    cv2.imwrite(str(img_path), _render(cam, rng, (60, 120, 40), (235, 235, 235)))
+    names, xyz = court.landmark_array()
+    uv = cam.project(xyz) + rng.normal(0, 0.3, (len(names), 2))
+    seen = cam.in_image(uv)
+    clicked = Landmarks(tuple(np.array(names)[seen]), xyz[seen], uv[seen])
+    out = tmp_path / "left.csv"
+    write_landmarks(out, clicked)
+    r = CliRunner().invoke(app, ["landmarks", str(img_path), "--out", str(out),
+                                 "--merge", str(out)])
+    assert r.exit_code == 0, r.output
+    lm = read_landmarks(out)
+    raised = [n for n in clicked.names if not court.LANDMARKS_BY_NAME[n].on_floor]
+    assert raised and set(raised) <= set(lm.names)
+    is_raised = np.isin(lm.names, raised)
+    assert np.isnan(lm.sigma_px[is_raised]).all()
+    found = np.isfinite(lm.sigma_px)
+    assert found.sum() >= 12 and not (found & is_raised).any()
+    err = np.linalg.norm(lm.uv_px[found] - cam.project(lm.xyz_m[found]), axis=1)
+    assert np.median(err) < 0.1  # the court lines place them, not the 0.3 px clicks
 
 
 def test_bad_sources(tmp_path):

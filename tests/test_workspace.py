@@ -27,12 +27,26 @@ def test_landmarks_round_trip(tmp_path):
         "name", "X", "Y", "Z", "u", "v"]
 
 
+def test_landmark_sigma_column_round_trip(tmp_path):
+    path = tmp_path / "left.csv"
+    lm = Landmarks(("a", "b"), np.zeros((2, 3)), np.ones((2, 2)), np.array([0.02, np.nan]))
+    from hawkeye.workspace import write_landmarks
+
+    write_landmarks(path, lm)
+    back = read_landmarks(path)
+    assert back.sigma_px[0] == pytest.approx(0.02) and np.isnan(back.sigma_px[1])
+    path.write_text("name,X,Y,Z,u,v\na,0,0,0,1,2\n")
+    assert read_landmarks(path).sigma_px is None  # the contract's six columns: all clicks
+
+
 @pytest.mark.parametrize(
     "text, problem",
     [
         ("name,X,Y,Z,u\na,0,0,0,1\n", "missing columns: v"),
         ("name,X,Y,Z,u,v\na,0,0,0,1,\n", "NaN"),
         ("name,X,Y,Z,u,v\na,0,0,0,1,2\na,1,0,0,3,4\n", "repeated"),
+        ("name,X,Y,Z,u,v,sigma_px\na,0,0,0,1,2,-0.1\n", "sigma_px"),
+        ("name,X,Y,Z,u,v,sigma_px\na,0,0,0,1,2,x\n", "sigma_px"),
     ],
 )
 def test_bad_landmark_files_name_the_file(tmp_path, text, problem):
