@@ -1029,6 +1029,27 @@ def run_landmarks(source: str | Path, out: str | Path, clicks_path: str | Path |
     return result
 
 
+def landmarks_from_match(rig_path: str | Path, match_path: str | Path,
+                         config: LandmarkConfig | None = None) -> dict[str, LandmarkResult]:
+    """Both cameras' landmark files from the court lines in a match's videos, started from
+    the rig's clicked landmarks, whose net posts and tape are kept (:func:`run_landmarks`
+    with ``merge_path``). The first time, the clicks are saved as ``<camera>.clicks.csv``;
+    later runs start from that file again, so repeating this is idempotent."""
+    import shutil
+
+    from hawkeye.workspace import Match, Rig
+
+    rig, match = Rig(rig_path), Match(match_path)
+    out = {}
+    for cam in ("left", "right"):
+        clicks = rig.clicks_path(cam)
+        if not clicks.exists():
+            shutil.copyfile(rig.landmarks_path(cam), clicks)
+        out[cam] = run_landmarks(match.video_path(cam), rig.landmarks_path(cam),
+                                 config=config, merge_path=clicks)
+    return out
+
+
 def make_nycu_landmarks(shared_dir: str | Path, workspace: str | Path,
                         config: LandmarkConfig | None = None) -> dict[str, LandmarkResult]:
     """Landmarks of the real NYCU rig (``shared/data/nycu-cv2024-badminton-2cam``).

@@ -329,15 +329,21 @@ def print_summary(result: MatchResult) -> None:
 
 
 def run_demo(workspace: str | Path, rallies: int = 4, seed: int = 2026) -> Path:
-    """Simulate a match and its rig into ``workspace``, calibrate the rig from its landmarks,
-    process the match, and print the report's path. Returns that path."""
+    """Simulate a match and its rig into ``workspace``, place the floor landmarks from the
+    court lines in its videos (keeping the clicked net posts), calibrate the rig, process the
+    match, and print the report's path. Returns that path."""
     from hawkeye import calibration, simulate
+    from hawkeye.landmarks import landmarks_from_match
 
     ws = Path(workspace)
     config = simulate.SimConfig(rallies=rallies, seed=seed, image_size=(1280, 720), fps=120.0)
     t0 = time.perf_counter()
     simulate.simulate_workspace(ws, config, rig_name="demo", match_name="demo", force=True)
     print(f"simulated {rallies} rallies in {time.perf_counter() - t0:.1f} s")
+    for cam, r in landmarks_from_match(ws / "calibration" / "demo", ws / "matches" / "demo"
+                                       ).items():
+        print(f"{cam}: {len(r.landmarks.names)} landmarks from the court lines (line fit RMS "
+              f"{r.rms_px:.2f} px over {r.n_line_points} points) and the clicked net posts")
     calibration.run_calibration(ws / "calibration" / "demo")
     result = process_match_with_progress(ws / "matches" / "demo")
     print_summary(result)

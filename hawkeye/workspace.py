@@ -223,6 +223,11 @@ class Rig:
     def read_landmarks(self, camera: str) -> Landmarks:
         return read_landmarks(self.landmarks_path(camera))
 
+    def clicks_path(self, camera: str) -> Path:
+        """``<camera>.clicks.csv``: the clicked landmarks kept when the court lines replace
+        them in ``<camera>.csv`` (``hawkeye.landmarks.landmarks_from_match``)."""
+        return self.path / f"{camera}.clicks.csv"
+
     def write_landmarks(self, camera: str, landmarks: Landmarks) -> None:
         write_landmarks(self.landmarks_path(camera), landmarks)
 

@@ -100,3 +100,35 @@ def test_start_frame_keeps_video_frame_numbers(processed, workspace, tmp_path):
     assert len(both) > 0.3 * span
     err = ((both[["x", "y", "z"]].to_numpy() - both[["x_t", "y_t", "z_t"]].to_numpy()) ** 2)
     assert float(pd.Series(err.sum(axis=1) ** 0.5).median()) < 0.10  # as the whole run
+
+
+def test_landmarks_from_the_match_videos(workspace, tmp_path):
+    """The court lines in the videos place the floor landmarks; the clicked posts stay."""
+    import numpy as np
+
+    from hawkeye.landmarks import landmarks_from_match
+    from hawkeye.workspace import Rig, read_cameras
+
+    rig = Rig(tmp_path / "rig")
+    shutil.copytree(workspace / "calibration" / "sim", rig.path)
+    truth = read_cameras(workspace / "matches" / "sim" / "truth" / "cameras.json")
+    clicked = {c: rig.read_landmarks(c) for c in ("left", "right")}
+    landmarks_from_match(rig.path, workspace / "matches" / "sim")
+    first = {c: rig.read_landmarks(c) for c in ("left", "right")}
+    for cam in ("left", "right"):
+        lm = first[cam]
+        assert rig.clicks_path(cam).exists()
+        raised = lm.xyz_m[:, 2] > 0
+        assert raised.any() and np.isnan(lm.sigma_px[raised]).all()
+        found = np.isfinite(lm.sigma_px)
+        err = np.linalg.norm(lm.uv_px[found] - truth[cam].project(lm.xyz_m[found]), axis=1)
+        c = clicked[cam]
+        err_c = np.linalg.norm(c.uv_px - truth[cam].project(c.xyz_m), axis=1)
+        # clicks are simulated with 0.3 px noise; the line-placed ones are several times better
+        assert found.sum() >= 10 and np.median(err) < 0.3 * np.median(err_c)
+    landmarks_from_match(rig.path, workspace / "matches" / "sim")  # starts from the clicks
+    again = rig.read_landmarks("left")
+    assert again.names == first["left"].names
+    np.testing.assert_allclose(again.uv_px, first["left"].uv_px, atol=1e-6)
+    result = runner.invoke(app, ["calibrate", str(rig.path)])
+    assert result.exit_code == 0, result.output

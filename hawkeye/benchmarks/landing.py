@@ -528,20 +528,8 @@ class EndToEndConfig:
     landmarks: str = os.environ.get("HAWKEYE_BENCH_LANDMARKS", "lines")
 
 
-def _landmarks_from_lines(rig_dir: Path, mdir: Path) -> None:
-    """Each camera's landmark file from its video's court lines, started from (and keeping
-    the net posts of) the simulated clicks, which stay in ``<camera>.clicks.csv``."""
-    from hawkeye.landmarks import run_landmarks
-
-    for cam in ("left", "right"):
-        clicks = rig_dir / f"{cam}.clicks.csv"
-        if not clicks.exists():
-            shutil.copyfile(rig_dir / f"{cam}.csv", clicks)
-        video = next(p for p in sorted(mdir.glob(f"{cam}.*")) if p.suffix != ".csv")
-        run_landmarks(video, rig_dir / f"{cam}.csv", merge_path=clicks)
-
-
 def _clicks_only(rig_dir: Path) -> None:
+    """Back to the simulated clicks where a run with "lines" replaced them."""
     for cam in ("left", "right"):
         clicks = rig_dir / f"{cam}.clicks.csv"
         if clicks.exists():
@@ -585,6 +573,7 @@ def run_end_to_end(quick: bool, cfg: EndToEndConfig | None = None) -> pd.DataFra
     """Rendered matches through the full pipeline (simulate, calibrate from the landmarks with
     the bootstrap uncertainty, process), scored against the simulator's truth."""
     from hawkeye import calibration, pipeline
+    from hawkeye.landmarks import landmarks_from_match
 
     if cfg is None:
         cfg = EndToEndConfig(matches_per_rig=1, rallies=2) if quick else EndToEndConfig()
@@ -599,7 +588,7 @@ def run_end_to_end(quick: bool, cfg: EndToEndConfig | None = None) -> pd.DataFra
         t0 = time.perf_counter()
         rig_dir, mdir = ws / "calibration" / "bench", ws / "matches" / "bench"
         if cfg.landmarks == "lines":
-            _landmarks_from_lines(rig_dir, mdir)
+            landmarks_from_match(rig_dir, mdir)
         else:
             _clicks_only(rig_dir)
         calibration.run_calibration(rig_dir, echo=lambda _line: None)
