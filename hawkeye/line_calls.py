@@ -104,6 +104,12 @@ class CallConfig:
     # a shot whose flight meets the floor this long before the next shot starts ends the
     # rally (hit times are known to a frame or two; a shuttle on the floor is not played)
     landing_split_s: float = 0.05
+    # ... and so does a shot lost from sight before the floor (out of view, hidden) whose
+    # flight meets it within unseen_max_s of its last point and this long before the next
+    # shot: nobody returns a shuttle a second after it has landed. Its rally gets a row
+    # that says the landing was not seen, not the next rally's serve.
+    unseen_split_s: float = 1.0
+    unseen_max_s: float = 0.5
     # a flight over the net starts the play of a rally: a physical fit of at least this many
     # points, crossing the net plane or first seen leaving it at least this fast
     serve_min_points: int = 10
@@ -249,8 +255,10 @@ def _split_at_landings(track: records.Track, shot_fits: list[_ShotFit], fps: flo
         group.append(sf)
         if len(group) >= 2 and not (sf.fit.ok and sf.fit.model == "drag"):
             group[-1] = _merged_last(track, group[-2], sf, config)
-        if k + 1 < len(shot_fits) and _lands_before(group[-1], shot_fits[k + 1].hit_t, fps,
-                                                    frame0, config):
+        if k + 1 < len(shot_fits) and (
+                _lands_before(group[-1], shot_fits[k + 1].hit_t, fps, frame0, config)
+                or _lands_unseen_before(group[-1], shot_fits[k + 1].hit_t, fps, frame0,
+                                        config)):
             groups.append([])
     return [g for g in groups if g]
 
@@ -265,6 +273,19 @@ def _lands_before(sf: _ShotFit, next_hit_t: float, fps: float, frame0: float,
     c = contact(fit, fps, frame0, horizon_s=config.max_landing_gap_s,
                 floor_z_m=config.fit.floor_z_m)
     return c.ok and _near_the_data(c, config) and c.t_s + config.landing_split_s < next_hit_t
+
+
+def _lands_unseen_before(sf: _ShotFit, next_hit_t: float, fps: float, frame0: float,
+                         config: CallConfig) -> bool:
+    """The shot's drag flight (of at least ``serve_min_points`` points) meets the floor at
+    most ``unseen_max_s`` past its last point and ``unseen_split_s`` before ``next_hit_t``."""
+    fit = sf.fit
+    if not (fit.ok and fit.model == "drag" and sf.n_points >= config.serve_min_points
+            and np.isfinite(next_hit_t)):
+        return False
+    c = contact(fit, fps, frame0, horizon_s=config.unseen_max_s,
+                floor_z_m=config.fit.floor_z_m)
+    return c.ok and c.t_s + config.unseen_split_s < next_hit_t
 
 
 def _near_the_data(c: Contact, config: CallConfig) -> bool:

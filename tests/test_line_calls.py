@@ -186,6 +186,35 @@ def test_rallies_the_tracker_ran_together_are_split_at_the_landing(rig):
     np.testing.assert_array_equal(calls.track.shot[~is_junk], track.shot)
 
 
+def test_rallies_run_together_are_split_where_the_first_is_lost_from_sight(rig):
+    """The first rally's last flight is lost 1.5 m above the floor (out of view) and the
+    tracker hands both rallies over as one: the first gets a row saying its landing was not
+    seen, the second keeps its own landing and its serve call."""
+    rng = np.random.default_rng(12)
+    track, shots, _ = simulate_match_3d(rng, rig, "singles", 2, Sim3DConfig(max_shots=2))
+    first = track.select(track.rally == 1)
+    last = first.shot == first.shot.max()
+    hidden = last & (first.xyz_meas_m[:, 2] < 1.5) & (first.frame > first.frame[last][0] + 10)
+    first = first.select(~hidden)
+    second = track.select(track.rally == 2)
+    assert (second.frame.min() - first.frame.max()) / FPS > 1.5  # the players' pause
+    n1 = int(first.shot.max())
+    merged = records.Track.concat([first, second])
+    merged = replace(merged, rally=np.ones(len(merged), int),
+                     shot=np.r_[first.shot, second.shot + n1])
+    one = records.Shots(np.ones(len(shots), int), np.arange(1, len(shots) + 1),
+                        shots.first_frame, shots.last_frame, shots.hit_frame,
+                        shots.hit_xyz_m, np.array(["hit"] * len(shots), dtype=object))
+    calls = judge_match(merged, one, "singles", FPS, FIT_ONLY)
+    apart = judge_match(track, shots, "singles", FPS, FIT_ONLY)
+    assert list(calls.landings.status) == ["lost", "landed"]
+    assert calls.landings.call.iloc[0] == "NONE"
+    np.testing.assert_allclose(calls.landings[["x_m", "y_m"]].iloc[1],
+                               apart.landings[["x_m", "y_m"]].iloc[1])
+    serves = calls.shots[calls.shots.shot == 1]
+    assert list(serves.serve_call) == list(apart.shots[apart.shots.shot == 1].serve_call)
+
+
 def _single_shot_rally(rng, cams, p0, v0, keep=slice(None), occluded=(0, 6)):
     p0, v0 = np.asarray(p0, float), np.asarray(v0, float)
     _, ps, _, tc = flight.integrate_until_floor(p0, v0)

@@ -354,14 +354,19 @@ def _detect_video(match, cams):
 
 
 def _cameras_for(match, rig_dir, echo) -> dict[str, CameraModel]:
-    """Calibrated cameras from the simulated landmarks (hawkeye.calibration), else the truth."""
+    """Calibrated cameras: the floor landmarks from the court lines in the match's videos
+    (started from the simulated clicks, whose net posts are kept), then Tsai; else the truth."""
     from hawkeye.workspace import Rig, read_cameras
 
     try:
         from hawkeye import calibration
+        from hawkeye.landmarks import landmarks_from_match
 
+        found = landmarks_from_match(rig_dir, match.path)
         cams = calibration.calibrate_rig(Rig(rig_dir)).cameras
-        echo("  cameras: calibrated from the simulated landmarks (hawkeye.calibration)")
+        n = "/".join(str(len(r.landmarks.names)) for r in found.values())
+        echo(f"  cameras: calibrated (hawkeye.calibration) from {n} landmarks, the floor ones "
+             "from the court lines in the videos, the net posts clicked")
         return cams
     except Exception as e:  # noqa: BLE001 - any failure falls back to the truth, said aloud
         echo(f"  cameras: TRUE cameras from truth/cameras.json (calibration unavailable: {e})")
