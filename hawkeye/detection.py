@@ -460,7 +460,6 @@ class ShuttleDetector:
         # passing a player would be grouped with him, so one pixel less when reduced
         k = int(round(gap / self.d)) - (1 if self.d > 1 else 0)
         self.group_kernel = np.ones((k, k), np.uint8) if k > 1 else None
-        self.spot_close_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
         step = max(_SUBSAMPLE_STEP, int(np.sqrt(h * w / 12000.0)))  # ~12k samples
         self.grid = (slice(step // 2, None, step),) * 2
         self.threshold = None
@@ -649,14 +648,10 @@ class ShuttleDetector:
             here = gray[y0:y1, x0:x1]
             moved = cv2.max(cv2.absdiff(here, self.prev_gray[0][y0:y1, x0:x1]),
                             cv2.absdiff(here, self.prev_gray[1][y0:y1, x0:x1]))
-            bright = ((hat > c.spot_contrast_sigma * local_sigma) & (fg[y0:y1, x0:x1] > 0)
-                      & (labels[y0:y1, x0:x1] == label))
-            accept = bright & (moved > c.spot_moved_sigma * local_sigma)
-            # a slow shuttle's core overlaps its last position and did not change: close
-            # such holes (within the bright spot), or the spot splits in two off-centre ones
-            mask = cv2.morphologyEx(accept.astype(np.uint8) * 255, cv2.MORPH_CLOSE,
-                                    self.spot_close_kernel)
-            mask[~bright] = 0
+            accept = ((hat > c.spot_contrast_sigma * local_sigma) & (fg[y0:y1, x0:x1] > 0)
+                      & (labels[y0:y1, x0:x1] == label)
+                      & (moved > c.spot_moved_sigma * local_sigma))
+            mask = accept.astype(np.uint8) * 255
             n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8,
                                                              ltype=cv2.CV_32S)
             if n <= 1:
