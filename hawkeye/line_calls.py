@@ -46,6 +46,7 @@ the net), ``lost`` (the track ends high up or the flight never reaches the floor
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -137,12 +138,15 @@ class MatchCalls:
     """``landings``: one row per rally (LANDING_COLUMNS). ``shots``: one row per shot
     (SHOT_COLUMNS). ``fits``: (rally, shot) -> FlightFit, for trajectory output.
     ``track``: the tracker's track renumbered to these rallies and shots (frames outside
-    any played rally: rally 0, shot 0)."""
+    any played rally: rally 0, shot 0). ``call_seconds``: rally -> compute seconds of
+    what its call needs once the shuttle is down (the last shot's fit and the landing row
+    with its uncertainty); a live system fits the earlier shots during the rally."""
 
     landings: pd.DataFrame
     shots: pd.DataFrame
     track: records.Track  # the input track with the played rallies' numbers
     fits: dict = field(default_factory=dict)
+    call_seconds: dict = field(default_factory=dict)
 
 
 def margin_normal(xy_m: np.ndarray, area: court.Area, eps_m: float = 1e-5) -> np.ndarray:
@@ -191,6 +195,7 @@ class _ShotFit:
     tracker_end: str
     hit_xyz: np.ndarray
     data: tuple = ()  # (time_s, xyz_m, cov_m2) the fit saw
+    fit_s: float = 0.0  # compute seconds of the fit
 
 
 def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps: float,
@@ -206,24 +211,27 @@ def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps
     """
     court.check_discipline(discipline)
     frame0 = _frame0(track, fps)
-    landing_rows, shot_rows, fits, renumber = [], [], {}, {}
+    landing_rows, shot_rows, fits, renumber, call_s = [], [], {}, {}, {}
     for tracked in _rallies(track, shots):
         shot_fits = _fit_rally(track, shots, tracked, fps, frame0, config)
         rallies, groups = [], _split_at_landings(track, shot_fits, fps, frame0, config)
         for group in groups:
+            t0 = time.perf_counter()
             landing, land_contact = _landing_row(0, group, discipline, fps, frame0, config,
                                                  calibration)
+            landing_s = time.perf_counter() - t0 + group[-1].fit_s
             played = _in_play(group, landing["status"] == "landed", config)
             if played:
-                rallies.append((played, landing, land_contact))
+                rallies.append((played, landing, land_contact, landing_s))
         if not rallies:  # nothing in play: one row that says what was tracked
             whole = [sf for g in groups for sf in g]
             landing, land_contact = _landing_row(0, whole, discipline, fps, frame0, config,
                                                  calibration)
-            rallies = [(whole, landing, land_contact)]
-        for played, landing, land_contact in rallies:
+            rallies = [(whole, landing, land_contact, float("nan"))]
+        for played, landing, land_contact, landing_s in rallies:
             rally = len(landing_rows) + 1  # numbered once kept
             landing["rally"] = rally
+            call_s[rally] = landing_s
             renumber.update({(sf.rally, sf.shot): (rally, k) for k, sf in enumerate(played, 1)})
             played = [replace(sf, rally=rally, shot=k) for k, sf in enumerate(played, start=1)]
             fits.update({(sf.rally, sf.shot): sf.fit for sf in played})
@@ -233,7 +241,7 @@ def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps
     landings = pd.DataFrame(landing_rows, columns=LANDING_COLUMNS)
     shot_df = pd.DataFrame(shot_rows, columns=SHOT_COLUMNS)
     return MatchCalls(landings=landings, shots=shot_df, fits=fits,
-                      track=_renumbered(track, renumber))
+                      track=_renumbered(track, renumber), call_seconds=call_s)
 
 
 def _renumbered(track: records.Track, renumber: dict) -> records.Track:
@@ -365,14 +373,16 @@ def _fit_rally(track: records.Track, shots: records.Shots, rally: int, fps: floa
         sel = ((track.rally == rally) & (track.shot == s) & track.measured.astype(bool)
                & np.all(np.isfinite(track.xyz_meas_m), axis=1))
         t = track.time_s[sel]
+        t0 = time.perf_counter()
         fit = fit_flight(t, track.xyz_meas_m[sel], track.cov_meas_m2[sel], config.fit)
+        fit_s = time.perf_counter() - t0
         hit_frame = float(shots.hit_frame[i])
         hit_t = (hit_frame - frame0) / fps if np.isfinite(hit_frame) else (
             float(t.min()) if len(t) else float("nan"))
         t_end = float(t.max()) if len(t) else float("nan")
         out.append(_ShotFit(rally, s, fit, hit_t, t_end, int(sel.sum()), str(shots.end[i]),
                             np.asarray(shots.hit_xyz_m[i], dtype=float),
-                            (t, track.xyz_meas_m[sel], track.cov_meas_m2[sel])))
+                            (t, track.xyz_meas_m[sel], track.cov_meas_m2[sel]), fit_s))
     return out
 
 
@@ -382,14 +392,16 @@ def _merged_last(track: records.Track, prev: _ShotFit, last: _ShotFit, config: C
     a spurious hit: if both together fit one drag flight, use it for the landing."""
     sel = ((track.rally == last.rally) & np.isin(track.shot, [prev.shot, last.shot])
            & track.measured.astype(bool) & np.all(np.isfinite(track.xyz_meas_m), axis=1))
+    t0 = time.perf_counter()
     fit = fit_flight(track.time_s[sel], track.xyz_meas_m[sel], track.cov_meas_m2[sel],
                      config.fit)
+    fit_s = last.fit_s + time.perf_counter() - t0
     in_last = track.shot[sel] == last.shot
     explained = fit.inliers[in_last].sum() >= 0.8 * (~fit.after_contact[in_last]).sum()
     if not (fit.ok and fit.model == "drag" and explained):
         return last
     fit = replace(fit, reason=f"shots {prev.shot} and {last.shot} fitted as one flight")
-    return replace(last, fit=fit, n_points=int(sel.sum()),
+    return replace(last, fit=fit, n_points=int(sel.sum()), fit_s=fit_s,
                    data=(track.time_s[sel], track.xyz_meas_m[sel], track.cov_meas_m2[sel]))
 
 

@@ -60,6 +60,8 @@ class MatchResult:
     seconds: float
     stage_seconds: dict = field(default_factory=dict)
     epipolar_gate_px: float = float("nan")  # the stereo pairing gate used (undistorted px)
+    call_seconds: dict = field(default_factory=dict)  # rally -> compute its call needs after
+    # the floor contact (line_calls.MatchCalls.call_seconds)
 
 
 def _check_cameras(
@@ -281,6 +283,7 @@ def process_match(
         seconds=time.perf_counter() - start,
         stage_seconds=timings,
         epipolar_gate_px=float(used.get("epipolar_gate_px", float("nan"))),
+        call_seconds=dict(calls.call_seconds),
     )
 
 

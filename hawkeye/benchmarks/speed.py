@@ -34,7 +34,7 @@ def _match(quick: bool) -> Path:
     """The cached benchmark match (simulated on first use)."""
     from hawkeye import calibration, simulate
 
-    rallies = 1 if quick else 5
+    rallies = 1 if quick else 6  # 5 rallies came to 53 s; the issue asks for >= 60 s
     ws = CACHE / f"bench-speed-{SIZE[0]}x{SIZE[1]}-{rallies}r"
     match = ws / "matches" / "speed"
     if not (match / "match.json").exists():
@@ -73,6 +73,7 @@ def _process_child(match: str, max_frames: int | None, queue, downscale: int | N
         "stages": dict(result.stage_seconds),
         "peak_mb": peak_mb,
         "landings": result.landings,
+        "call_seconds": result.call_seconds,
         "trajectory": result.trajectory,
         "shots": result.shots,
     })
@@ -90,11 +91,11 @@ def _run_child(match: Path, max_frames: int | None, downscale: int | None = None
 
 def _latency(run: dict, fps: float) -> pd.DataFrame:
     """Per landing: stream seconds from the contact until the tracker's last frame of the
-    rally's track (when it could decide), plus the compute share of the fit stage."""
+    rally's track (when it could decide), plus the compute its call needs after that (the
+    last shot's fit and the landing row with its calibration uncertainty, timed in this
+    run: ``MatchResult.call_seconds``; the earlier shots are fitted while play goes on)."""
     landings, traj = run["landings"], run["trajectory"]
     rows = []
-    n_rallies = max(len(landings), 1)
-    fit_per_rally = run["stages"].get("fit", 0.0) / n_rallies
     for row in landings.itertuples():
         if not np.isfinite(getattr(row, "frame", np.nan)):
             continue
@@ -102,8 +103,9 @@ def _latency(run: dict, fps: float) -> pd.DataFrame:
         if rally.empty:
             continue
         wait_s = max(float(rally["frame"].max()) - float(row.frame), 0.0) / fps
+        compute_s = float(run["call_seconds"].get(row.rally, float("nan")))
         rows.append({"rally": row.rally, "wait_after_contact_s": wait_s,
-                     "compute_s": fit_per_rally, "latency_s": wait_s + fit_per_rally})
+                     "compute_s": compute_s, "latency_s": wait_s + compute_s})
     return pd.DataFrame(rows)
 
 
@@ -115,6 +117,8 @@ def run(quick: bool = False) -> None:
     match = Match(match_path)
     n_total = int(pd.read_csv(match.truth_path("trajectory.csv"))["frame"].max()) + 1
     print(f"match: {match_path} ({n_total} frames at least, {n_total / FPS:.0f} s)")
+    if not quick and n_total / FPS < 60.0:
+        print("  note: shorter than the 60 s the benchmark should cover")
 
     t0 = time.perf_counter()
     decode_fps = decode_only_rate(match.video_path("left"), match.video_path("right"),
