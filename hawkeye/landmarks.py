@@ -813,7 +813,8 @@ def projected_landmark_sigma_px(rms_px: float, n_points: int, with_kappa2: bool)
 def merge_clicked(found: Landmarks, clicked: Landmarks) -> Landmarks:
     """The found landmarks plus the clicked ones the finder does not give (net-post tops and
     tape, crossings it could not verify), those without a ``sigma_px`` of their own (clicks)."""
-    extra = np.array([n not in set(found.names) for n in clicked.names], dtype=bool)
+    have = set(found.names)
+    extra = np.array([n not in have for n in clicked.names], dtype=bool)
     more = clicked.subset(extra)
     sig_found = found.sigma_px if found.sigma_px is not None else np.full(len(found.names),
                                                                           np.nan)

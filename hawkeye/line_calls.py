@@ -263,37 +263,31 @@ def _split_at_landings(track: records.Track, shot_fits: list[_ShotFit], fps: flo
         group.append(sf)
         if len(group) >= 2 and not (sf.fit.ok and sf.fit.model == "drag"):
             group[-1] = _merged_last(track, group[-2], sf, config)
-        if k + 1 < len(shot_fits) and (
-                _lands_before(group[-1], shot_fits[k + 1].hit_t, fps, frame0, config)
-                or _lands_unseen_before(group[-1], shot_fits[k + 1].hit_t, fps, frame0,
-                                        config)):
+        if k + 1 < len(shot_fits) and _lands_before(group[-1], shot_fits[k + 1].hit_t, fps,
+                                                    frame0, config):
             groups.append([])
     return [g for g in groups if g]
 
 
 def _lands_before(sf: _ShotFit, next_hit_t: float, fps: float, frame0: float,
                   config: CallConfig) -> bool:
-    """The shot's drag flight meets the floor (a landing by ``_landing_row``'s rules: near
-    the data, from a low last point) at least ``landing_split_s`` before ``next_hit_t``."""
+    """The shot's drag flight meets the floor before ``next_hit_t``: as a landing
+    (``_landing_row``'s rules: near the data, from a low last point) at least
+    ``landing_split_s`` before it; or, lost from sight with at least ``serve_min_points``
+    points, within ``unseen_max_s`` of its last point and ``unseen_split_s`` before it."""
     fit = sf.fit
     if not (fit.ok and fit.model == "drag" and np.isfinite(next_hit_t)):
         return False
-    c = contact(fit, fps, frame0, horizon_s=config.max_landing_gap_s,
+    # the first contact within the longer horizon is the first within the shorter one too
+    c = contact(fit, fps, frame0, horizon_s=max(config.max_landing_gap_s, config.unseen_max_s),
                 floor_z_m=config.fit.floor_z_m)
-    return c.ok and _near_the_data(c, config) and c.t_s + config.landing_split_s < next_hit_t
-
-
-def _lands_unseen_before(sf: _ShotFit, next_hit_t: float, fps: float, frame0: float,
-                         config: CallConfig) -> bool:
-    """The shot's drag flight (of at least ``serve_min_points`` points) meets the floor at
-    most ``unseen_max_s`` past its last point and ``unseen_split_s`` before ``next_hit_t``."""
-    fit = sf.fit
-    if not (fit.ok and fit.model == "drag" and sf.n_points >= config.serve_min_points
-            and np.isfinite(next_hit_t)):
+    if not c.ok:
         return False
-    c = contact(fit, fps, frame0, horizon_s=config.unseen_max_s,
-                floor_z_m=config.fit.floor_z_m)
-    return c.ok and c.t_s + config.unseen_split_s < next_hit_t
+    seen = _near_the_data(c, config) and c.t_s + config.landing_split_s < next_hit_t
+    unseen = (sf.n_points >= config.serve_min_points
+              and c.extrapolated_s <= config.unseen_max_s
+              and c.t_s + config.unseen_split_s < next_hit_t)
+    return bool(seen or unseen)
 
 
 def _near_the_data(c: Contact, config: CallConfig) -> bool:

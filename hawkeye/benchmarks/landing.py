@@ -530,10 +530,12 @@ class EndToEndConfig:
 
 def _clicks_only(rig_dir: Path) -> None:
     """Back to the simulated clicks where a run with "lines" replaced them."""
+    from hawkeye.workspace import Rig
+
+    rig = Rig(rig_dir)
     for cam in ("left", "right"):
-        clicks = rig_dir / f"{cam}.clicks.csv"
-        if clicks.exists():
-            shutil.copyfile(clicks, rig_dir / f"{cam}.csv")
+        if rig.clicks_path(cam).exists():
+            shutil.copyfile(rig.clicks_path(cam), rig.landmarks_path(cam))
 
 
 def _e2e_matches(cfg: EndToEndConfig) -> list[tuple[str, str, int]]:
