@@ -412,11 +412,12 @@ PENALTY_PX = 1e4  # residual for a parameter vector that puts a landmark behind 
 
 def _refine(p: _Params, xyz: np.ndarray, uv: np.ndarray, free: Sequence[str], r0: float,
             max_nfev: int, with_cov: bool = False, robust_px: float = 0.0,
-            weights: np.ndarray | None = None) -> _Params | tuple[_Params, np.ndarray]:
+            weights: np.ndarray | None = None,
+            var_floor: float = 0.0) -> _Params | tuple[_Params, np.ndarray]:
     """Least squares on the named parameters (rvec, T, f, kappa1, cx, cy, sx, tz).
 
     weights : (N,) per landmark, click sigma / landmark sigma (None: all 1); residuals are
-    multiplied by them, so s^2 below is the variance of a click.
+    multiplied by them, so s^2 below is the variance of a click, at least ``var_floor``.
     with_cov : also return the (n, n) covariance of the free parameters, s^2 (J^T J)^-1 with
     s^2 the residual variance (Gauss-Newton approximation at the minimum).
     robust_px : > 0 uses the soft-L1 loss with this scale (pixels), so that a wrongly clicked
@@ -462,7 +463,7 @@ def _refine(p: _Params, xyz: np.ndarray, uv: np.ndarray, free: Sequence[str], r0
         return unpack(sol.x)
     dof = max(uv.size - len(x0), 1)
     with np.errstate(all="ignore"):
-        cov = np.linalg.pinv(sol.jac.T @ sol.jac) * (2.0 * sol.cost / dof)
+        cov = np.linalg.pinv(sol.jac.T @ sol.jac) * max(2.0 * sol.cost / dof, var_floor)
     return unpack(sol.x), cov
 
 
@@ -572,6 +573,9 @@ def _fit_once(xyz: np.ndarray, uv: np.ndarray, start: Intrinsics, fixed: bool,
     R, T, f, sx = s1
     r0 = 0.5 * float(np.hypot(*start.image_size))
     rob = config.robust_scale_px if robust else 0.0
+    # landmarks with their own sigma (weights != 1): a fit better than the stated sigmas does
+    # not shrink the covariance (line-placed landmarks agree with a camera model by making)
+    vf = config.click_sigma_px**2 if w is not None and np.any(w != 1.0) else 0.0
     if fixed:
         p = _Params(R, T, start.f_px, start.cx, start.cy, start.sx, start.kappa1)
         xy = np.column_stack([(uv_s1[:, 0] - p.cx) / p.sx, uv_s1[:, 1] - p.cy])
@@ -585,7 +589,7 @@ def _fit_once(xyz: np.ndarray, uv: np.ndarray, start: Intrinsics, fixed: bool,
         if p.project(xyz) is None:
             return _Fit(False, "the court lies behind the camera with these intrinsics",
                         model=model)
-        full, cov = _refine(p, xyz, uv, ["rvec", "T"], r0, config.max_nfev, True, rob, w)
+        full, cov = _refine(p, xyz, uv, ["rvec", "T"], r0, config.max_nfev, True, rob, w, vf)
         return _finish(full, p, p, xyz, model, _centre_sigma(full, cov))
     linear = _Params(R, T, f, start.cx, start.cy, sx, 0.0)
     if config.optimiser == "willson-lmdif":
@@ -596,21 +600,21 @@ def _fit_once(xyz: np.ndarray, uv: np.ndarray, start: Intrinsics, fixed: bool,
     if config.fit_principal_point_px:
         free += ["cx", "cy"]
     known_sx = _Params(basic.R, basic.T, basic.f, basic.cx, basic.cy, start.sx, basic.kappa1)
-    full, cov = _refine(known_sx, xyz, uv, free, r0, config.max_nfev, True, rob, w)
+    full, cov = _refine(known_sx, xyz, uv, free, r0, config.max_nfev, True, rob, w, vf)
     if config.fit_sx and not coplanar:
         with_sx, cov_sx = _refine(basic, xyz, uv, free + ["sx"], r0, config.max_nfev, True,
-                                  rob, w)
+                                  rob, w, vf)
         # fit sx only where the landmarks determine it (a few off-plane points do not)
         if np.sqrt(cov_sx[-1, -1]) <= config.sx_max_sigma:
             full, cov = with_sx, cov_sx
             free = free + ["sx"]
-    full, cov = _maybe_kappa2(full, cov, free, xyz, uv, r0, config, rob, w)
+    full, cov = _maybe_kappa2(full, cov, free, xyz, uv, r0, config, rob, w, vf)
     return _finish(full, linear, basic, xyz, model, _centre_sigma(full, cov))
 
 
 def _maybe_kappa2(full: _Params, cov: np.ndarray, free: list[str], xyz, uv, r0: float,
-                  config: TsaiConfig, rob: float, w: np.ndarray | None = None
-                  ) -> tuple[_Params, np.ndarray]:
+                  config: TsaiConfig, rob: float, w: np.ndarray | None = None,
+                  vf: float = 0.0) -> tuple[_Params, np.ndarray]:
     """A second radial term for wide-angle lenses, fitted in the final refinement.
 
     ``fit_kappa2 = "auto"`` keeps it only where the landmarks determine it: its value must
@@ -620,7 +624,7 @@ def _maybe_kappa2(full: _Params, cov: np.ndarray, free: list[str], xyz, uv, r0: 
     if config.fit_kappa2 == "never":
         return full, cov
     with_k2, cov_k2 = _refine(full, xyz, uv, free + ["kappa2"], r0, config.max_nfev, True,
-                              rob, w)
+                              rob, w, vf)
     value, sigma = with_k2.kappa2 * r0**4, float(np.sqrt(max(cov_k2[-1, -1], 0.0)))
     if with_k2.project(xyz) is None:
         return full, cov

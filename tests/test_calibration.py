@@ -513,3 +513,19 @@ def test_bootstrap_draws_each_landmarks_own_noise():
                                      xyz, 24, np.random.default_rng(0))
     assert np.median(np.std([s.project(xyz) for s in clicks_only], axis=0)[floor]) > \
         3 * np.median(spread[floor])
+
+
+def test_stated_sigmas_are_a_floor_for_the_fits_own_uncertainty():
+    """Landmarks placed from a fitted model agree with a camera by construction: the centre's
+    1-sigma must not shrink below what their stated sigmas give."""
+    rng = np.random.default_rng(25)
+    cam = make_rig("wide", (1280, 720), rng)["left"]
+    names, xyz, _, sigma = mixed_landmarks(cam, rng)
+    exact = cam.project(xyz)  # no noise at all: the residual variance is ~0
+    r = calibrate_tsai(xyz, exact, cam.image_size, names=names, sigma_px=sigma)
+    noisy = mixed_landmarks(cam, np.random.default_rng(26))[2]
+    r_noisy = calibrate_tsai(xyz, noisy, cam.image_size, names=names, sigma_px=sigma)
+    assert r.success and r_noisy.success
+    # the same design and stated sigmas: the same order of uncertainty, not ~0
+    ratio = np.linalg.norm(r.centre_sigma_m) / np.linalg.norm(r_noisy.centre_sigma_m)
+    assert 0.5 < ratio < 2.0
