@@ -816,11 +816,13 @@ def merge_clicked(found: Landmarks, clicked: Landmarks) -> Landmarks:
     have = set(found.names)
     extra = np.array([n not in have for n in clicked.names], dtype=bool)
     more = clicked.subset(extra)
-    sig_found = found.sigma_px if found.sigma_px is not None else np.full(len(found.names),
-                                                                          np.nan)
-    sig_more = more.sigma_px if more.sigma_px is not None else np.full(len(more.names), np.nan)
+
+    def sigma(lm: Landmarks) -> np.ndarray:  # NaN: a click
+        return lm.sigma_px if lm.sigma_px is not None else np.full(len(lm.names), np.nan)
+
     return Landmarks(found.names + more.names, np.r_[found.xyz_m, more.xyz_m].reshape(-1, 3),
-                     np.r_[found.uv_px, more.uv_px].reshape(-1, 2), np.r_[sig_found, sig_more])
+                     np.r_[found.uv_px, more.uv_px].reshape(-1, 2),
+                     np.r_[sigma(found), sigma(more)])
 
 
 def draw_overlay(image_bgr: np.ndarray, camera: CameraModel | None,
