@@ -132,11 +132,16 @@ class FrameState:
 
 def _accel(states: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
     """(M, 3) acceleration of (M, 6) states: drag flight, or none for a shuttle at rest."""
-    v = states[:, 3:]
+    return _accel_zv(states[:, 2], states[:, 3:], cfg)
+
+
+def _accel_zv(z: np.ndarray, v: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
+    """(M, 3) acceleration at heights z (M,) and velocities v (M, 3) (only the height of the
+    position matters: a shuttle at rest on the floor does not accelerate)."""
     speed = np.sqrt(np.einsum("ij,ij->i", v, v))
     a = -(flight.G_MPS2 / cfg.terminal_speed_mps**2) * speed[:, None] * v
     a[:, 2] -= flight.G_MPS2  # the drag flight of flight.acceleration, inlined for speed
-    resting = (states[:, 2] < cfg.still_height_m) & (speed < cfg.still_speed_mps)
+    resting = (z < cfg.still_height_m) & (speed < cfg.still_speed_mps)
     if resting.any():
         a[resting] = 0.0
     return a
@@ -157,18 +162,21 @@ def propagate(states: np.ndarray, dt_s: float, cfg: TrackerConfig) -> np.ndarray
 
 
 def _rk4(s: np.ndarray, h: float, n: int, cfg: TrackerConfig) -> np.ndarray:
+    p, v = s[:, :3], s[:, 3:]
+    z = p[:, 2]
     for _ in range(n):
-        p, v = s[:, :3], s[:, 3:]
-        a1 = _accel(s, cfg)
+        vz = v[:, 2]
+        a1 = _accel_zv(z, v, cfg)
         v2 = v + 0.5 * h * a1
-        a2 = _accel(np.hstack([p + 0.5 * h * v, v2]), cfg)
+        a2 = _accel_zv(z + 0.5 * h * vz, v2, cfg)
         v3 = v + 0.5 * h * a2
-        a3 = _accel(np.hstack([p + 0.5 * h * v2, v3]), cfg)
+        a3 = _accel_zv(z + 0.5 * h * v2[:, 2], v3, cfg)
         v4 = v + h * a3
-        a4 = _accel(np.hstack([p + h * v3, v4]), cfg)
-        s = np.hstack([p + h * (v + 2 * v2 + 2 * v3 + v4) / 6.0,
-                       v + h * (a1 + 2 * a2 + 2 * a3 + a4) / 6.0])
-    return s
+        a4 = _accel_zv(z + h * v3[:, 2], v4, cfg)
+        p = p + h * (v + 2 * v2 + 2 * v3 + v4) / 6.0
+        v = v + h * (a1 + 2 * a2 + 2 * a3 + a4) / 6.0
+        z = p[:, 2]
+    return np.hstack([p, v])
 
 
 def _transition(x: np.ndarray, dt_s: float, cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -265,6 +273,7 @@ class ShuttleTracker:
         self._chains: list[list[int]] = []
         self._still_spots: list[list] = []  # [xyz, last frame seen]
         self._store: list[tuple] = []  # (frame, xyz, cov, uv_l, uv_r)
+        self._R: list[np.ndarray] = []  # each stored point's measurement covariance (3, 3)
         self._last_frame: int | None = None
         self._next_id = 0
         self._free_by_frame: dict[int, list[int]] = {}
@@ -281,9 +290,11 @@ class ShuttleTracker:
                 self._step(f, [])
         self._last_frame = frame
         ids = []
+        R = self.cfg.meas_inflation * points.cov_m2 + self.cfg.meas_floor_m**2 * np.eye(3)
         for k in range(len(points)):
             self._store.append((frame, points.xyz_m[k], points.cov_m2[k],
                                 points.uv_left[k], points.uv_right[k]))
+            self._R.append(R[k])
             ids.append(len(self._store) - 1)
         return self._step(frame, ids)
 
@@ -313,9 +324,9 @@ class ShuttleTracker:
                           best.track_id)
 
     def _measurement(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        _, xyz, cov, _, _ = self._store[i]
-        R = self.cfg.meas_inflation * cov + self.cfg.meas_floor_m**2 * np.eye(3)
-        return xyz, R
+        """Point i's position and measurement covariance: its triangulation covariance,
+        inflated, plus a floor (computed once, when the point is stored)."""
+        return self._store[i][1], self._R[i]
 
     def _advance_tracks(self, frame: int, ids: list[int]) -> set[int]:
         """Predict every live track, give each at most one candidate (greedy on the
@@ -392,12 +403,13 @@ class ShuttleTracker:
 
     # -- track initiation ---------------------------------------------------------------------
 
-    def _extension_scores(self, chain: list[int], free: list[int],
-                          prediction: tuple | None) -> np.ndarray:
-        """(len(free),) chi-square scores of appending each of this frame's free points to a
-        chain (inf where implausible). ``prediction`` (position, covariance without the new
-        point's; None for a one-point chain) depends only on the chain and the frame, so
-        the caller makes it once for all the points.
+    def _extension_scores(self, chains: list[list[int]], free: list[int],
+                          predictions: list[tuple] | None) -> np.ndarray:
+        """(len(chains), len(free)) chi-square scores of appending each of this frame's free
+        points to each chain (inf where implausible); the chains are all one point long, or
+        all longer. ``predictions`` (per chain: position, covariance without the new point's;
+        None for one-point chains) depend only on the chain and the frame, so they are made
+        once for all the points.
 
         Two points: within reach of the fastest shuttle. Three: the drag prediction from the
         last two, gated with the covariance of the second difference and a generous model
@@ -407,15 +419,18 @@ class ShuttleTracker:
         """
         f_p = self._store[free[0]][0]
         p = np.array([self._store[i][1] for i in free])  # (K, 3)
-        f_q, q = self._store[chain[-1]][:2]
-        if len(chain) == 1:
-            dist = np.linalg.norm(p - q, axis=1)
+        if predictions is None:
+            f_q = np.array([self._store[c[-1]][0] for c in chains], float)
+            q = np.array([self._store[c[-1]][1] for c in chains])  # (C, 3)
+            dist = np.linalg.norm(p[None, :, :] - q[:, None, :], axis=2)
             reach = self.cfg.init_max_speed_mps * (f_p - f_q) * self.dt
-            return np.where(dist <= reach, 0.0, np.inf)
-        pred, S0 = prediction
-        R = np.array([self._measurement(i)[1] for i in free])  # (K, 3, 3)
-        y = p - pred
-        d2 = np.einsum("ki,ki->k", y, np.linalg.solve(S0[None] + R, y[:, :, None])[:, :, 0])
+            return np.where(dist <= reach[:, None], 0.0, np.inf)
+        pred = np.array([x for x, _ in predictions])  # (C, 3)
+        S0 = np.array([S for _, S in predictions])  # (C, 3, 3)
+        R = np.array([self._R[i] for i in free])  # (K, 3, 3)
+        y = p[None, :, :] - pred[:, None, :]  # (C, K, 3)
+        S = S0[:, None] + R[None]
+        d2 = np.einsum("cki,cki->ck", y, np.linalg.solve(S, y[..., None])[..., 0])
         return np.where(d2 <= self.cfg.gate_chi2, d2, np.inf)
 
     def _second_difference_predictions(self, chains: list[list[int]], f_p: int) -> list:
@@ -423,26 +438,27 @@ class ShuttleTracker:
         and the covariance of the second difference without the new point's own (3, 3).
         The drag flights are integrated together (one RK4 run per gap length)."""
         cfg, dt = self.cfg, self.dt
-        out: list = [None] * len(chains)
-        by_gap: dict[int, list[int]] = {}
-        parts = []
-        for k, chain in enumerate(chains):
-            (f_o, o), (f_q, q) = (self._store[j][:2] for j in (chain[-2], chain[-1]))
-            dt1, dt2 = (f_q - f_o) * dt, (f_p - f_q) * dt
-            v_mid = (q - o) / dt1
-            acc = flight.acceleration(v_mid, cfg.terminal_speed_mps)
-            drag = acc - flight.GRAVITY
-            model_m = (cfg.accel_sigma_mps2 + 0.5 * np.linalg.norm(drag)) * dt2 * (dt1 + dt2) / 2
-            r = dt2 / dt1
-            S = ((1 + r) ** 2 * self._measurement(chain[-1])[1]
-                 + r**2 * self._measurement(chain[-2])[1] + model_m**2 * np.eye(3))
-            parts.append((np.hstack([q, v_mid + 0.5 * dt1 * acc]), S))
-            by_gap.setdefault(f_p - f_q, []).append(k)
-        for gap, ks in by_gap.items():
-            pred = propagate(np.array([parts[k][0] for k in ks]), gap * dt, cfg)[:, :3]
-            for k, x in zip(ks, pred, strict=True):
-                out[k] = (x, parts[k][1])
-        return out
+        f_o = np.array([self._store[c[-2]][0] for c in chains], float)
+        f_q = np.array([self._store[c[-1]][0] for c in chains], float)
+        o = np.array([self._store[c[-2]][1] for c in chains])
+        q = np.array([self._store[c[-1]][1] for c in chains])
+        dt1, dt2 = (f_q - f_o) * dt, (f_p - f_q) * dt
+        v_mid = (q - o) / dt1[:, None]
+        acc = flight.acceleration(v_mid, cfg.terminal_speed_mps)
+        drag = np.linalg.norm(acc - flight.GRAVITY, axis=1)
+        model_m = (cfg.accel_sigma_mps2 + 0.5 * drag) * dt2 * (dt1 + dt2) / 2
+        r = dt2 / dt1
+        R_q = np.array([self._R[c[-1]] for c in chains])
+        R_o = np.array([self._R[c[-2]] for c in chains])
+        S = ((1 + r) ** 2)[:, None, None] * R_q + (r**2)[:, None, None] * R_o \
+            + (model_m**2)[:, None, None] * np.eye(3)
+        start = np.hstack([q, v_mid + 0.5 * dt1[:, None] * acc])
+        pred = np.empty_like(q)
+        gaps = (f_p - f_q).astype(int)
+        for gap in np.unique(gaps):
+            ks = np.flatnonzero(gaps == gap)
+            pred[ks] = propagate(start[ks], gap * dt, cfg)[:, :3]
+        return list(zip(pred, S, strict=True))
 
     def _third_difference_prediction(self, chain: list[int], f_p: int):
         """Predicted position at frame f_p from the quadratic through the chain's last three
@@ -469,27 +485,32 @@ class ShuttleTracker:
         """Extend candidate chains with this frame's free points (gaps up to init_gap_frames)."""
         oldest = frame - 1 - self.cfg.init_gap_frames
         alive = [c for c in self._chains if self._store[c[-1]][0] >= oldest]
+        growing = [c for c in alive if len(c) < self.cfg.init_frames]
         grown: list[tuple[float, list[int]]] = []
-        if free:
-            two = [c for c in alive if len(c) == 2]
+        if free and growing:
             f_p = self._store[free[0]][0]
-            predicted = dict(zip(map(id, two), self._second_difference_predictions(two, f_p),
-                                 strict=True))
-            for c in alive:
-                if len(c) >= self.cfg.init_frames:
-                    continue
-                if len(c) == 1:
-                    prediction = None
-                elif len(c) == 2:
-                    prediction = predicted[id(c)]
-                else:
-                    prediction = self._third_difference_prediction(c, f_p)
-                scores = self._extension_scores(c, free, prediction)
-                grown.extend((float(sc), c + [i])
-                             for sc, i in zip(scores, free, strict=True) if np.isfinite(sc))
+            scores = self._chain_scores(growing, free, f_p)
+            for ci, k in zip(*np.nonzero(np.isfinite(scores)), strict=True):
+                grown.append((float(scores[ci, k]), growing[ci] + [free[k]]))
         grown.sort(key=lambda t: (-len(t[1]), t[0]))
-        waiting = [c for c in alive if len(c) < self.cfg.init_frames]
-        self._chains = [c for _, c in grown[:200]] + waiting[:200] + [[i] for i in free]
+        self._chains = [c for _, c in grown[:200]] + growing[:200] + [[i] for i in free]
+
+    def _chain_scores(self, chains: list[list[int]], free: list[int], f_p: int) -> np.ndarray:
+        """(len(chains), len(free)) extension scores, computed a chain length at a time."""
+        out = np.empty((len(chains), len(free)))
+        groups: dict[int, list[int]] = {}
+        for k, c in enumerate(chains):
+            groups.setdefault(min(len(c), 3), []).append(k)
+        for length, ks in groups.items():
+            group = [chains[k] for k in ks]
+            if length == 1:
+                predictions = None
+            elif length == 2:
+                predictions = self._second_difference_predictions(group, f_p)
+            else:
+                predictions = [self._third_difference_prediction(c, f_p) for c in group]
+            out[ks] = self._extension_scores(group, free, predictions)
+        return out
 
     def _confirmed_chain(self, frame: int) -> list[int] | None:
         done = [c for c in self._chains
