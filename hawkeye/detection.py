@@ -35,6 +35,7 @@ followed by the same connected components and measurements.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, replace
 
 import cv2
@@ -43,6 +44,7 @@ import numpy as np
 from hawkeye.camera import CameraModel
 from hawkeye.court import PLAY_VOLUME_M
 from hawkeye.records import Detections
+from hawkeye.video import reduce_grey
 
 _GRID = (32, 18)  # coarse grid of image positions for the expected shuttle size
 _SUBSAMPLE_STEP = 7  # pixels between samples for the gain and noise statistics
@@ -382,11 +384,7 @@ def _detections(blobs: list[_Blob], frame_index: int, downscale: int) -> Detecti
 
 def to_gray(frame: np.ndarray, downscale: int = 1) -> np.ndarray:
     """BGR (or already grey) uint8 frame -> grey uint8 at 1/downscale (area averaging)."""
-    gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
-    if downscale > 1:
-        h, w = gray.shape
-        gray = cv2.resize(gray, (w // downscale, h // downscale), interpolation=cv2.INTER_AREA)
-    return gray
+    return reduce_grey(frame, downscale)
 
 
 # --- the detector ------------------------------------------------------------------------
@@ -432,6 +430,9 @@ class ShuttleDetector:
         self.gain = 1.0
         self.bg: np.ndarray | None = None
         self.still: list[_StillBlob] = []
+        # seconds spent in each part of detect() (difference and threshold; opening and
+        # components; candidates; background update), for the speed benchmark
+        self.timings: dict[str, float] = {}
 
     def _alpha(self, tau_s: float, every: int = 1) -> float:
         """Per-update blending weight for a time constant, updating every ``every`` frames."""
@@ -541,25 +542,36 @@ class ShuttleDetector:
         if self.bg is None:
             self._setup(gray, full_size)
             return Detections.empty()
+        t0 = time.perf_counter()
         self.gain = self._gain(gray)
         diff = cv2.absdiff(gray, cv2.convertScaleAbs(self.bg, alpha=self.gain))
         self._track_noise(diff)
         raw = cv2.compare(diff, self._threshold_map(), cv2.CMP_GT)
+        t0 = self._time("difference", t0)
         fg = self._open(raw)
         # fragments closer than group_gap_px are one object (a dark-clad player breaks up)
         grouped = fg if self.group_kernel is None else cv2.dilate(fg, self.group_kernel)
         n, labels, stats = connected_components(grouped, labels=self.labels)
+        t0 = self._time("opening and components", t0)
         blobs, big, searched = self._candidates(n, fg, labels, stats, diff)
         if self.config.search_in_players:
             blobs = self._with_spots(blobs, big, searched, labels, stats, gray, diff, fg)
+        t0 = self._time("candidates", t0)
         self._update(gray, diff, self._object_mask(blobs, stats, big + list(searched)))
         self.prev_gray = (gray, self.prev_gray[0])
         self._absorb_still(gray, blobs)
         if big and self.frames_seen % self.ghost_every == 0:
             self._absorb_ghosts(gray, fg, labels, stats, big)
         clear_labels(labels, stats)
+        self._time("background update", t0)
         blobs.sort(key=lambda b: -b.brightness)
         return _detections(blobs[: self.config.max_candidates], frame_index, self.d)
+
+    def _time(self, part: str, t0: float) -> float:
+        """Add the time since t0 to ``self.timings[part]`` (seconds); returns now."""
+        now = time.perf_counter()
+        self.timings[part] = self.timings.get(part, 0.0) + now - t0
+        return now
 
     def _is_reduced(self, frame: np.ndarray) -> bool:
         """A grey frame already at the working resolution of the calibrated size."""

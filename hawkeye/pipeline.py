@@ -9,7 +9,6 @@ and renamed when complete.
 
 from __future__ import annotations
 
-import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -44,6 +43,9 @@ class PipelineConfig:
     # end); frame numbers in every output still count from the video's first frame
     start_frame: int = 0
     max_frames: int | None = None
+    # each camera's decoding and detection runs in a worker: "processes" (both cores) or
+    # "threads" (no start-up cost; they share Python's lock)
+    workers: str = "processes"
 
 
 @dataclass(frozen=True)
@@ -113,20 +115,32 @@ def rig_landmark_epipolar_px(cameras_path: Path) -> np.ndarray | None:
 
 
 def _match_batch(cams: dict[str, CameraModel], batch: tuple[list, list], st_cfg,
-                 parts: list[Points3D]) -> None:
+                 parts: list[Points3D]) -> Points3D:
     """Stereo-match the buffered frames' detections in one vectorised call (the same
     points as frame by frame: pairs only form within a frame), then empty the buffer."""
     from hawkeye import stereo
     from hawkeye.records import Detections
 
     if not batch[0]:
-        return
+        return Points3D.concat([])
     pts = stereo.match_frames(cams, Detections.concat(batch[0]), Detections.concat(batch[1]),
                               st_cfg)
     if len(pts):
         parts.append(pts)
     batch[0].clear()
     batch[1].clear()
+    return pts
+
+
+def _camera_jobs(match: Match, cams: dict[str, CameraModel], det_cfg, fps: float,
+                 first_left: int, offset: int, config: PipelineConfig) -> list:
+    from hawkeye.workers import CameraJob
+
+    threads = 1 if config.workers == "processes" else 0
+    return [CameraJob(name, match.video_path(name), cams[name], fps, det_cfg,
+                      start=first_left + shift, label_shift=shift,
+                      max_frames=config.max_frames, decode_threads=threads)
+            for name, shift in (("left", 0), ("right", offset))]
 
 
 def detect_and_triangulate(
@@ -136,53 +150,64 @@ def detect_and_triangulate(
     progress: Callable[[int, int], None] | None = None,
     timings: dict | None = None,
     used: dict | None = None,
+    on_points: Callable[[Points3D, int, float], None] | None = None,
 ) -> tuple[Points3D, int, float, int | None]:
     """Stream both videos; return all 3D candidates, frames read, fps, and where reading
     stopped early (None if the videos were read to the end). Reading starts at left frame
-    ``config.start_frame`` (or the first frame with a right partner, if later). ``used``
-    (optional) receives the settings chosen from the rig: epipolar_gate_px, downscale."""
-    from hawkeye import detection, stereo, video
+    ``config.start_frame`` (or the first frame with a right partner, if later). Each camera
+    is decoded and searched in its own worker (``hawkeye.workers``, ``config.workers``).
+    ``used`` (optional) receives the settings chosen from the rig: epipolar_gate_px,
+    downscale, and the workers' own figures (``workers``: per camera, a WorkerEnd).
+    ``on_points(points, last_frame, fps)`` (optional) is called with each batch of 3D
+    candidates as soon as it is matched (frames up to ``last_frame`` are complete)."""
+    from hawkeye import stereo, video
+    from hawkeye.workers import CameraWorkers
 
     info = match.read_info()
     offset = int(round(info.right_offset_frames))
     timings = {} if timings is None else timings
-    reader = video.StereoReader(match.video_path("left"), match.video_path("right"), offset,
-                                start_frame=config.start_frame)
-    with reader:
+    with video.StereoReader(match.video_path("left"), match.video_path("right"), offset,
+                            start_frame=config.start_frame) as reader:  # the checks only
         _check_cameras(info.rig_cameras_path, match, cams, reader.size)
-        fps = reader.fps
-        det_cfg = _detector_config(config, cams, fps)
-        st_cfg = stereo.with_gate(cams, config.stereo or stereo.StereoConfig(),
-                                  rig_landmark_epipolar_px(info.rig_cameras_path),
-                                  det_cfg.downscale)
-        if used is not None:
-            used.update(epipolar_gate_px=st_cfg.max_epipolar_px, downscale=det_cfg.downscale)
-        detectors = {k: detection.ShuttleDetector(cams[k], fps, det_cfg) for k in cams}
-        # grey conversion and reduction to the working resolution run in the decoding
-        # threads (OpenCV releases the GIL), overlapping the detector
-        reader.transform = functools.partial(detection.to_gray, downscale=det_cfg.downscale)
-        parts: list[Points3D] = []
-        batch: tuple[list, list] = ([], [])
-        n = 0
-        total = reader.frame_count
+        fps, first_left, total = reader.fps, reader.first_left, reader.frame_count
+    det_cfg = _detector_config(config, cams, fps)
+    st_cfg = stereo.with_gate(cams, config.stereo or stereo.StereoConfig(),
+                              rig_landmark_epipolar_px(info.rig_cameras_path),
+                              det_cfg.downscale)
+    if used is not None:
+        used.update(epipolar_gate_px=st_cfg.max_epipolar_px, downscale=det_cfg.downscale)
+    parts: list[Points3D] = []
+    batch: tuple[list, list] = ([], [])
+    n = 0
+    jobs = _camera_jobs(match, cams, det_cfg, fps, first_left, offset, config)
+    with CameraWorkers(jobs, config.workers) as workers:
+        left, right = workers.streams()
         t0 = time.perf_counter()
-        for i, left_frame, right_frame in reader:
-            t0 = _stage(timings, "decode", t0)
-            batch[0].append(detectors["left"].detect(left_frame, i))
-            batch[1].append(detectors["right"].detect(right_frame, i))
-            t0 = _stage(timings, "detect", t0)
+        for det_left, det_right in zip(left, right, strict=False):  # the shorter ends it
+            t0 = _stage(timings, "waiting for the workers", t0)
+            batch[0].append(det_left)
+            batch[1].append(det_right)
             n += 1
             if len(batch[0]) >= STEREO_BATCH_FRAMES:
-                _match_batch(cams, batch, st_cfg, parts)
+                pts = _match_batch(cams, batch, st_cfg, parts)
                 t0 = _stage(timings, "stereo", t0)
+                if on_points is not None:
+                    on_points(pts, first_left + n - 1, fps)
+                    t0 = time.perf_counter()
             if progress is not None and n % 30 == 0:
                 progress(n, total)
-            if config.max_frames is not None and n >= config.max_frames:
-                break
-        _match_batch(cams, batch, st_cfg, parts)
-        _stage(timings, "stereo", t0)
-        stopped = reader.stopped_early_at
-    return Points3D.concat(parts), n, fps, stopped
+        pts = _match_batch(cams, batch, st_cfg, parts)
+        t0 = _stage(timings, "stereo", t0)
+        if on_points is not None:
+            on_points(pts, first_left + n - 1, fps)
+    ends = workers.ends  # complete once the workers are closed
+    for end in ends.values():
+        for stage, seconds in end.timings.items():
+            timings[stage] = timings.get(stage, 0.0) + seconds
+    if used is not None:
+        used["workers"] = ends
+    truncated = any(e.stopped_early for e in ends.values())
+    return Points3D.concat(parts), n, fps, (first_left + n) if truncated else None
 
 
 def trajectory_table(track: Track, cork_xyz_m: np.ndarray) -> pd.DataFrame:
@@ -225,14 +250,22 @@ def process_match(
     cams = match.read_cameras()
     timings: dict = {}
     used: dict = {}
-    points, n_frames, fps, stopped = detect_and_triangulate(match, cams, config, progress,
-                                                            timings, used)
+    feed: list[tracking.TrackerFeed] = []
 
+    def track_batch(points: Points3D, last_frame: int, fps: float) -> None:
+        t0 = time.perf_counter()
+        if not feed:
+            feed.append(tracking.TrackerFeed(fps, config.tracking or tracking.TrackerConfig()))
+        feed[0].add(points, last_frame)
+        _stage(timings, "filter", t0)
+
+    points, n_frames, fps, stopped = detect_and_triangulate(match, cams, config, progress,
+                                                            timings, used, track_batch)
     t0 = time.perf_counter()
-    tracker_config = config.tracking or tracking.TrackerConfig()
+    if not feed:
+        track_batch(Points3D.empty(), -1, fps)
     # the tracker steps through frames 0 .. start + n - 1 (none before start has a point)
-    last_frame = max(int(config.start_frame), 0) + n_frames
-    result = tracking.track_points(points, fps, last_frame, tracker_config)
+    result = feed[0].finish(max(int(config.start_frame), 0) + n_frames)
     t0 = _stage(timings, "filter", t0)
     # the rig's bootstrap re-calibrations give each call the calibration's uncertainty
     spread = read_uncertainty(info.rig_cameras_path, cams)

@@ -607,16 +607,34 @@ def track_points(
     fps : left-stream frame rate.   n_frames : frames in the stream (0 .. n_frames - 1).
     Drives :class:`ShuttleTracker` frame by frame and segments the tracks into shots.
     """
-    tracker = ShuttleTracker(fps, config)
-    order = np.argsort(points.frame, kind="stable")
-    pts = points.select(order)
-    frames = np.asarray(pts.frame, int)
-    last = max(int(n_frames), int(frames.max()) + 1 if len(frames) else 0)
-    starts = np.searchsorted(frames, np.arange(last + 1))
-    for f in range(last):
-        a, b = starts[f], starts[f + 1]
-        tracker.update(f, pts.select(np.arange(a, b)))
-    return tracker.finish()
+    feed = TrackerFeed(fps, config)
+    feed.add(points, max(int(n_frames), int(points.frame.max()) + 1 if len(points) else 0) - 1)
+    return feed.finish(n_frames)
+
+
+class TrackerFeed:
+    """Feeds a :class:`ShuttleTracker` with the 3D candidates batch by batch, as the
+    pipeline matches them, so tracking runs while the next frames are being detected.
+    ``add(points, last_frame)``: every frame up to last_frame is complete (frames with no
+    candidate count as empty). The result equals :func:`track_points` on all the points."""
+
+    def __init__(self, fps: float, config: TrackerConfig = TrackerConfig()) -> None:
+        self.tracker = ShuttleTracker(fps, config)
+        self.next_frame = 0
+
+    def add(self, points: Points3D, last_frame: int) -> None:
+        pts = points.select(np.argsort(points.frame, kind="stable"))
+        frames = np.asarray(pts.frame, int)
+        span = np.arange(self.next_frame, int(last_frame) + 2)
+        starts = np.searchsorted(frames, span)
+        for k, f in enumerate(span[:-1]):
+            self.tracker.update(int(f), pts.select(np.arange(starts[k], starts[k + 1])))
+        self.next_frame = max(self.next_frame, int(last_frame) + 1)
+
+    def finish(self, n_frames: int) -> TrackingResult:
+        """Step through the remaining frames up to n_frames - 1 and close the tracks."""
+        self.add(Points3D.empty(), int(n_frames) - 1)
+        return self.tracker.finish()
 
 
 # --- segmentation into rallies and shots ----------------------------------------------------

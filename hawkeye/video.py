@@ -1,8 +1,11 @@
 """Reading the camera videos: one stream, or the two of a match in step.
 
-Frames are decoded with OpenCV (FFmpeg underneath). Nothing ever holds more than a few
-frames: memory stays flat however long the video is. A truncated or corrupt file is read
-as far as it decodes; the stream records where it stopped so the pipeline can say so.
+Frames are decoded with OpenCV (FFmpeg underneath), as BGR. The detector only needs grey:
+``VideoStream.grey_frames`` decodes with PyAV (the same FFmpeg) and takes the luma plane the
+decoder produced, with no colour conversion (at 1080p that conversion costs more than the
+decoding). Nothing ever holds more than a few frames: memory stays flat however long the
+video is. A truncated or corrupt file is read as far as it decodes; the stream records
+where it stopped so the pipeline can say so.
 
 ``StereoReader`` decodes each camera in its own thread (OpenCV releases the GIL while
 decoding) into a small bounded queue, so the two decoders overlap with each other and with
@@ -21,6 +24,11 @@ import cv2
 import numpy as np
 
 from hawkeye.errors import InputError
+
+try:
+    import av
+except ImportError:  # grey frames then come from OpenCV's BGR frames
+    av = None
 
 FPS_TOLERANCE = 1e-3  # relative: two streams of one match must agree on fps within 0.1 %
 QUEUE_FRAMES = 4  # frames buffered per decoding thread
@@ -103,6 +111,47 @@ class VideoStream:
             frame = self._read_next()
         self._finish(index)
 
+    def grey_frames(self, start: int = 0, downscale: int = 1,
+                    threads: int = 1) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield (index, grey) from frame ``start`` on, grey an (h // downscale, w // downscale)
+        uint8 array: the frame's luma, full range (0-255, as OpenCV's BGR-to-grey gives),
+        reduced by area averaging. Decoded by PyAV when it is installed (``threads``: FFmpeg
+        decoding threads, 0 = FFmpeg's choice), else from OpenCV's BGR frames. Frames before
+        ``start`` are decoded and dropped, as in :meth:`frames`; truncation is recorded the
+        same way (``stopped_early``, ``stopped_at``)."""
+        if av is None:
+            return (item for item in ((i, reduce_grey(f, downscale))
+                                      for i, f in self.frames(start)))
+        if self._started:
+            raise RuntimeError(f"{self.path}: a VideoStream can be iterated only once")
+        self._started = True
+        self.close()  # the OpenCV capture only served the checks
+        return self._av_grey(max(int(start), 0), max(int(downscale), 1), int(threads))
+
+    def _av_grey(self, start: int, downscale: int, threads: int
+                 ) -> Iterator[tuple[int, np.ndarray]]:
+        index = 0
+        try:
+            container = av.open(str(self.path))
+        except av.FFmpegError:
+            self._finish(0)
+            return
+        try:
+            stream = container.streams.video[0]
+            if threads != 1:
+                stream.thread_type = "AUTO"
+            stream.codec_context.thread_count = max(threads, 0)
+            for frame in _decoded(container, stream):
+                if (frame.width, frame.height) != self.size:
+                    break
+                if index >= start:
+                    self.frames_read = index + 1
+                    yield index, _grey(frame, downscale)
+                index += 1
+        finally:
+            container.close()
+        self._finish(index)
+
     def _grab_until(self, start: int) -> int:
         """Skip to frame ``start`` (frame 0 is already read); returns the index reached."""
         index = 1
@@ -124,6 +173,49 @@ class VideoStream:
             self.stopped_early = True
             self.stopped_at = index
         self.close()
+
+
+def _decoded(container, stream) -> Iterator:
+    """PyAV frames of one stream until the end or the first undecodable data."""
+    try:
+        yield from container.decode(stream)
+    except av.FFmpegError:  # truncated or corrupt: read as far as it decodes
+        return
+
+
+def _full_range_lut() -> np.ndarray:
+    """Video-range luma (16-235) -> full range (0-255), as a 256-entry table."""
+    y = (np.arange(256, dtype=float) - 16.0) * 255.0 / 219.0
+    return np.clip(np.round(y), 0, 255).astype(np.uint8)
+
+
+_FULL_RANGE = _full_range_lut()
+_FULL_RANGE_FORMATS = ("yuvj420p", "yuvj422p", "yuvj444p", "yuvj440p")
+
+
+def _grey(frame, downscale: int) -> np.ndarray:
+    """(h // downscale, w // downscale) uint8 full-range luma of a PyAV frame: the decoder's
+    own Y plane where the pixel format is 8-bit planar YUV (no conversion), reduced, then
+    stretched to full range (on the reduced frame: fewer pixels); else PyAV's conversion."""
+    fmt = frame.format.name
+    if not (fmt.startswith("yuv") or fmt in ("nv12", "nv21")) or "16" in fmt or "p10" in fmt:
+        return reduce_grey(frame.to_ndarray(format="gray"), downscale)
+    plane = frame.planes[0]
+    y = np.frombuffer(plane, np.uint8).reshape(-1, plane.line_size)[: frame.height,
+                                                                      : frame.width]
+    y = reduce_grey(y, downscale) if downscale > 1 else y.copy()
+    # swscale (and so OpenCV) takes plain YUV as video range unless the stream says full
+    full = fmt in _FULL_RANGE_FORMATS or int(frame.color_range or 0) == 2
+    return y if full else cv2.LUT(y, _FULL_RANGE)
+
+
+def reduce_grey(frame: np.ndarray, downscale: int = 1) -> np.ndarray:
+    """BGR (or already grey) uint8 frame -> grey uint8 at 1/downscale (area averaging)."""
+    grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
+    if downscale > 1:
+        h, w = grey.shape
+        grey = cv2.resize(grey, (w // downscale, h // downscale), interpolation=cv2.INTER_AREA)
+    return grey
 
 
 def open_video(path: str | Path) -> VideoStream:

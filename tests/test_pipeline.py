@@ -132,3 +132,19 @@ def test_landmarks_from_the_match_videos(workspace, tmp_path):
     np.testing.assert_allclose(again.uv_px, first["left"].uv_px, atol=1e-6)
     result = runner.invoke(app, ["calibrate", str(rig.path)])
     assert result.exit_code == 0, result.output
+
+
+def test_worker_processes_and_threads_give_the_same_report(processed, workspace, tmp_path):
+    """Each camera's detection runs in its own worker; processes (the default, as the CLI
+    ran above) and threads see the same frames in the same order: the same trajectory."""
+    from hawkeye.pipeline import PipelineConfig, process_match
+
+    report, _ = processed
+    config = PipelineConfig(write_report=False, replay_video=False, workers="threads")
+    result = process_match(workspace / "matches" / "sim", out=tmp_path / "threads",
+                           config=config)
+    by_cli = pd.read_csv(report / "trajectory.csv")
+    by_threads = pd.read_csv(tmp_path / "threads" / "trajectory.csv")
+    pd.testing.assert_frame_equal(by_cli, by_threads)
+    assert result.stage_seconds["decode"] > 0 and result.stage_seconds["detect"] > 0
+    assert "detect: opening and components" in result.stage_seconds

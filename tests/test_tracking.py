@@ -175,3 +175,25 @@ def test_empty_input_gives_empty_result():
     assert len(res.track) == 0 and len(res.shots) == 0
     with pytest.raises(ValueError):
         tracking.ShuttleTracker(0.0)
+
+
+def test_feeding_the_tracker_in_batches_equals_tracking_all_points():
+    """The pipeline feeds the tracker each stereo batch as it is matched; the result is the
+    same as tracking every point at once."""
+    from hawkeye.tracking import TrackerFeed
+
+    rng = np.random.default_rng(5)
+    cams = make_rig("wide", (1280, 720), rng)
+    truth = synthetic_match(rng, FPS, rallies=2)
+    dets, _ = synthetic_detections(cams, truth, rng, clutter_per_frame=2.0)
+    points, n_frames = stereo.match_frames(cams, dets["left"], dets["right"]), truth.n_frames
+    whole = tracking.track_points(points, FPS, n_frames)
+    assert len(whole.shots) >= 2
+    feed = TrackerFeed(FPS)
+    for last in range(11, n_frames, 12):
+        feed.add(points.select(np.flatnonzero((points.frame > last - 12)
+                                              & (points.frame <= last))), last)
+    batched = feed.finish(n_frames)
+    np.testing.assert_array_equal(whole.track.frame, batched.track.frame)
+    np.testing.assert_array_equal(whole.track.xyz_m, batched.track.xyz_m)
+    assert len(whole.shots) == len(batched.shots)

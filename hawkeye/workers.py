@@ -1,0 +1,215 @@
+"""Each camera's decoding and detection in its own worker, the two running in parallel.
+
+A worker opens one video, decodes it to grey at the detector's working resolution
+(``VideoStream.grey_frames``) and runs that camera's ``ShuttleDetector`` on every frame; it
+sends the detections back in batches of ``BATCH_FRAMES`` frames through a bounded queue (so
+memory stays flat and a worker never runs far ahead), then an end message with where the
+video stopped, its stage times and its peak memory.
+
+Workers are processes by default (``mode="processes"``, started with ``spawn``): decoding
+and detection then use both cores without sharing Python's lock. ``mode="threads"`` runs the
+same code in threads of this process (no start-up cost; slower on two cores). Either way the
+detections are the same: each camera's detector sees its frames in order.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue
+import resource
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hawkeye.camera import CameraModel
+from hawkeye.errors import InputError
+from hawkeye.records import Detections
+
+BATCH_FRAMES = 12  # frames of detections sent at once (0.1 s at 120 fps)
+QUEUE_BATCHES = 4  # batches a worker may have waiting
+POLL_S = 0.2  # how often a blocked put or get looks whether it should give up
+MODES = ("processes", "threads")
+
+
+@dataclass(frozen=True)
+class CameraJob:
+    """What a worker needs for one camera (all picklable).
+
+    start : first frame index of this video to read.  label_shift : subtracted from the
+    video's frame index to give the frame number the detections carry (the right camera's
+    offset, so that both cameras' detections carry the left frame they pair with).
+    max_frames : stop after this many frames (None: to the end).  decode_threads : FFmpeg
+    decoding threads (1 when the two workers already fill the cores).
+    """
+
+    name: str
+    video_path: Path
+    camera: CameraModel
+    fps: float
+    detection: object  # hawkeye.detection.DetectorConfig with a definite downscale
+    start: int = 0
+    label_shift: int = 0
+    max_frames: int | None = None
+    decode_threads: int = 1
+
+
+@dataclass
+class WorkerEnd:
+    """What a worker reports when it is done."""
+
+    frames: int = 0
+    stopped_early: bool = False
+    timings: dict = field(default_factory=dict)  # seconds per stage in this worker
+    peak_rss_mb: float = float("nan")  # the worker process's peak (threads: this process)
+
+
+def _put(out, item, stop) -> bool:
+    while not stop.is_set():
+        try:
+            out.put(item, timeout=POLL_S)
+            return True
+        except queue.Full:
+            continue
+    return False
+
+
+def _add(timings: dict, name: str, t0: float) -> float:
+    now = time.perf_counter()
+    timings[name] = timings.get(name, 0.0) + now - t0
+    return now
+
+
+def run_camera(job: CameraJob, out, stop, single_threaded_cv: bool = False) -> None:
+    """Decode and detect one camera's video; put ("batch", [Detections, ...]) messages,
+    then ("end", WorkerEnd) (also when told to stop), or ("input-error", path, problem) /
+    ("error", text)."""
+    import cv2
+
+    from hawkeye import detection, video
+
+    if single_threaded_cv:
+        cv2.setNumThreads(1)  # the other worker has the other core
+    try:
+        stream = video.open_video(job.video_path)
+        detector = detection.ShuttleDetector(job.camera, job.fps, job.detection)
+        end = _detect_all(job, stream, detector, out, stop)
+        end.stopped_early = stream.stopped_early
+        end.timings.update({f"detect: {k}": v for k, v in detector.timings.items()})
+        end.peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        try:  # even after a stop: the consumer collects the figures while it drains
+            out.put(("end", end), timeout=1.0)
+        except queue.Full:
+            pass
+    except InputError as e:
+        _put(out, ("input-error", str(e.path), e.problem), stop)
+    except Exception as e:  # surfaced in the consumer
+        _put(out, ("error", f"{job.name} camera worker: {type(e).__name__}: {e}"), stop)
+
+
+def _detect_all(job: CameraJob, stream, detector, out, stop) -> WorkerEnd:
+    end = WorkerEnd()
+    batch: list[Detections] = []
+    t0 = time.perf_counter()
+    for index, grey in stream.grey_frames(job.start, detector.d, job.decode_threads):
+        t0 = _add(end.timings, "decode", t0)
+        batch.append(detector.detect(grey, index - job.label_shift))
+        t0 = _add(end.timings, "detect", t0)
+        end.frames += 1
+        done = job.max_frames is not None and end.frames >= job.max_frames
+        if len(batch) >= BATCH_FRAMES or done:
+            if not _put(out, ("batch", batch), stop):
+                return end
+            batch = []
+            t0 = time.perf_counter()  # waiting for the consumer is not work
+        if done:
+            return end
+    if batch:
+        _put(out, ("batch", batch), stop)
+    return end
+
+
+class CameraWorkers:
+    """Run one :class:`CameraJob` per camera in parallel; iterate their detections.
+
+    ``streams()`` gives one iterator of per-frame Detections per job, in frame order;
+    ``ends`` holds each job's :class:`WorkerEnd` once its iterator is exhausted. Use as a
+    context manager: leaving it stops and joins the workers, also on an error.
+    """
+
+    def __init__(self, jobs: list[CameraJob], mode: str = "processes") -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
+        self.jobs = jobs
+        self.mode = mode
+        self.ends: dict[str, WorkerEnd] = {}
+        if mode == "processes":
+            ctx = mp.get_context("spawn")
+            self.stop = ctx.Event()
+            self.queues = [ctx.Queue(QUEUE_BATCHES) for _ in jobs]
+            self.workers = [ctx.Process(target=run_camera, args=(j, q, self.stop, True),
+                                        name=f"hawkeye-{j.name}", daemon=True)
+                            for j, q in zip(jobs, self.queues, strict=True)]
+        else:
+            self.stop = threading.Event()
+            self.queues = [queue.Queue(QUEUE_BATCHES) for _ in jobs]
+            self.workers = [threading.Thread(target=run_camera, args=(j, q, self.stop),
+                                             name=f"hawkeye-{j.name}", daemon=True)
+                            for j, q in zip(jobs, self.queues, strict=True)]
+
+    def __enter__(self) -> CameraWorkers:
+        for w in self.workers:
+            w.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def streams(self) -> list[Iterator[Detections]]:
+        return [self._received(k) for k in range(len(self.jobs))]
+
+    def _received(self, k: int) -> Iterator[Detections]:
+        job, q, worker = self.jobs[k], self.queues[k], self.workers[k]
+        while True:
+            try:
+                msg = q.get(timeout=POLL_S)
+            except queue.Empty:
+                if not worker.is_alive():
+                    raise RuntimeError(f"the {job.name} camera worker stopped without a word"
+                                       ) from None
+                continue
+            if msg[0] == "batch":
+                yield from msg[1]
+            elif msg[0] == "end":
+                self.ends[job.name] = msg[1]
+                return
+            elif msg[0] == "input-error":
+                raise InputError(msg[1], msg[2])
+            else:
+                raise RuntimeError(msg[1])
+
+    def close(self) -> None:
+        """Stop the workers and wait for them; the end messages still in the queues (a
+        worker stopped before its video ended) are kept in ``ends``."""
+        self.stop.set()
+        deadline = time.monotonic() + 10.0
+        for job, q, w in zip(self.jobs, self.queues, self.workers, strict=True):
+            while w.is_alive() and time.monotonic() < deadline:
+                self._drain(job, q)
+                w.join(timeout=POLL_S)
+            self._drain(job, q)
+            if self.mode == "processes":
+                if w.is_alive():
+                    w.terminate()
+                w.join(timeout=1.0)
+                q.close()
+
+    def _drain(self, job: CameraJob, q) -> None:
+        while True:
+            try:
+                msg = q.get_nowait()
+            except (queue.Empty, OSError, ValueError):
+                return
+            if msg[0] == "end":
+                self.ends.setdefault(job.name, msg[1])

@@ -1,0 +1,43 @@
+"""Per-camera workers: detections in frame order, errors surfaced, clean stops."""
+
+import numpy as np
+import pytest
+
+from hawkeye.detection import DetectorConfig
+from hawkeye.errors import InputError
+from hawkeye.workers import CameraJob, CameraWorkers
+from tests.test_video import write_video
+
+
+@pytest.mark.parametrize("mode", ["processes", "threads"])
+def test_workers_give_each_frame_once_in_order_and_stop_cleanly(tmp_path, mode):
+    video = write_video(tmp_path / "a.avi", 40)
+    jobs = [CameraJob("left", video, None, 30.0, DetectorConfig(downscale=1), start=5),
+            CameraJob("right", video, None, 30.0, DetectorConfig(downscale=1), start=8,
+                      label_shift=3, max_frames=20)]
+    with CameraWorkers(jobs, mode) as workers:
+        left, right = workers.streams()
+        frames_left = [d for d in left]
+        frames_right = [d for d in right]
+    assert len(frames_left) == 35 and len(frames_right) == 20
+    assert workers.ends["left"].frames == 35 and not workers.ends["left"].stopped_early
+    assert workers.ends["right"].timings["decode"] > 0
+    assert np.isfinite(workers.ends["left"].peak_rss_mb)
+
+
+def test_a_bad_video_in_a_worker_is_an_input_error_naming_it(tmp_path):
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(b"not a video")
+    jobs = [CameraJob("left", junk, None, 30.0, DetectorConfig(downscale=1))]
+    with CameraWorkers(jobs, "processes") as workers, pytest.raises(InputError) as e:
+        list(workers.streams()[0])
+    assert e.value.path == junk
+
+
+def test_stopping_early_does_not_hang(tmp_path):
+    video = write_video(tmp_path / "a.avi", 60)
+    jobs = [CameraJob("left", video, None, 30.0, DetectorConfig(downscale=1))]
+    with CameraWorkers(jobs, "processes") as workers:
+        first = next(iter(workers.streams()[0]))
+    assert first is not None
+    assert not any(w.is_alive() for w in workers.workers)
