@@ -64,6 +64,7 @@ class MatchResult:
     epipolar_gate_px: float = float("nan")  # the stereo pairing gate used (undistorted px)
     call_seconds: dict = field(default_factory=dict)  # rally -> compute its call needs after
     # the floor contact (line_calls.MatchCalls.call_seconds)
+    worker_peak_mb: dict = field(default_factory=dict)  # camera -> its worker's peak memory
 
 
 def _check_cameras(
@@ -317,6 +318,7 @@ def process_match(
         stage_seconds=timings,
         epipolar_gate_px=float(used.get("epipolar_gate_px", float("nan"))),
         call_seconds=dict(calls.call_seconds),
+        worker_peak_mb={k: e.peak_rss_mb for k, e in used.get("workers", {}).items()},
     )
 
 

@@ -81,6 +81,19 @@ def _add(timings: dict, name: str, t0: float) -> float:
     return now
 
 
+def peak_rss_mb() -> float:
+    """This process's peak resident memory, MB: VmHWM of /proc/self/status where there is
+    one (getrusage's maxrss of a spawned process starts from its parent's, Linux keeps it
+    across exec), else getrusage."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 def run_camera(job: CameraJob, out, stop, single_threaded_cv: bool = False) -> None:
     """Decode and detect one camera's video; put ("batch", [Detections, ...]) messages,
     then ("end", WorkerEnd) (also when told to stop), or ("input-error", path, problem) /
@@ -97,7 +110,7 @@ def run_camera(job: CameraJob, out, stop, single_threaded_cv: bool = False) -> N
         end = _detect_all(job, stream, detector, out, stop)
         end.stopped_early = stream.stopped_early
         end.timings.update({f"detect: {k}": v for k, v in detector.timings.items()})
-        end.peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        end.peak_rss_mb = peak_rss_mb()
         try:  # even after a stop: the consumer collects the figures while it drains
             out.put(("end", end), timeout=1.0)
         except queue.Full:

@@ -2,8 +2,10 @@
 
 Prints, in one run: stereo frame pairs per second and the factor of real time; the
 decode-only rate of the same two files (reading frames and nothing else: the floor no
-pipeline can beat) and the ratio of the two; time per stage; peak memory of the processing
-process (measured in a child process, so the simulation does not count) for the first half
+pipeline can beat), both as OpenCV reads them (BGR) and as the pipeline's workers do (grey
+at the working resolution, a process per file), and the ratios; busy time per stage (in the
+camera workers and in the main process); peak memory of the processing processes (run in a
+child process, so the simulation does not count; plus the two camera workers) for the first half
 and for the whole match (flat means it does not grow with the length); and the latency from
 each rally's floor contact to its call as a live system would see it: the stream time the
 tracker needs after the contact before it ends the shot (the shuttle must be seen at rest)
@@ -17,7 +19,6 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-import resource
 import time
 from pathlib import Path
 
@@ -58,6 +59,7 @@ def _match(quick: bool) -> Path:
 def _process_child(match: str, max_frames: int | None, queue, downscale: int | None) -> None:
     from hawkeye.detection import DetectorConfig
     from hawkeye.pipeline import PipelineConfig, process_match
+    from hawkeye.workers import peak_rss_mb
 
     detection = None if downscale is None else DetectorConfig(downscale=downscale)
     config = PipelineConfig(write_report=False, replay_video=False, max_frames=max_frames,
@@ -66,8 +68,9 @@ def _process_child(match: str, max_frames: int | None, queue, downscale: int | N
     result = process_match(match, out=Path(match).parent.parent / "reports" / "speed-bench",
                            config=config)
     wall = time.perf_counter() - t0
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    peak_mb = peak_rss_mb()
     queue.put({
+        "worker_peak_mb": dict(result.worker_peak_mb),
         "frames": result.frames_processed,
         "wall_s": wall,
         "stages": dict(result.stage_seconds),
@@ -77,6 +80,34 @@ def _process_child(match: str, max_frames: int | None, queue, downscale: int | N
         "trajectory": result.trajectory,
         "shots": result.shots,
     })
+
+
+def _grey_decode_child(path: str, downscale: int, frames: int, queue) -> None:
+    from hawkeye.video import open_video
+
+    stream = open_video(path)
+    t0, n = time.perf_counter(), 0
+    for _ in stream.grey_frames(0, downscale, threads=1):
+        n += 1
+        if n >= frames:
+            break
+    queue.put((n, time.perf_counter() - t0))
+
+
+def grey_decode_rate(left: Path, right: Path, downscale: int, frames: int) -> float:
+    """Stereo pairs/s of the pipeline's own reading and nothing else: each video decoded to
+    grey at the working resolution (``VideoStream.grey_frames``) in its own process, the two
+    at once, as the pipeline's workers do."""
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    procs = [ctx.Process(target=_grey_decode_child, args=(str(p), downscale, frames, queue))
+             for p in (left, right)]
+    for p in procs:
+        p.start()
+    out = [queue.get() for _ in procs]
+    for p in procs:
+        p.join()
+    return min(n for n, _ in out) / max(s for _, s in out)
 
 
 def _run_child(match: Path, max_frames: int | None, downscale: int | None = None) -> dict:
@@ -121,23 +152,26 @@ def run(quick: bool = False) -> None:
         print("  note: shorter than the 60 s the benchmark should cover")
 
     t0 = time.perf_counter()
-    decode_fps = decode_only_rate(match.video_path("left"), match.video_path("right"),
-                                  max_frames=10**9)
-    print(f"decode only: {decode_fps:.1f} stereo pairs/s ({time.perf_counter() - t0:.0f} s)")
+    bgr_fps = decode_only_rate(match.video_path("left"), match.video_path("right"),
+                               max_frames=10**9)
+    print(f"decode only, OpenCV BGR frames (a thread per file): {bgr_fps:.1f} stereo pairs/s"
+          f" ({time.perf_counter() - t0:.0f} s)")
+    t0 = time.perf_counter()
+    decode_fps = grey_decode_rate(match.video_path("left"), match.video_path("right"),
+                                  _downscale(match), 10**9)
+    print(f"decode only, the pipeline's reader (grey at the working resolution, a process per"
+          f" file): {decode_fps:.1f} stereo pairs/s ({time.perf_counter() - t0:.0f} s)")
 
     half = _run_child(match_path, n_total // 2)
     full = _run_child(match_path, None)
     pairs_s = full["frames"] / full["wall_s"]
     print(f"pipeline: {full['frames']} pairs in {full['wall_s']:.1f} s = {pairs_s:.1f} pairs/s,"
           f" {pairs_s / FPS:.2f}x real time at {FPS:.0f} fps;"
-          f" {pairs_s / decode_fps:.2f} of the decode-only rate")
-    total = sum(full["stages"].values())
-    print("time per stage (s, share):")
-    for name, sec in full["stages"].items():
-        print(f"  {name:8s} {sec:8.1f}  {100 * sec / max(total, 1e-9):5.1f} %"
-              f"  {1000 * sec / max(full['frames'], 1):6.2f} ms/pair")
-    print(f"peak memory: {half['peak_mb']:.0f} MB for {half['frames']} pairs,"
-          f" {full['peak_mb']:.0f} MB for {full['frames']} pairs")
+          f" {pairs_s / decode_fps:.2f} of the pipeline reader's decode-only rate,"
+          f" {pairs_s / bgr_fps:.2f} of OpenCV's")
+    _print_stages(full)
+    print(f"peak memory (main process + the two camera workers): {_peak(half):.0f} MB for"
+          f" {half['frames']} pairs, {_peak(full):.0f} MB for {full['frames']} pairs")
     lat = _latency(full, FPS)
     if lat.empty:
         print("latency: no landing was called")
@@ -148,6 +182,29 @@ def run(quick: bool = False) -> None:
     _compare_full_resolution(match_path, full, decode_fps)
 
 
+WORKER_STAGES = ("decode", "detect")  # and "detect: <part>": timed in the camera workers
+
+
+def _print_stages(run: dict) -> None:
+    """Busy time per stage: the camera workers' (summed over both cameras; they run in
+    parallel with each other and with the main process) and the main process's."""
+    n = max(run["frames"], 1)
+    print("time per stage, ms per stereo pair (workers: summed over the two cameras):")
+    for name, sec in run["stages"].items():
+        where = "workers" if name.split(":")[0] in WORKER_STAGES else "main"
+        print(f"  {name:34s} {where:8s} {sec:7.1f} s  {1000 * sec / n:6.2f} ms/pair")
+
+
+def _peak(run: dict) -> float:
+    return run["peak_mb"] + sum(run["worker_peak_mb"].values())
+
+
+def _downscale(match) -> int:
+    from hawkeye.pipeline import PipelineConfig, _detector_config
+
+    return _detector_config(PipelineConfig(), match.read_cameras(), FPS).downscale
+
+
 def _compare_full_resolution(match_path: Path, full: dict, decode_fps: float) -> None:
     """The same match with the detector at full resolution (``DetectorConfig(downscale=1)``;
     the default picks 2 at 1080p, ``detection.auto_downscale``): speed and calls."""
@@ -156,7 +213,7 @@ def _compare_full_resolution(match_path: Path, full: dict, decode_fps: float) ->
     detect_ms = 1000 * other["stages"].get("detect", 0.0) / max(other["frames"], 1)
     print(f"detector at full resolution: {pairs_s:.1f} pairs/s, {pairs_s / FPS:.2f}x real time,"
           f" {pairs_s / decode_fps:.2f} of decode-only; detect {detect_ms:.2f} ms/pair;"
-          f" peak {other['peak_mb']:.0f} MB; frames with a point"
+          f" peak {_peak(other):.0f} MB; frames with a point"
           f" {int(other['trajectory']['measured'].sum())} vs"
           f" {int(full['trajectory']['measured'].sum())} by default")
     cols = [c for c in ("rally", "call", "x_m", "y_m", "margin_m") if c in full["landings"]]
