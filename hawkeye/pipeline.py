@@ -116,7 +116,7 @@ def rig_landmark_epipolar_px(cameras_path: Path) -> np.ndarray | None:
 
 
 def _match_batch(cams: dict[str, CameraModel], batch: tuple[list, list], st_cfg,
-                 parts: list[Points3D]) -> Points3D:
+                 parts: list[Points3D] | None) -> Points3D:
     """Stereo-match the buffered frames' detections in one vectorised call (the same
     points as frame by frame: pairs only form within a frame), then empty the buffer."""
     from hawkeye import stereo
@@ -126,7 +126,7 @@ def _match_batch(cams: dict[str, CameraModel], batch: tuple[list, list], st_cfg,
         return Points3D.concat([])
     pts = stereo.match_frames(cams, Detections.concat(batch[0]), Detections.concat(batch[1]),
                               st_cfg)
-    if len(pts):
+    if len(pts) and parts is not None:
         parts.append(pts)
     batch[0].clear()
     batch[1].clear()
@@ -152,6 +152,7 @@ def detect_and_triangulate(
     timings: dict | None = None,
     used: dict | None = None,
     on_points: Callable[[Points3D, int, float], None] | None = None,
+    keep_points: bool = True,
 ) -> tuple[Points3D, int, float, int | None]:
     """Stream both videos; return all 3D candidates, frames read, fps, and where reading
     stopped early (None if the videos were read to the end). Reading starts at left frame
@@ -160,7 +161,9 @@ def detect_and_triangulate(
     ``used`` (optional) receives the settings chosen from the rig: epipolar_gate_px,
     downscale, and the workers' own figures (``workers``: per camera, a WorkerEnd).
     ``on_points(points, last_frame, fps)`` (optional) is called with each batch of 3D
-    candidates as soon as it is matched (frames up to ``last_frame`` are complete)."""
+    candidates as soon as it is matched (frames up to ``last_frame`` are complete); with
+    ``keep_points=False`` the candidates are only passed on, and the returned set is empty
+    (memory then stays flat in the length of the match)."""
     from hawkeye import stereo, video
     from hawkeye.workers import CameraWorkers
 
@@ -177,7 +180,7 @@ def detect_and_triangulate(
                               det_cfg.downscale)
     if used is not None:
         used.update(epipolar_gate_px=st_cfg.max_epipolar_px, downscale=det_cfg.downscale)
-    parts: list[Points3D] = []
+    parts: list[Points3D] | None = [] if keep_points else None
     batch: tuple[list, list] = ([], [])
     n = 0
     jobs = _camera_jobs(match, cams, det_cfg, fps, first_left, offset, config)
@@ -208,7 +211,7 @@ def detect_and_triangulate(
     if used is not None:
         used["workers"] = ends
     truncated = any(e.stopped_early for e in ends.values())
-    return Points3D.concat(parts), n, fps, (first_left + n) if truncated else None
+    return Points3D.concat(parts or []), n, fps, (first_left + n) if truncated else None
 
 
 def trajectory_table(track: Track, cork_xyz_m: np.ndarray) -> pd.DataFrame:
@@ -260,8 +263,8 @@ def process_match(
         feed[0].add(points, last_frame)
         _stage(timings, "filter", t0)
 
-    points, n_frames, fps, stopped = detect_and_triangulate(match, cams, config, progress,
-                                                            timings, used, track_batch)
+    _, n_frames, fps, stopped = detect_and_triangulate(match, cams, config, progress, timings,
+                                                       used, track_batch, keep_points=False)
     t0 = time.perf_counter()
     if not feed:
         track_batch(Points3D.empty(), -1, fps)

@@ -30,6 +30,7 @@ flight; converting it to the cork centre is the caller's job
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -276,7 +277,13 @@ class ShuttleTracker:
         self._R: list[np.ndarray] = []  # each stored point's measurement covariance (3, 3)
         self._last_frame: int | None = None
         self._next_id = 0
+        cfg = config
+        self.forget_frames = (cfg.init_frames + 1) * (cfg.init_gap_frames + 1) + 4
         self._free_by_frame: dict[int, list[int]] = {}
+        # memory stays flat: a point no track took within FORGET_FRAMES is dropped from
+        # the store (only the tracks' own points are needed afterwards)
+        self._taken: set[int] = set()
+        self._recent: deque[tuple[int, list[int]]] = deque()
 
     # -- per frame ---------------------------------------------------------------------------
 
@@ -291,12 +298,27 @@ class ShuttleTracker:
         self._last_frame = frame
         ids = []
         R = self.cfg.meas_inflation * points.cov_m2 + self.cfg.meas_floor_m**2 * np.eye(3)
-        for k in range(len(points)):
-            self._store.append((frame, points.xyz_m[k], points.cov_m2[k],
-                                points.uv_left[k], points.uv_right[k]))
-            self._R.append(R[k])
+        for k in range(len(points)):  # copies: a kept point must not keep its frame's arrays
+            self._store.append((frame, points.xyz_m[k].copy(), points.cov_m2[k].copy(),
+                                points.uv_left[k].copy(), points.uv_right[k].copy()))
+            self._R.append(R[k].copy())
             ids.append(len(self._store) - 1)
-        return self._step(frame, ids)
+        state = self._step(frame, ids)
+        self._forget_untaken(frame, ids)
+        return state
+
+    def _forget_untaken(self, frame: int, ids: list[int]) -> None:
+        """Drop the points of frames FORGET_FRAMES back that no track took: by then no chain
+        (init_frames points, gaps of init_gap_frames) nor a track's backward extension can
+        still reach them."""
+        self._recent.append((frame, ids))
+        while self._recent and self._recent[0][0] < frame - self.forget_frames:
+            for i in self._recent.popleft()[1]:
+                if i in self._taken:
+                    self._taken.discard(i)
+                else:
+                    self._store[i] = None
+                    self._R[i] = None
 
     @property
     def active(self) -> _Segment | None:
@@ -349,6 +371,7 @@ class ShuttleTracker:
                 taken_t.add(t)
                 used.add(i)
                 choice[t] = i
+                self._taken.add(i)
         for t, seg in enumerate(list(self.tracks)):
             i = choice.get(t, -1)
             if i >= 0:
@@ -532,6 +555,7 @@ class ShuttleTracker:
 
     def _start_segment(self, chain: list[int]) -> None:
         cfg, dt = self.cfg, self.dt
+        self._taken.update(chain)
         f = [self._store[i][0] for i in chain]
         p = [self._store[i][1] for i in chain]
         dt01 = (f[1] - f[0]) * dt
@@ -582,6 +606,7 @@ class ShuttleTracker:
                 continue
             gap = [_Row(f, x_b, -1, P_b) for f in range(frame + 1, first.frame)]
             seg.rows[:0] = [_Row(frame, x_b, best, P_b)] + gap
+            self._taken.add(best)
             first, x, P = seg.rows[0], x_b, P_b
             return
 
