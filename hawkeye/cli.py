@@ -54,14 +54,20 @@ def process(
     replay: Annotated[bool, typer.Option(help="also write the replay video")] = True,
     start_frame: Annotated[int, typer.Option(help="first left-stream frame processed")] = 0,
     max_frames: Annotated[int, typer.Option(help="frames processed (0: to the end)")] = 0,
+    decoder: Annotated[str, typer.Option(
+        help="grey frames from 'opencv' (BGR then grey) or 'pyav' (the decoder's luma:"
+             " faster, grey levels 1-2 apart)")] = "opencv",
 ) -> None:
     """Process a match: track the shuttle, call the landings, write the report.
 
     Frame numbers in the report count from the videos' first frame, whatever --start-frame."""
     from hawkeye.pipeline import PipelineConfig, print_summary, process_match_with_progress
+    from hawkeye.video import DECODERS
 
+    if decoder not in DECODERS:
+        raise typer.BadParameter(f"one of {', '.join(DECODERS)}", param_hint="--decoder")
     config = PipelineConfig(replay_video=replay, start_frame=start_frame,
-                            max_frames=max_frames or None)
+                            max_frames=max_frames or None, decoder=decoder)
     result = process_match_with_progress(match, out, config)
     print_summary(result)
 

@@ -46,6 +46,9 @@ class PipelineConfig:
     # each camera's decoding and detection runs in a worker: "processes" (both cores) or
     # "threads" (no start-up cost; they share Python's lock)
     workers: str = "processes"
+    # how frames become grey: "opencv" (BGR then grey) or "pyav" (the decoder's own luma:
+    # faster, slightly different grey levels; hawkeye.video.DECODERS)
+    decoder: str = "opencv"
 
 
 @dataclass(frozen=True)
@@ -140,7 +143,8 @@ def _camera_jobs(match: Match, cams: dict[str, CameraModel], det_cfg, fps: float
     threads = 1 if config.workers == "processes" else 0
     return [CameraJob(name, match.video_path(name), cams[name], fps, det_cfg,
                       start=first_left + shift, label_shift=shift,
-                      max_frames=config.max_frames, decode_threads=threads)
+                      max_frames=config.max_frames, decode_threads=threads,
+                      decoder=config.decoder)
             for name, shift in (("left", 0), ("right", offset))]
 
 

@@ -1,15 +1,17 @@
 """Reading the camera videos: one stream, or the two of a match in step.
 
 Frames are decoded with OpenCV (FFmpeg underneath), as BGR. The detector only needs grey:
-``VideoStream.grey_frames`` decodes with PyAV (the same FFmpeg) and takes the luma plane the
-decoder produced, with no colour conversion (at 1080p that conversion costs more than the
-decoding). Nothing ever holds more than a few frames: memory stays flat however long the
-video is. A truncated or corrupt file is read as far as it decodes; the stream records
-where it stopped so the pipeline can say so.
+``VideoStream.grey_frames`` makes it, from OpenCV's frames or (``decoder="pyav"``) with PyAV
+(the same FFmpeg) from the luma plane the decoder produced, with no colour conversion (at
+1080p that conversion costs about as much as the decoding).
+Nothing ever holds more than a few frames: memory stays flat however long the video is. A
+truncated or corrupt file is read as far as it decodes; the stream records where it stopped
+so the pipeline can say so.
 
 ``StereoReader`` decodes each camera in its own thread (OpenCV releases the GIL while
 decoding) into a small bounded queue, so the two decoders overlap with each other and with
-the detector running on the previous frames.
+whatever consumes the frames. (The pipeline itself reads each camera in its own worker
+process, ``hawkeye.workers``; it uses StereoReader for the checks.)
 """
 
 from __future__ import annotations
@@ -30,6 +32,11 @@ try:
 except ImportError:  # grey frames then come from OpenCV's BGR frames
     av = None
 
+# "opencv": BGR frames made grey (what the detector was tuned and benchmarked on);
+# "pyav": the decoder's luma plane (about 2 ms a 1080p frame less; its grey differs from
+# OpenCV's by 1-2 levels, which moves detections by hundredths of a pixel and can flip a
+# marginal track decision)
+DECODERS = ("opencv", "pyav")
 FPS_TOLERANCE = 1e-3  # relative: two streams of one match must agree on fps within 0.1 %
 QUEUE_FRAMES = 4  # frames buffered per decoding thread
 
@@ -111,15 +118,19 @@ class VideoStream:
             frame = self._read_next()
         self._finish(index)
 
-    def grey_frames(self, start: int = 0, downscale: int = 1,
-                    threads: int = 1) -> Iterator[tuple[int, np.ndarray]]:
+    def grey_frames(self, start: int = 0, downscale: int = 1, threads: int = 1,
+                    decoder: str = "opencv") -> Iterator[tuple[int, np.ndarray]]:
         """Yield (index, grey) from frame ``start`` on, grey an (h // downscale, w // downscale)
-        uint8 array: the frame's luma, full range (0-255, as OpenCV's BGR-to-grey gives),
-        reduced by area averaging. Decoded by PyAV when it is installed (``threads``: FFmpeg
-        decoding threads, 0 = FFmpeg's choice), else from OpenCV's BGR frames. Frames before
-        ``start`` are decoded and dropped, as in :meth:`frames`; truncation is recorded the
-        same way (``stopped_early``, ``stopped_at``)."""
-        if av is None:
+        uint8 array reduced by area averaging. ``decoder``: "opencv" -- OpenCV's BGR frame
+        converted to grey; "pyav" -- PyAV's own luma plane, full range (no colour
+        conversion: faster; within a grey level or two of OpenCV's, but not equal, see
+        DECODERS), when PyAV is installed (``threads``: its FFmpeg decoding threads, 0 =
+        FFmpeg's choice). Frames before ``start`` are decoded and dropped, as in
+        :meth:`frames`; truncation is recorded the same way (``stopped_early``,
+        ``stopped_at``)."""
+        if decoder not in DECODERS:
+            raise ValueError(f"decoder must be one of {DECODERS}, not {decoder!r}")
+        if decoder == "opencv" or av is None:
             return (item for item in ((i, reduce_grey(f, downscale))
                                       for i, f in self.frames(start)))
         if self._started:

@@ -41,7 +41,8 @@ class CameraJob:
     video's frame index to give the frame number the detections carry (the right camera's
     offset, so that both cameras' detections carry the left frame they pair with).
     max_frames : stop after this many frames (None: to the end).  decode_threads : FFmpeg
-    decoding threads (1 when the two workers already fill the cores).
+    decoding threads (1 when the two workers already fill the cores).  decoder : see
+    ``hawkeye.video.DECODERS``.
     """
 
     name: str
@@ -53,6 +54,7 @@ class CameraJob:
     label_shift: int = 0
     max_frames: int | None = None
     decode_threads: int = 1
+    decoder: str = "opencv"  # hawkeye.video.DECODERS
 
 
 @dataclass
@@ -125,7 +127,8 @@ def _detect_all(job: CameraJob, stream, detector, out, stop) -> WorkerEnd:
     end = WorkerEnd()
     batch: list[Detections] = []
     t0 = time.perf_counter()
-    for index, grey in stream.grey_frames(job.start, detector.d, job.decode_threads):
+    frames = stream.grey_frames(job.start, detector.d, job.decode_threads, job.decoder)
+    for index, grey in frames:
         t0 = _add(end.timings, "decode", t0)
         batch.append(detector.detect(grey, index - job.label_shift))
         t0 = _add(end.timings, "detect", t0)

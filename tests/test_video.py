@@ -146,7 +146,8 @@ def test_stereo_start_frame_keeps_video_frame_numbers(tmp_path, offset):
 
 @pytest.mark.parametrize("suffix, fourcc", [(".avi", "MJPG"), (".mp4", "mp4v")])
 def test_grey_frames_are_the_luma_of_the_bgr_frames(tmp_path, suffix, fourcc):
-    """grey_frames (PyAV, the decoder's own luma plane) gives the frames OpenCV gives, as
+    """grey_frames: OpenCV's grey exactly by default; with PyAV (the decoder's own luma
+    plane) the frames OpenCV gives, as
     grey, frame for frame: same count and indices, grey levels within compression rounding,
     reduced by area averaging; from a start frame too, and truncation is recorded."""
     path = tmp_path / f"g{suffix}"  # MJPG is full-range YUV, MPEG-4 video range
@@ -156,12 +157,14 @@ def test_grey_frames_are_the_luma_of_the_bgr_frames(tmp_path, suffix, fourcc):
         writer.write(rng.integers(0, 256, (H, W, 3), dtype=np.uint8) // 2 + 3 * i)
     writer.release()
     bgr = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for _, f in open_video(path)]
-    grey = list(open_video(path).grey_frames())
+    grey = list(open_video(path).grey_frames(decoder="pyav"))
+    by_opencv = list(open_video(path).grey_frames(decoder="opencv"))
+    assert all(np.array_equal(g, b) for (_, g), b in zip(by_opencv, bgr, strict=True))
     assert [i for i, _ in grey] == list(range(30))
     for (_, g), b in zip(grey, bgr, strict=True):
         assert g.shape == b.shape and g.dtype == np.uint8
         assert np.abs(g.astype(int) - b).mean() < 2.0
-    later = list(open_video(path).grey_frames(start=10, downscale=2))
+    later = list(open_video(path).grey_frames(start=10, downscale=2, decoder="pyav"))
     assert [i for i, _ in later] == list(range(10, 30))
     half = cv2.resize(bgr[10], (W // 2, H // 2), interpolation=cv2.INTER_AREA)
     assert later[0][1].shape == (H // 2, W // 2)
@@ -170,6 +173,6 @@ def test_grey_frames_are_the_luma_of_the_bgr_frames(tmp_path, suffix, fourcc):
         cut = tmp_path / f"cut{suffix}"
         cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
         stream = open_video(cut)
-        frames = [i for i, _ in stream.grey_frames()]
+        frames = [i for i, _ in stream.grey_frames(decoder="pyav")]
         assert 5 < len(frames) < 30 and stream.stopped_early
         assert stream.stopped_at == len(frames)

@@ -56,14 +56,15 @@ def _match(quick: bool) -> Path:
     return match
 
 
-def _process_child(match: str, max_frames: int | None, queue, downscale: int | None) -> None:
+def _process_child(match: str, max_frames: int | None, queue, downscale: int | None,
+                   decoder: str) -> None:
     from hawkeye.detection import DetectorConfig
     from hawkeye.pipeline import PipelineConfig, process_match
     from hawkeye.workers import peak_rss_mb
 
     detection = None if downscale is None else DetectorConfig(downscale=downscale)
     config = PipelineConfig(write_report=False, replay_video=False, max_frames=max_frames,
-                            detection=detection)
+                            detection=detection, decoder=decoder)
     t0 = time.perf_counter()
     result = process_match(match, out=Path(match).parent.parent / "reports" / "speed-bench",
                            config=config)
@@ -82,25 +83,27 @@ def _process_child(match: str, max_frames: int | None, queue, downscale: int | N
     })
 
 
-def _grey_decode_child(path: str, downscale: int, frames: int, queue) -> None:
+def _grey_decode_child(path: str, downscale: int, frames: int, decoder: str, queue) -> None:
     from hawkeye.video import open_video
 
     stream = open_video(path)
     t0, n = time.perf_counter(), 0
-    for _ in stream.grey_frames(0, downscale, threads=1):
+    for _ in stream.grey_frames(0, downscale, threads=1, decoder=decoder):
         n += 1
         if n >= frames:
             break
     queue.put((n, time.perf_counter() - t0))
 
 
-def grey_decode_rate(left: Path, right: Path, downscale: int, frames: int) -> float:
+def grey_decode_rate(left: Path, right: Path, downscale: int, frames: int,
+                     decoder: str = "opencv") -> float:
     """Stereo pairs/s of the pipeline's own reading and nothing else: each video decoded to
     grey at the working resolution (``VideoStream.grey_frames``) in its own process, the two
     at once, as the pipeline's workers do."""
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
-    procs = [ctx.Process(target=_grey_decode_child, args=(str(p), downscale, frames, queue))
+    procs = [ctx.Process(target=_grey_decode_child,
+                         args=(str(p), downscale, frames, decoder, queue))
              for p in (left, right)]
     for p in procs:
         p.start()
@@ -110,10 +113,12 @@ def grey_decode_rate(left: Path, right: Path, downscale: int, frames: int) -> fl
     return min(n for n, _ in out) / max(s for _, s in out)
 
 
-def _run_child(match: Path, max_frames: int | None, downscale: int | None = None) -> dict:
+def _run_child(match: Path, max_frames: int | None, downscale: int | None = None,
+               decoder: str = "opencv") -> dict:
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
-    proc = ctx.Process(target=_process_child, args=(str(match), max_frames, queue, downscale))
+    proc = ctx.Process(target=_process_child,
+                       args=(str(match), max_frames, queue, downscale, decoder))
     proc.start()
     out = queue.get()
     proc.join()
@@ -141,7 +146,7 @@ def _latency(run: dict, fps: float) -> pd.DataFrame:
 
 
 def run(quick: bool = False) -> None:
-    from hawkeye.video import decode_only_rate
+    from hawkeye.video import DECODERS, decode_only_rate
     from hawkeye.workspace import Match
 
     match_path = _match(quick)
@@ -156,11 +161,15 @@ def run(quick: bool = False) -> None:
                                max_frames=10**9)
     print(f"decode only, OpenCV BGR frames (a thread per file): {bgr_fps:.1f} stereo pairs/s"
           f" ({time.perf_counter() - t0:.0f} s)")
-    t0 = time.perf_counter()
-    decode_fps = grey_decode_rate(match.video_path("left"), match.video_path("right"),
-                                  _downscale(match), 10**9)
-    print(f"decode only, the pipeline's reader (grey at the working resolution, a process per"
-          f" file): {decode_fps:.1f} stereo pairs/s ({time.perf_counter() - t0:.0f} s)")
+    rates = {}
+    for decoder in DECODERS:
+        t0 = time.perf_counter()
+        rates[decoder] = grey_decode_rate(match.video_path("left"), match.video_path("right"),
+                                          _downscale(match), 10**9, decoder)
+        print(f"decode only, the pipeline's reader with --decoder {decoder} (grey at the working"
+              f" resolution, a process per file): {rates[decoder]:.1f} stereo pairs/s"
+              f" ({time.perf_counter() - t0:.0f} s)")
+    decode_fps = rates["opencv"]
 
     half = _run_child(match_path, n_total // 2)
     full = _run_child(match_path, None)
@@ -179,7 +188,21 @@ def run(quick: bool = False) -> None:
         print("latency from floor contact to call (stream wait + compute), s:")
         print(lat.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
         print(f"  median {lat['latency_s'].median():.2f} s, max {lat['latency_s'].max():.2f} s")
+    _compare_pyav(match_path, full, rates["pyav"])
     _compare_full_resolution(match_path, full, decode_fps)
+
+
+def _compare_pyav(match_path: Path, full: dict, decode_fps: float) -> None:
+    """The same match with ``--decoder pyav`` (the decoder's own luma plane): speed, calls."""
+    other = _run_child(match_path, None, decoder="pyav")
+    pairs_s = other["frames"] / other["wall_s"]
+    print(f"with --decoder pyav: {pairs_s:.1f} pairs/s, {pairs_s / FPS:.2f}x real time,"
+          f" {pairs_s / decode_fps:.2f} of its decode-only rate; decode"
+          f" {1000 * other['stages'].get('decode', 0.0) / max(other['frames'], 1):.2f} ms/pair"
+          f" (workers); peak {_peak(other):.0f} MB; frames with a point"
+          f" {int(other['trajectory']['measured'].sum())} vs"
+          f" {int(full['trajectory']['measured'].sum())} by default")
+    _print_calls(full, other, "with --decoder pyav")
 
 
 WORKER_STAGES = ("decode", "detect")  # and "detect: <part>": timed in the camera workers
@@ -216,7 +239,11 @@ def _compare_full_resolution(match_path: Path, full: dict, decode_fps: float) ->
           f" peak {_peak(other):.0f} MB; frames with a point"
           f" {int(other['trajectory']['measured'].sum())} vs"
           f" {int(full['trajectory']['measured'].sum())} by default")
+    _print_calls(full, other, "at full resolution")
+
+
+def _print_calls(full: dict, other: dict, what: str) -> None:
     cols = [c for c in ("rally", "call", "x_m", "y_m", "margin_m") if c in full["landings"]]
-    print("calls by default / at full resolution:")
+    print(f"calls by default / {what}:")
     print(full["landings"][cols].to_string(index=False))
     print(other["landings"][cols].to_string(index=False))
