@@ -148,3 +148,32 @@ def test_worker_processes_and_threads_give_the_same_report(processed, workspace,
     pd.testing.assert_frame_equal(by_cli, by_threads)
     assert result.stage_seconds["decode"] > 0 and result.stage_seconds["detect"] > 0
     assert "detect: opening and components" in result.stage_seconds
+
+
+def test_truncated_video_is_processed_as_far_as_it_reads(workspace, tmp_path):
+    """A stream that breaks off (here an AVI cut at 40 %) is processed up to there; the
+    summary says where reading stopped, and the report is written."""
+    import cv2
+
+    ws = tmp_path / "ws"
+    shutil.copytree(workspace / "matches", ws / "matches")
+    shutil.copytree(workspace / "calibration", ws / "calibration")
+    right = ws / "matches" / "sim" / "right.mp4"
+    cap = cv2.VideoCapture(str(right))
+    fps, n = cap.get(cv2.CAP_PROP_FPS), int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    avi = tmp_path / "right.avi"
+    writer = cv2.VideoWriter(str(avi), cv2.VideoWriter_fourcc(*"MJPG"), fps, (480, 270))
+    ok, frame = cap.read()
+    while ok:
+        writer.write(frame)
+        ok, frame = cap.read()
+    writer.release()
+    data = avi.read_bytes()
+    right.write_bytes(data[: int(0.4 * len(data))])  # FFmpeg reads the AVI by its content
+    result = runner.invoke(app, ["process", str(ws / "matches" / "sim"), "--no-replay"])
+    assert result.exit_code == 0, result.output
+    assert "could not be read past frame" in result.output
+    stopped = int(result.output.split("could not be read past frame")[1].split()[0])
+    assert 0.3 * n < stopped < 0.5 * n
+    traj = pd.read_csv(ws / "reports" / "sim" / "trajectory.csv")
+    assert traj.frame.max() < stopped
