@@ -1,12 +1,21 @@
 """Per-camera workers: detections in frame order, errors surfaced, clean stops."""
 
+import cv2
 import numpy as np
 import pytest
 
 from hawkeye.detection import DetectorConfig
 from hawkeye.errors import InputError
 from hawkeye.workers import CameraJob, CameraWorkers
-from tests.test_video import write_video
+
+
+def write_video(path, n: int, size=(160, 96), fps: float = 30.0):
+    """An MJPG video of n frames whose grey level steps with the frame index."""
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, size)
+    for i in range(n):
+        writer.write(np.full((size[1], size[0], 3), 20 + 3 * i, np.uint8))
+    writer.release()
+    return path
 
 
 @pytest.mark.parametrize("mode", ["processes", "threads"])
