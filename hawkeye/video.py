@@ -131,8 +131,7 @@ class VideoStream:
         if decoder not in DECODERS:
             raise ValueError(f"decoder must be one of {DECODERS}, not {decoder!r}")
         if decoder == "opencv" or av is None:
-            return (item for item in ((i, reduce_grey(f, downscale))
-                                      for i, f in self.frames(start)))
+            return ((i, reduce_grey(f, downscale)) for i, f in self.frames(start))
         if self._started:
             raise RuntimeError(f"{self.path}: a VideoStream can be iterated only once")
         self._started = True
