@@ -986,7 +986,10 @@ def _hit_between(
         return float(tb[0]) - 0.5, xb[0], int(tb[0])
     _, split, s1, s2 = best
     t1, t2 = t[split - 1], t[split]
-    hit, xyz_hit = _closest_approach(s1, t[0], s2, t2, t1 - 0.5, t2 + 0.5, fps, cfg)
+    # the search starts a frame before the old flight's last point: a point or two just
+    # after the hit, while the shuttle leaves the racket slowly, often still fit the old
+    # flight (then the curves meet before that point, not at it)
+    hit, xyz_hit = _closest_approach(s1, t[0], s2, t2, t1 - 1.5, t2 + 0.5, fps, cfg)
     return hit, xyz_hit, int(t2)
 
 
