@@ -21,6 +21,7 @@ import hawkeye
 from hawkeye.camera import CameraModel
 from hawkeye.errors import InputError
 from hawkeye.records import Points3D, Track
+from hawkeye.workers import add_time as _stage
 from hawkeye.workspace import Match, atomic_dir, write_csv
 
 TRAJECTORY_COLUMNS = [
@@ -81,12 +82,6 @@ def _check_cameras(
                 f"camera '{name}' is calibrated for {cam.image_size[0]}x{cam.image_size[1]}"
                 f" but {match.video_path(name).name} is {size[0]}x{size[1]}",
             )
-
-
-def _stage(timings: dict, name: str, t0: float) -> float:
-    now = time.perf_counter()
-    timings[name] = timings.get(name, 0.0) + now - t0
-    return now
 
 
 STEREO_BATCH_FRAMES = 12  # frames matched at once (0.1 s at 120 fps: no live delay to speak of)

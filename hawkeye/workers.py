@@ -77,7 +77,8 @@ def _put(out, item, stop) -> bool:
     return False
 
 
-def _add(timings: dict, name: str, t0: float) -> float:
+def add_time(timings: dict, name: str, t0: float) -> float:
+    """Add the seconds since t0 to ``timings[name]``; returns now (the next stage's t0)."""
     now = time.perf_counter()
     timings[name] = timings.get(name, 0.0) + now - t0
     return now
@@ -129,9 +130,9 @@ def _detect_all(job: CameraJob, stream, detector, out, stop) -> WorkerEnd:
     t0 = time.perf_counter()
     frames = stream.grey_frames(job.start, detector.d, job.decode_threads, job.decoder)
     for index, grey in frames:
-        t0 = _add(end.timings, "decode", t0)
+        t0 = add_time(end.timings, "decode", t0)
         batch.append(detector.detect(grey, index - job.label_shift))
-        t0 = _add(end.timings, "detect", t0)
+        t0 = add_time(end.timings, "detect", t0)
         end.frames += 1
         done = job.max_frames is not None and end.frames >= job.max_frames
         if len(batch) >= BATCH_FRAMES or done:
