@@ -180,6 +180,12 @@ def _rk4(s: np.ndarray, h: float, n: int, cfg: TrackerConfig) -> np.ndarray:
     return np.hstack([p, v])
 
 
+def measurement_cov(cov_m2: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
+    """(..., 3, 3) covariance the filter gives a measured point: its triangulation
+    covariance ``cov_m2`` (..., 3, 3), m^2, inflated, plus a floor."""
+    return cfg.meas_inflation * cov_m2 + cfg.meas_floor_m**2 * np.eye(3)
+
+
 def _transition(x: np.ndarray, dt_s: float, cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
     """Propagated (6,) state and (6, 6) Jacobian d x(t+dt) / d x(t) (central differences)."""
     eps = np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3])
@@ -277,11 +283,10 @@ class ShuttleTracker:
         self._R: list[np.ndarray] = []  # each stored point's measurement covariance (3, 3)
         self._last_frame: int | None = None
         self._next_id = 0
-        cfg = config
-        self.forget_frames = (cfg.init_frames + 1) * (cfg.init_gap_frames + 1) + 4
         self._free_by_frame: dict[int, list[int]] = {}
-        # memory stays flat: a point no track took within FORGET_FRAMES is dropped from
+        # memory stays flat: a point no track took within forget_frames is dropped from
         # the store (only the tracks' own points are needed afterwards)
+        self.forget_frames = (config.init_frames + 1) * (config.init_gap_frames + 1) + 4
         self._taken: set[int] = set()
         self._recent: deque[tuple[int, list[int]]] = deque()
 
@@ -297,7 +302,7 @@ class ShuttleTracker:
                 self._step(f, [])
         self._last_frame = frame
         ids = []
-        R = self.cfg.meas_inflation * points.cov_m2 + self.cfg.meas_floor_m**2 * np.eye(3)
+        R = measurement_cov(points.cov_m2, self.cfg)
         for k in range(len(points)):  # copies: a kept point must not keep its frame's arrays
             self._store.append((frame, points.xyz_m[k].copy(), points.cov_m2[k].copy(),
                                 points.uv_left[k].copy(), points.uv_right[k].copy()))
@@ -308,7 +313,7 @@ class ShuttleTracker:
         return state
 
     def _forget_untaken(self, frame: int, ids: list[int]) -> None:
-        """Drop the points of frames FORGET_FRAMES back that no track took: by then no chain
+        """Drop the points of frames forget_frames back that no track took: by then no chain
         (init_frames points, gaps of init_gap_frames) nor a track's backward extension can
         still reach them."""
         self._recent.append((frame, ids))
@@ -713,7 +718,7 @@ def _continues(a: _Segment, b: _Segment, store: list, fps: float, cfg: TrackerCo
             kf.predict_dt(1.0 / fps)
         frame = row.frame
         xyz, cov = store[row.point][1], store[row.point][2]
-        R = cfg.meas_inflation * cov + cfg.meas_floor_m**2 * np.eye(3)
+        R = measurement_cov(cov, cfg)
         y = xyz - kf.x[:3, 0]
         if float(y @ np.linalg.solve(kf.P[:3, :3] + R, y)) > cfg.gate_chi2:
             return False
@@ -914,7 +919,7 @@ def fit_flight(
     state is estimated.  state0 : (6,) start [position m, velocity m/s] at t_ref.
     Returns the (6,) state at t_ref and the chi-square of the fit (sum of Mahalanobis^2).
     """
-    W = np.linalg.inv(cfg.meas_inflation * cov_m2 + cfg.meas_floor_m**2 * np.eye(3))
+    W = np.linalg.inv(measurement_cov(cov_m2, cfg))
     x = np.asarray(state0, float).copy()
     eps = np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3])
 

@@ -213,10 +213,11 @@ def _grey(frame, downscale: int) -> np.ndarray:
     plane = frame.planes[0]
     y = np.frombuffer(plane, np.uint8).reshape(-1, plane.line_size)[: frame.height,
                                                                       : frame.width]
-    y = reduce_grey(y, downscale) if downscale > 1 else y.copy()
+    y = reduce_grey(y, downscale)  # still a view of PyAV's buffer when downscale is 1
     # swscale (and so OpenCV) takes plain YUV as video range unless the stream says full
-    full = fmt in _FULL_RANGE_FORMATS or int(frame.color_range or 0) == 2
-    return y if full else cv2.LUT(y, _FULL_RANGE)
+    if not (fmt in _FULL_RANGE_FORMATS or int(frame.color_range or 0) == 2):
+        return cv2.LUT(y, _FULL_RANGE)
+    return y if downscale > 1 else y.copy()
 
 
 def reduce_grey(frame: np.ndarray, downscale: int = 1) -> np.ndarray:
