@@ -291,14 +291,17 @@ def _rim_pixels(fg: np.ndarray, labels: np.ndarray
     if pts is None:
         return np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0, np.int64)
     pts = pts.reshape(-1, 2)
-    x, y = pts[:, 0], pts[:, 1]
+    x, y = pts[:, 0].astype(np.intp), pts[:, 1].astype(np.intp)
     h, w = labels.shape
-    best = np.zeros(len(x), np.int64)
-    for dy in (-1, 0, 1):
-        for dx in (-1, 0, 1):
-            if dx or dy:
-                nb = labels[np.clip(y + dy, 0, h - 1), np.clip(x + dx, 0, w - 1)]
-                best = np.maximum(best, nb)
+    flat = labels.reshape(-1)
+    # neighbour indices clipped to the image once (flat = row * w + column)
+    cols = (np.maximum(x - 1, 0), x, np.minimum(x + 1, w - 1))
+    rows = (np.maximum(y - 1, 0) * w, y * w, np.minimum(y + 1, h - 1) * w)
+    best = np.zeros(len(x), np.int32)
+    for i, row in enumerate(rows):
+        for j, col in enumerate(cols):
+            if i != 1 or j != 1:
+                np.maximum(best, flat[row + col], out=best)
     return x, y, best
 
 
@@ -314,11 +317,13 @@ def connected_components(mask: np.ndarray, block_px: int = 8,
     buffer to reuse; the caller zeroes it again through ``clear_labels``."""
     h, w = mask.shape
     b = block_px
-    ph, pw = -h % b, -w % b
-    padded = cv2.copyMakeBorder(mask, 0, ph, 0, pw, cv2.BORDER_CONSTANT, 0) if ph or pw else mask
-    coarse = cv2.resize(padded, ((w + pw) // b, (h + ph) // b), interpolation=cv2.INTER_AREA)
+    coarse = np.zeros((-(-h // b), -(-w // b)), np.uint8)
+    pts = cv2.findNonZero(mask)
+    if pts is not None:  # a block is set if any of its pixels is
+        pts = pts.reshape(-1, 2)
+        coarse[pts[:, 1] // b, pts[:, 0] // b] = 1
     n_groups, groups, gstats, _ = cv2.connectedComponentsWithStats(
-        (coarse > 0).view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+        coarse, connectivity=8, ltype=cv2.CV_32S)
     if labels is None:
         labels = np.zeros((h, w), np.int32)
     if n_groups > MAX_BLOCK_GROUPS:  # busy frame: one whole-image pass is cheaper
@@ -361,6 +366,33 @@ def _gradient(img: np.ndarray) -> np.ndarray:
     gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3)
     return cv2.magnitude(gx, gy)
+
+
+def _reach_box(mask: np.ndarray, reach_px: int) -> tuple[int, int, int, int] | None:
+    """Bounding box (x0, y0, x1, y1) of a boolean mask's pixels grown by ``reach_px`` and
+    by one more for their rim (see measure_components), clipped to the mask; None if empty."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0:
+        return None
+    h, w = mask.shape
+    r = reach_px + 1
+    return (max(int(cols[0]) - r, 0), max(int(rows[0]) - r, 0),
+            min(int(cols[-1]) + 1 + r, w), min(int(rows[-1]) + 1 + r, h))
+
+
+def _uint8_quantiles(values: np.ndarray, qs: tuple[float, ...]) -> list[float]:
+    """``np.quantile(values, q)`` (linear interpolation) of uint8 values for each q, from
+    their histogram: no sort of the sample."""
+    cum = np.cumsum(np.bincount(values.ravel(), minlength=256))
+    n = int(cum[-1])
+    out = []
+    for q in qs:
+        pos = q * (n - 1)
+        k = int(np.floor(pos))
+        a, b = np.searchsorted(cum, [k + 1, min(k + 2, n)])
+        t = pos - k
+        out.append(float(a + (b - a) * t) if t < 0.5 else float(b - (b - a) * (1.0 - t)))
+    return out
 
 
 def _to_full(uv_work: np.ndarray, downscale: int) -> np.ndarray:
@@ -491,7 +523,8 @@ class ShuttleDetector:
         for size, kernel, region, (x0, y0, x1, y1) in self.openings:
             crop = mask[y0:y1, x0:x1]
             opened = crop if size <= 1 else cv2.morphologyEx(crop, cv2.MORPH_OPEN, kernel)
-            out[y0:y1, x0:x1] |= cv2.bitwise_and(opened, region)
+            view = out[y0:y1, x0:x1]
+            cv2.bitwise_or(view, opened, dst=view, mask=region)
         return out
 
     def _gain(self, gray: np.ndarray) -> float:
@@ -510,11 +543,11 @@ class ShuttleDetector:
         d = diff[self.grid]
         ok = self.update_mask[self.grid] > 0
         sample = d[ok] if ok.sum() >= 50 else d.ravel()
-        sigma = max(MAD_TO_SIGMA * float(np.median(sample)), c.min_noise_gray)
+        median, tail = _uint8_quantiles(sample, (0.5, 1.0 - c.max_false_pixel_frac))
+        sigma = max(MAD_TO_SIGMA * median, c.min_noise_gray)
         # Compressed video: most differences are 0 but the tail is heavy (blocks, ringing
         # at lines). The noise is then also measured by its tail: the threshold must leave
         # at most ``max_false_pixel_frac`` of background pixels above it.
-        tail = float(np.quantile(sample, 1.0 - c.max_false_pixel_frac))
         sigma = max(sigma, tail / c.threshold_sigma)
         if not np.isfinite(self.sigma):
             self.sigma = sigma
@@ -643,14 +676,17 @@ class ShuttleDetector:
         hgt, wid = diff.shape
         spots: list[_Blob] = []
         largest = sorted(players, key=lambda k: -int(stats[k, cv2.CC_STAT_AREA]))
-        for label in largest[: c.max_players_searched]:
-            x, y, w, h = (int(v) for v in stats[label, :4])
-            x0, y0, x1, y1 = max(x - 2, 0), max(y - 2, 0), min(x + w + 2, wid), min(y + h + 2, hgt)
-            centre = _to_full(np.array([[0.5 * (x0 + x1), 0.5 * (y0 + y1)]]), self.d)
-            _, smax, _, _, typical = (a[0] / self.d for a in self.sizes.lookup(centre))
-            k = int(np.clip(2 * round(min(smax, typical)) + 1, 3, 21))
-            disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-            hat = cv2.morphologyEx(gray[y0:y1, x0:x1], cv2.MORPH_TOPHAT, disc)
+        largest = largest[: c.max_players_searched]
+        if not largest:
+            return spots
+        xywh = stats[largest, :4].astype(int)
+        lo = np.maximum(xywh[:, :2] - 2, 0)
+        hi = np.minimum(xywh[:, :2] + xywh[:, 2:] + 2, (wid, hgt))
+        _, smax_all, _, _, typical_all = self.sizes.lookup(_to_full(0.5 * (lo + hi), self.d))
+        for i, label in enumerate(largest):
+            (x0, y0), (x1, y1) = (int(v) for v in lo[i]), (int(v) for v in hi[i])
+            smax, typical = smax_all[i] / self.d, typical_all[i] / self.d
+            k = min(max(2 * int(round(float(min(smax, typical)))) + 1, 3), 21)
             local_sigma = self.threshold[y0:y1, x0:x1] / c.threshold_sigma
             # only foreground pixels (not the floor around a player, which a dark player
             # makes look bright) of this blob
@@ -660,9 +696,20 @@ class ShuttleDetector:
             here = gray[y0:y1, x0:x1]
             moved = cv2.max(cv2.absdiff(here, self.prev_gray[0][y0:y1, x0:x1]),
                             cv2.absdiff(here, self.prev_gray[1][y0:y1, x0:x1]))
-            accept = ((hat > c.spot_contrast_sigma * local_sigma) & (fg[y0:y1, x0:x1] > 0)
-                      & (labels[y0:y1, x0:x1] == label)
-                      & (moved > c.spot_moved_sigma * local_sigma))
+            maybe = ((fg[y0:y1, x0:x1] > 0) & (labels[y0:y1, x0:x1] == label)
+                     & (moved > c.spot_moved_sigma * local_sigma))
+            crop = _reach_box(maybe, k - 1)
+            if crop is None:
+                continue
+            # the top-hat only where a spot can be: an opening with a k-disc reads pixels
+            # up to k - 1 away (erode, then dilate), so on this crop (clipped to the box, as
+            # the whole box's was) it equals the whole box's on the pixels that matter
+            cx0, cy0, cx1, cy1 = crop
+            x0, y0, x1, y1 = x0 + cx0, y0 + cy0, x0 + cx1, y0 + cy1
+            disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+            hat = cv2.morphologyEx(gray[y0:y1, x0:x1], cv2.MORPH_TOPHAT, disc)
+            local_sigma = local_sigma[cy0:cy1, cx0:cx1]
+            accept = maybe[cy0:cy1, cx0:cx1] & (hat > c.spot_contrast_sigma * local_sigma)
             mask = accept.astype(np.uint8) * 255
             n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8,
                                                              ltype=cv2.CV_32S)
