@@ -50,11 +50,15 @@ class VideoStream:
     and ``stopped_at`` (the first index that could not be read, or None).
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, decode_threads: int = 0) -> None:
         self.path = Path(path)
         if not self.path.is_file():
             raise InputError(self.path, "video file not found")
-        cap = cv2.VideoCapture(str(self.path))
+        # decode_threads: FFmpeg's decoding threads for OpenCV's capture (0: FFmpeg's choice,
+        # one per core). Frame threading costs CPU (on 1080p MPEG-4, 5.5 ms a frame with
+        # two threads against 3.8 ms with one): 1 where other work fills the cores.
+        params = [cv2.CAP_PROP_N_THREADS, int(decode_threads)] if decode_threads > 0 else []
+        cap = cv2.VideoCapture(str(self.path), cv2.CAP_ANY, params)
         if not cap.isOpened():
             cap.release()
             raise InputError(self.path, "not a readable video (FFmpeg cannot open it)")
@@ -229,9 +233,10 @@ def reduce_grey(frame: np.ndarray, downscale: int = 1) -> np.ndarray:
     return grey
 
 
-def open_video(path: str | Path) -> VideoStream:
-    """Open a video for reading; InputError(path, ...) if missing, not a video or empty."""
-    return VideoStream(path)
+def open_video(path: str | Path, decode_threads: int = 0) -> VideoStream:
+    """Open a video for reading; InputError(path, ...) if missing, not a video or empty.
+    ``decode_threads``: FFmpeg's decoding threads (0: FFmpeg's choice)."""
+    return VideoStream(path, decode_threads)
 
 
 class _Decoder(threading.Thread):

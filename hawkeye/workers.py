@@ -108,7 +108,7 @@ def run_camera(job: CameraJob, out, stop, single_threaded_cv: bool = False) -> N
     if single_threaded_cv:
         cv2.setNumThreads(1)  # the other worker has the other core
     try:
-        stream = video.open_video(job.video_path)
+        stream = video.open_video(job.video_path, job.decode_threads)
         detector = detection.ShuttleDetector(job.camera, job.fps, job.detection)
         end = _detect_all(job, stream, detector, out, stop)
         end.stopped_early = stream.stopped_early
