@@ -33,6 +33,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field, replace
 
+import numba
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
@@ -148,36 +149,86 @@ def _accel_zv(z: np.ndarray, v: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
     return a
 
 
+def _model(cfg: TrackerConfig) -> np.ndarray:
+    """The motion model's constants for the compiled kernels: [drag k = g / Vt^2 (1/m), g
+    (m/s^2), still height (m), still speed (m/s), RK4 step (s)]."""
+    return np.array([flight.G_MPS2 / cfg.terminal_speed_mps**2, flight.G_MPS2,
+                     cfg.still_height_m, cfg.still_speed_mps, cfg.substep_s])
+
+
 def propagate(states: np.ndarray, dt_s: float, cfg: TrackerConfig) -> np.ndarray:
     """(M, 6) states [x, y, z, vx, vy, vz] -> states dt_s later (negative runs backwards).
 
-    RK4 on the drag flight with steps no longer than ``cfg.substep_s``.
+    RK4 on the drag flight with steps no longer than ``cfg.substep_s`` (runaway backwards
+    flights give inf or NaN).
     """
     s = np.array(states, dtype=float, copy=True).reshape(-1, 6)
     if dt_s == 0:
         return s
-    n = max(1, int(np.ceil(abs(dt_s) / cfg.substep_s)))
-    h = dt_s / n
-    with np.errstate(over="ignore", invalid="ignore"):  # runaway backwards flights give NaN
-        return _rk4(s, h, n, cfg)
+    _propagate_rows(s, float(dt_s), _model(cfg))
+    return s
 
 
-def _rk4(s: np.ndarray, h: float, n: int, cfg: TrackerConfig) -> np.ndarray:
-    p, v = s[:, :3], s[:, 3:]
-    z = p[:, 2]
+# The motion model runs thousands of times a frame on a handful of states (gating, chain
+# fits, Gauss-Newton Jacobians): compiled loops instead of numpy calls on tiny arrays. The
+# arithmetic is the drag flight of flight.acceleration, in the same order as numpy would
+# do it element-wise.
+
+
+@numba.njit(cache=True)
+def _accel_one(z, vx, vy, vz, model):
+    speed = np.sqrt(vx * vx + vy * vy + vz * vz)
+    if z < model[2] and speed < model[3]:
+        return 0.0, 0.0, 0.0
+    k = -model[0] * speed
+    return k * vx, k * vy, k * vz - model[1]
+
+
+@numba.njit(cache=True)
+def _rk4_row(s, i, h, n, model):
+    """Advance row i of (M, 6) s in place: n RK4 steps of h seconds."""
+    x, y, z, vx, vy, vz = s[i, 0], s[i, 1], s[i, 2], s[i, 3], s[i, 4], s[i, 5]
     for _ in range(n):
-        vz = v[:, 2]
-        a1 = _accel_zv(z, v, cfg)
-        v2 = v + 0.5 * h * a1
-        a2 = _accel_zv(z + 0.5 * h * vz, v2, cfg)
-        v3 = v + 0.5 * h * a2
-        a3 = _accel_zv(z + 0.5 * h * v2[:, 2], v3, cfg)
-        v4 = v + h * a3
-        a4 = _accel_zv(z + h * v3[:, 2], v4, cfg)
-        p = p + h * (v + 2 * v2 + 2 * v3 + v4) / 6.0
-        v = v + h * (a1 + 2 * a2 + 2 * a3 + a4) / 6.0
-        z = p[:, 2]
-    return np.hstack([p, v])
+        a1x, a1y, a1z = _accel_one(z, vx, vy, vz, model)
+        v2x, v2y, v2z = vx + 0.5 * h * a1x, vy + 0.5 * h * a1y, vz + 0.5 * h * a1z
+        a2x, a2y, a2z = _accel_one(z + 0.5 * h * vz, v2x, v2y, v2z, model)
+        v3x, v3y, v3z = vx + 0.5 * h * a2x, vy + 0.5 * h * a2y, vz + 0.5 * h * a2z
+        a3x, a3y, a3z = _accel_one(z + 0.5 * h * v2z, v3x, v3y, v3z, model)
+        v4x, v4y, v4z = vx + h * a3x, vy + h * a3y, vz + h * a3z
+        a4x, a4y, a4z = _accel_one(z + h * v3z, v4x, v4y, v4z, model)
+        x = x + h * (vx + 2 * v2x + 2 * v3x + v4x) / 6.0
+        y = y + h * (vy + 2 * v2y + 2 * v3y + v4y) / 6.0
+        z = z + h * (vz + 2 * v2z + 2 * v3z + v4z) / 6.0
+        vx = vx + h * (a1x + 2 * a2x + 2 * a3x + a4x) / 6.0
+        vy = vy + h * (a1y + 2 * a2y + 2 * a3y + a4y) / 6.0
+        vz = vz + h * (a1z + 2 * a2z + 2 * a3z + a4z) / 6.0
+    s[i, 0], s[i, 1], s[i, 2], s[i, 3], s[i, 4], s[i, 5] = x, y, z, vx, vy, vz
+
+
+@numba.njit(cache=True)
+def _propagate_rows(s, dt_s, model):
+    """(M, 6) states advanced dt_s in place, in steps of at most model[4] seconds."""
+    n = max(1, int(np.ceil(abs(dt_s) / model[4])))
+    h = dt_s / n
+    for i in range(s.shape[0]):
+        _rk4_row(s, i, h, n, model)
+
+
+@numba.njit(cache=True)
+def _curve_kernel(states, t0, t, fps, model, out):
+    """out (M, K, 6): the flights through states (M, 6) at frame t0, at frames t (K,)."""
+    for sign in (1.0, -1.0):
+        order = np.argsort((t - t0) * sign, kind="mergesort")
+        s = states.copy()
+        now = t0
+        for k in order:
+            if (t[k] - t0) * sign < 0:
+                continue
+            dt_s = (t[k] - now) / fps
+            if dt_s != 0:
+                _propagate_rows(s, dt_s, model)
+            now = t[k]
+            out[:, k] = s
 
 
 def measurement_cov(cov_m2: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
@@ -889,17 +940,10 @@ def _measured(rows: list[_Row], store: list) -> tuple[np.ndarray, np.ndarray, np
 
 def _curve(states: np.ndarray, t0: float, t: np.ndarray, fps: float, cfg: TrackerConfig):
     """(M, K, 6) states of the flights through (M, 6) ``states`` at frame t0, at frames t."""
-    states = np.asarray(states, float).reshape(-1, 6)
-    t = np.asarray(t, float)
+    states = np.ascontiguousarray(states, float).reshape(-1, 6)
+    t = np.ascontiguousarray(t, float).reshape(-1)
     out = np.empty((len(states), len(t), 6))
-    for sign in (1, -1):
-        idx = np.flatnonzero((t - t0) * sign >= 0)
-        idx = idx[np.argsort((t[idx] - t0) * sign)]
-        s, now = states.copy(), t0
-        for k in idx:
-            s = propagate(s, (t[k] - now) / fps, cfg)
-            now = t[k]
-            out[:, k] = s
+    _curve_kernel(states, float(t0), t, float(fps), _model(cfg), out)
     return out
 
 
