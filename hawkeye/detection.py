@@ -718,9 +718,14 @@ class ShuttleDetector:
             limit = min(smax, typical) + 2
             ok = np.flatnonzero((st[1:, cv2.CC_STAT_AREA] >= c.min_area_work_px)
                                 & (np.maximum(st[1:, 2], st[1:, 3]) <= limit)) + 1
-            for b in measure_components(mask, lab, st, ok, hat, 0.0):
+            blobs = measure_components(mask, lab, st, ok, hat, 0.0)
+            if not blobs:
+                continue
+            # mean difference from the background of each spot's pixels
+            diff_sum = np.bincount(lab.ravel(), diff[y0:y1, x0:x1].ravel(), n)
+            for b in blobs:
                 inside = lab[int(b.v + 0.5), int(b.u + 0.5)]
-                bright = float(diff[y0:y1, x0:x1][lab == inside].mean()) if inside else 0.0
+                bright = float(diff_sum[inside] / st[inside, cv2.CC_STAT_AREA]) if inside else 0.0
                 noise = float(local_sigma[int(b.v + 0.5), int(b.u + 0.5)])
                 if bright < c.min_contrast_sigma * noise:
                     continue  # no brighter than the background there: the player's edge
