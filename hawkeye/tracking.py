@@ -132,23 +132,6 @@ class FrameState:
 # --- motion model ----------------------------------------------------------------------------
 
 
-def _accel(states: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
-    """(M, 3) acceleration of (M, 6) states: drag flight, or none for a shuttle at rest."""
-    return _accel_zv(states[:, 2], states[:, 3:], cfg)
-
-
-def _accel_zv(z: np.ndarray, v: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
-    """(M, 3) acceleration at heights z (M,) and velocities v (M, 3) (only the height of the
-    position matters: a shuttle at rest on the floor does not accelerate)."""
-    speed = np.sqrt(np.einsum("ij,ij->i", v, v))
-    a = -(flight.G_MPS2 / cfg.terminal_speed_mps**2) * speed[:, None] * v
-    a[:, 2] -= flight.G_MPS2  # the drag flight of flight.acceleration, inlined for speed
-    resting = (z < cfg.still_height_m) & (speed < cfg.still_speed_mps)
-    if resting.any():
-        a[resting] = 0.0
-    return a
-
-
 def _model(cfg: TrackerConfig) -> np.ndarray:
     """The motion model's constants for the compiled kernels: [drag k = g / Vt^2 (1/m), g
     (m/s^2), still height (m), still speed (m/s), RK4 step (s)]."""

@@ -16,6 +16,7 @@ from hawkeye.camera import CameraModel, look_at
 from hawkeye.detection import (
     DetectorConfig,
     ShuttleDetector,
+    _uint8_quantiles,
     auto_downscale,
     connected_components,
     expected_size_map,
@@ -252,6 +253,16 @@ def test_connected_components_match_opencv():
         assert n == n_cv
         assert sorted(map(tuple, stats[1:].tolist())) == sorted(map(tuple, stats_cv[1:].tolist()))
         assert np.array_equal(labels > 0, labels_cv > 0)
+
+
+def test_noise_quantiles_from_the_histogram_equal_numpys():
+    rng = np.random.default_rng(12)
+    for n in (50, 51, 1000, 12000):
+        for _ in range(20):
+            values = rng.integers(0, rng.integers(1, 256), n).astype(np.uint8)
+            values[rng.random(n) < rng.uniform(0, 0.95)] = 0  # compressed: mostly zeros
+            qs = (0.0, 0.3, 0.5, 0.998, 1.0)
+            assert _uint8_quantiles(values, qs) == [float(np.quantile(values, q)) for q in qs]
 
 
 def test_mog2_baseline_finds_the_shuttle():

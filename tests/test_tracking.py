@@ -32,6 +32,23 @@ def test_propagate_matches_the_flight_integrator():
     assert np.allclose(back, np.hstack([p0, v0]), atol=1e-4)
 
 
+def test_propagate_runs_each_state_on_its_own_and_a_resting_shuttle_does_not_fall():
+    cfg = tracking.TrackerConfig()
+    rng = np.random.default_rng(5)
+    states = np.hstack([rng.uniform([-3, -6, 0.5], [3, 6, 4], (8, 3)),
+                        rng.uniform(-30, 30, (8, 3))])
+    together = tracking.propagate(states, 0.05, cfg)
+    alone = np.vstack([tracking.propagate(s[None], 0.05, cfg) for s in states])
+    assert np.array_equal(together, alone)
+    for s, out in zip(states, together, strict=True):
+        pos, vel = flight.integrate(s[:3], s[3:], [0.05])
+        assert np.allclose(out[:3], pos[0], atol=1e-5) and np.allclose(out[3:], vel[0], atol=1e-4)
+    resting = np.array([[1.0, 2.0, 0.02, 0.1, 0.0, 0.0]])  # on the floor, barely moving:
+    out = tracking.propagate(resting, 0.5, cfg)[0]  # no gravity, no drag
+    assert np.allclose(out, [1.05, 2.0, 0.02, 0.1, 0.0, 0.0], atol=1e-12)
+    assert np.array_equal(tracking.propagate(states, 0.0, cfg), states)
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_filter_on_one_flight_is_better_than_the_measurements(seed):
     rng = np.random.default_rng(seed)

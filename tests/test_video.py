@@ -176,3 +176,18 @@ def test_grey_frames_are_the_luma_of_the_bgr_frames(tmp_path, suffix, fourcc):
         frames = [i for i, _ in stream.grey_frames(decoder="pyav")]
         assert 5 < len(frames) < 30 and stream.stopped_early
         assert stream.stopped_at == len(frames)
+
+
+def test_one_decoding_thread_gives_the_same_frames(tmp_path):
+    """open_video(path, decode_threads=1) (the camera workers' setting) decodes exactly the
+    frames FFmpeg's own thread choice does."""
+    path = tmp_path / "t.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), FPS, (W, H))
+    rng = np.random.default_rng(3)
+    for i in range(40):
+        writer.write(rng.integers(0, 256, (H, W, 3), dtype=np.uint8) // 2 + 2 * i)
+    writer.release()
+    default = [f for _, f in open_video(path)]
+    single = [f for _, f in open_video(path, decode_threads=1)]
+    assert len(single) == len(default) == 40
+    assert all(np.array_equal(a, b) for a, b in zip(single, default, strict=True))
