@@ -232,7 +232,6 @@ def _landmarks() -> tuple[Landmark, ...]:
 
 
 LANDMARKS: tuple[Landmark, ...] = _landmarks()
-LANDMARKS_BY_NAME: dict[str, Landmark] = {lm.name: lm for lm in LANDMARKS}
 
 
 def landmark_array(names: list[str] | None = None) -> tuple[list[str], np.ndarray]:
@@ -251,6 +250,19 @@ def net_top_height_m(x: np.ndarray | float) -> np.ndarray | float:
     t = np.clip(np.abs(x) / NET_POST_X_M, 0.0, 1.0)
     h = NET_HEIGHT_CENTRE_M + (NET_HEIGHT_POSTS_M - NET_HEIGHT_CENTRE_M) * t**2
     return float(h) if h.ndim == 0 else h
+
+
+# The tape's height along the net is the parabola above to within about this (a net is
+# tensioned by hand; its sag and the posts' height vary by millimetres).
+NET_TAPE_HEIGHT_SIGMA_M = 0.005
+
+# Points on the top of the net tape, between the posts and the centre. Nothing marks them,
+# so they are not clicked (not in LANDMARKS); the court-line finder places them where it
+# fits the tape (hawkeye.landmarks).
+TAPE_LANDMARKS: tuple[Landmark, ...] = tuple(
+    Landmark(f"net_tape_x{x:+.1f}", (x, 0.0, round(net_top_height_m(x), 6)))
+    for x in (-2.0, -1.0, 1.0, 2.0))
+LANDMARKS_BY_NAME: dict[str, Landmark] = {lm.name: lm for lm in LANDMARKS + TAPE_LANDMARKS}
 
 
 # A box around the court where a shuttle in play can be (metres), for rejecting

@@ -17,8 +17,14 @@ calibration for sport videos using court models", refined as in Tsai 1987):
    camera with Tsai radial distortion (kappa1, and kappa2 for a wide-angle lens) is fitted by
    robust least squares to the point-to-projected-line distances, outliers (players, other
    courts, the net) rejected, with a shrinking search window.
-6. Landmarks: ``hawkeye.court.LANDMARKS`` on the floor projected through the fitted camera,
-   kept where they lie inside the image and both their lines were seen near them.
+6. The net tape, the one white strip off the floor, searched where the floor fit puts it
+   (away from floor lines in the image) and fitted with the floor lines when enough of it is
+   found and it agrees: the floor alone leaves the camera's focal length, principal point
+   and distance poorly separated (a camera centre tens of millimetres off), the tape, 1.5 m
+   up, separates them.
+7. Landmarks: ``hawkeye.court.LANDMARKS`` on the floor projected through the fitted camera,
+   kept where they lie inside the image and both their lines were seen near them; and
+   ``court.TAPE_LANDMARKS`` (points on the tape's top) where the tape was fitted.
 
 Pixel convention as in the contract: the centre of the top-left pixel is (0, 0).
 """
@@ -58,6 +64,8 @@ class LandmarkConfig:
     fit_kappa2: bool | None = None  # None: fit kappa2 for a wide-angle lens (is_wide_angle)
     principal_point_prior_fraction: float = 0.05  # 1-sigma of (cx, cy) about the start, of w
     min_line_points: int = 40  # fewer accepted line points and the fit fails
+    use_net_tape: bool = True  # the net tape's strip joins the fine fit (the court in depth)
+    min_tape_points: int = 12  # accepted tape points for the tape landmarks to be given
     min_line_coverage: float = 0.6  # the fit fails if fewer of its line samples are found
     max_rms_px: float = 2.5  # a fit with a larger line RMS is reported as failed
     min_landmark_support_m: float = 0.8  # each line of a landmark seen within this distance
@@ -224,6 +232,39 @@ def model_samples(camera: CameraModel, spacing_px: float, margin_px: float) -> d
         return {"xyz": np.zeros((0, 3)), "dir": np.zeros((0, 3)), "line": np.zeros(0, int)}
     return {"xyz": np.vstack(xyz_all), "dir": np.vstack(dir_all),
             "line": np.concatenate(idx_all)}
+
+
+TAPE_LINE = -1  # the ``line`` index of net-tape samples (not one of CENTRE_LINES)
+_TAPE_CLEAR_OF_POSTS_M = 0.15
+
+
+def _tape_centre(x: np.ndarray) -> np.ndarray:
+    """(N, 3) points of the net tape's visible strip centre-line (the tape is doubled over
+    the top cord: a strip of half its width below the top), at positions x along the net."""
+    z = court.net_top_height_m(x) - court.NET_TAPE_WIDTH_M / 4
+    return np.column_stack([x, np.zeros(len(x)), z])
+
+
+def tape_samples(camera: CameraModel, spacing_px: float, margin_px: float) -> dict:
+    """Points along the net tape's strip, about ``spacing_px`` apart in the image, like
+    :func:`model_samples` (``line`` = TAPE_LINE): the one court line off the floor, so the
+    fit sees the court in depth too. Clear of the posts; in front of the camera and inside
+    the image only."""
+    half = court.NET_POST_X_M - _TAPE_CLEAR_OF_POSTS_M
+    x = np.linspace(-half, half, int(2 * half / 0.01) + 1)
+    pts = _tape_centre(x)
+    uv = camera.project(pts)
+    step = np.linalg.norm(np.diff(uv, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(np.where(np.isfinite(step), step, 0.0))])
+    empty = {"xyz": np.zeros((0, 3)), "dir": np.zeros((0, 3)), "line": np.zeros(0, int)}
+    if arc[-1] < 2 * spacing_px:
+        return empty
+    j = np.clip(np.searchsorted(arc, np.arange(0.5 * spacing_px, arc[-1], spacing_px)),
+                1, len(pts) - 2)
+    j = j[(camera.depth_m(pts[j]) > 0) & camera.in_image(uv[j], margin_px)]
+    direc = pts[j + 1] - pts[j - 1]
+    direc /= np.linalg.norm(direc, axis=1, keepdims=True)
+    return {"xyz": pts[j], "dir": direc, "line": np.full(len(j), TAPE_LINE)}
 
 
 # --- camera parametrisation ----------------------------------------------------------------
@@ -645,7 +686,65 @@ def _fine_fit(camera: CameraModel, evidence: np.ndarray, config: LandmarkConfig,
         last = {"xyz": xyz[keep], "uv": targets[keep], "line": s["line"][valid][keep],
                 "resid": r[keep], "n": int(keep.sum()),
                 "coverage": float(keep.sum() / len(s["xyz"]))}
+    if config.use_net_tape and "resid" in last:
+        camera, last = _with_tape(camera, evidence, config, last, free, prior, noise)
     return camera, last
+
+
+def _with_tape(camera: CameraModel, evidence: np.ndarray, config: LandmarkConfig, fit: dict,
+               free: tuple[str, ...], prior: float, noise: float) -> tuple[CameraModel, dict]:
+    """Add the net tape to a finished floor fit, if it is there: its strip is searched in a
+    narrow window around the floor fit's projection, away from any floor line's image (no
+    ambiguity), and accepted only when enough of it is found, the joint fit keeps it within
+    the floor's residual spread, and the floor's own residuals do not grow. Else the floor
+    fit stands unchanged (a court seen without its net, or the tape hidden)."""
+    hw = config.search_halfwidth_px[-1]
+    t = tape_samples(camera, config.sample_spacing_px, hw + 5.0)
+    if len(t["xyz"]) < config.min_tape_points:
+        return camera, fit
+    uv, n = _projected_normals(camera, t["xyz"], t["dir"])
+    clear = _clear_of_floor_lines_px(camera, uv, hw + 3.0)  # no floor line in the window
+    off, valid = ridge_points(evidence, uv, n, hw, config.min_peak_contrast * noise)
+    valid &= clear
+    if valid.sum() < max(config.min_tape_points, 0.5 * clear.sum()):
+        return camera, fit
+    xyz = np.vstack([fit["xyz"], t["xyz"][valid]])
+    direc = np.vstack([_line_directions(fit), t["dir"][valid]])
+    targets = np.vstack([fit["uv"], uv[valid] + off[valid, None] * n[valid]])
+    joint = _line_fit(camera, xyz, direc, targets, free, prior)
+    p_uv, p_n = _projected_normals(joint, xyz, direc)
+    r = np.sum((targets - p_uv) * p_n, axis=1)
+    floor = np.arange(len(xyz)) < len(fit["xyz"])
+    floor_rms, old_rms = np.sqrt(np.mean(r[floor] ** 2)), np.sqrt(np.mean(fit["resid"] ** 2))
+    sigma = max(1.4826 * np.median(np.abs(r[floor])), 0.1)
+    if floor_rms > 1.2 * old_rms or np.any(np.abs(r[~floor]) > config.outlier_sigma * sigma):
+        return camera, fit
+    line = np.concatenate([fit["line"], np.full(int((~floor).sum()), TAPE_LINE)])
+    return joint, {**fit, "xyz": xyz, "uv": targets, "line": line, "resid": r,
+                   "n": len(xyz), "tape_points": int((~floor).sum())}
+
+
+def _line_directions(fit: dict) -> np.ndarray:
+    """(N, 3) unit directions of the floor centre-lines of a fit's accepted points."""
+    out = np.zeros((len(fit["line"]), 3))
+    for i, (_, a, b) in enumerate(CENTRE_LINES):
+        out[fit["line"] == i] = (b - a) / np.linalg.norm(b - a)
+    return out
+
+
+def _clear_of_floor_lines_px(camera: CameraModel, uv: np.ndarray, clearance_px: float
+                             ) -> np.ndarray:
+    """(N,) True where image points are farther than clearance_px from every projected floor
+    centre-line (in front of the camera)."""
+    pts = np.vstack([a + np.linspace(0, 1, max(int(np.linalg.norm(b - a) / 0.02), 2))[:, None]
+                     * (b - a) for _, a, b in CENTRE_LINES])
+    pts = pts[camera.depth_m(pts) > 0]
+    q = camera.project(pts)
+    q = q[np.all(np.isfinite(q), axis=1)]
+    if len(q) == 0:
+        return np.ones(len(uv), bool)
+    d2 = ((uv[:, None, :] - q[None, :, :]) ** 2).sum(axis=2).min(axis=1)
+    return d2 > clearance_px**2
 
 
 # --- landmarks and overlay -----------------------------------------------------------------
@@ -746,7 +845,8 @@ def _measured_intersection(camera: CameraModel, evidence: np.ndarray, p: np.ndar
 
 def visible_landmarks(camera: CameraModel, fit: dict, evidence: np.ndarray,
                       config: LandmarkConfig, use_local: bool) -> tuple[Landmarks, np.ndarray]:
-    """Floor landmarks inside the image whose two lines both have accepted points nearby.
+    """Floor landmarks inside the image whose two lines both have accepted points nearby,
+    and the points on the net tape's top where the fit used the tape (_tape_landmarks).
 
     Each is placed at the fitted camera's projection, unless its two lines are measured
     (locally) to cross clearly elsewhere -- farther than ``local_override_px`` and 3 line
@@ -787,9 +887,33 @@ def visible_landmarks(camera: CameraModel, fit: dict, evidence: np.ndarray,
         uv.append(q_out)
         gaps.append(gap if np.isfinite(gap) else float("nan"))
         sigmas.append(max(model_sigma, float(se)) if local else model_sigma)
+    for name, p in _tape_landmarks(camera, fit, config):
+        names.append(name)
+        xyz.append(p)
+        uv.append(camera.project(p[None])[0])
+        gaps.append(float("nan"))
+        # the tape's own height is known to NET_TAPE_HEIGHT_SIGMA_M only, in pixels there
+        height_px = camera.f_px * court.NET_TAPE_HEIGHT_SIGMA_M / camera.depth_m(p[None])[0]
+        sigmas.append(max(model_sigma, float(height_px)))
     lms = Landmarks(tuple(names), np.array(xyz).reshape(-1, 3), np.array(uv).reshape(-1, 2),
                     np.array(sigmas, dtype=float))
     return lms, np.array(gaps)
+
+
+def _tape_landmarks(camera: CameraModel, fit: dict, config: LandmarkConfig) -> list:
+    """(name, xyz) of the points on the top of the net tape (``court.TAPE_LANDMARKS``) that
+    the fitted tape supports: min_tape_points tape points accepted, 3 of them near it."""
+    tape = fit["xyz"][fit["line"] == TAPE_LINE]
+    if len(tape) < config.min_tape_points:
+        return []
+    out = []
+    for lm in court.TAPE_LANDMARKS:
+        p = np.array(lm.xyz_m)
+        q = camera.project(p[None])[0]
+        near = np.abs(tape[:, 0] - p[0]) < config.min_landmark_support_m
+        if near.sum() >= 3 and camera.in_image(q, config.landmark_margin_px):
+            out.append((lm.name, p))
+    return out
 
 
 LINE_POINTS_PER_INDEPENDENT = 16  # see projected_landmark_sigma_px

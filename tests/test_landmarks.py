@@ -29,9 +29,10 @@ CLICK_NOISE_PX = 3.0  # a rough click
 PIXEL_NOISE = 4.0  # grey levels
 
 
-def _render(cam, rng, floor_bgr, line_bgr, supersample=2):
+def _render(cam, rng, floor_bgr, line_bgr, supersample=2, net=False):
     """A background frame of the court seen by ``cam``: anti-aliased lines by supersampling,
-    a few player-like blobs on the floor, another court's line, sensor noise, JPEG."""
+    a few player-like blobs on the floor, another court's line, sensor noise, JPEG; with
+    ``net``, the net's white tape (its visible half, sagging between the posts) in front."""
     w, h = cam.image_size
     s = supersample
     g = (np.arange(s) + 0.5) / s - 0.5
@@ -48,6 +49,13 @@ def _render(cam, rng, floor_bgr, line_bgr, supersample=2):
             on = court.is_on_line(xy[:, 0], xy[:, 1]) & (t > 0)
             # another court's side line 1.5 m beyond ours: a distractor
             on |= (np.abs(xy[:, 0] - 4.6) < 0.02) & (np.abs(xy[:, 1]) < 6.7) & (t > 0)
+            if net:
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    tn = -c[1] / d[:, 1]
+                p = c + tn[:, None] * d
+                top = court.net_top_height_m(p[:, 0])
+                on |= ((tn > 0) & (np.abs(p[:, 0]) <= court.NET_POST_X_M) & (p[:, 2] <= top)
+                       & (p[:, 2] >= top - court.NET_TAPE_WIDTH_M / 2))
             cover += on.reshape(h, w)
     cover /= s * s
     img = (1 - cover[..., None]) * np.array(floor_bgr) + cover[..., None] * np.array(line_bgr)
@@ -77,6 +85,28 @@ SCENES = [("wide", 0, (60, 120, 40), (235, 235, 235)),  # green floor, white lin
           ("wide", 2, (50, 70, 150), (230, 230, 230))]  # red-brown floor, white lines
 
 
+@pytest.mark.parametrize("layout,seed", [("wide", 2), ("binocular", 1)])
+def test_the_net_tape_gives_landmarks_off_the_floor(layout, seed):
+    """With the net in view its tape joins the fit: points on its top are placed (and are
+    right), and the camera is right in depth as well as on the floor."""
+    rng = np.random.default_rng(seed)
+    cam = make_rig(layout, (800, 450), rng)["left"]
+    img = _render(cam, rng, (60, 120, 40), (235, 235, 235), net=True)
+    res = find_landmarks(img, LandmarkConfig(), clicks=_clicks(cam, rng))
+    assert res.ok, res.reason
+    names = list(res.landmarks.names)
+    tape = [i for i, n in enumerate(names) if n.startswith("net_tape_x")]
+    assert len(tape) >= 2
+    _, xyz = court.landmark_array(names)
+    err = np.linalg.norm(res.landmarks.uv_px - cam.project(xyz), axis=1)
+    assert err[tape].max() < 0.3 and err.max() < 0.3
+    without = find_landmarks(img, LandmarkConfig(use_net_tape=False), clicks=_clicks(cam, rng))
+    above = np.array([[0.0, 0.0, 1.5], [2.0, 3.0, 2.5], [-2.0, -3.0, 2.5]])
+    off = [np.linalg.norm(r.camera.project(above) - cam.project(above), axis=1).max()
+           for r in (res, without)]  # how far off the cameras put points above the court
+    assert off[0] < 0.5 and off[0] <= off[1] + 0.05, off
+
+
 @pytest.mark.parametrize("layout,seed,floor,line", SCENES)
 def test_click_seeded_landmarks_match_truth(layout, seed, floor, line):
     rng = np.random.default_rng(seed)
@@ -91,6 +121,7 @@ def test_click_seeded_landmarks_match_truth(layout, seed, floor, line):
     # apart, too close to verify), RMS 0.013-0.05 px, max <= 0.11 px; line RMS 0.06-0.08 px
     # (lines 1-3 px wide, 4 grey levels of noise, JPEG)
     assert len(res.landmarks.names) >= 15
+    assert not any(n.startswith("net_tape_x") for n in res.landmarks.names)  # no net here
     assert np.sqrt(np.mean(err**2)) < 0.15 and err.max() < 0.3
     assert res.rms_px < 0.2
     # each landmark's stated sigma (per axis) covers its actual error: measured 0.4-1.0x of
@@ -113,6 +144,7 @@ def test_automatic_landmarks_match_truth(layout, seed, name):
     # measured over 10 cameras (5 seeds x left/right, both layouts): every one found,
     # 17-21 landmarks, RMS 0.017-0.067 px, max <= 0.114 px; names right (camera at y < 0)
     assert len(res.landmarks.names) >= 15
+    assert not any(n.startswith("net_tape_x") for n in res.landmarks.names)  # no net here
     assert np.sqrt(np.mean(err**2)) < 0.15 and err.max() < 0.3
 
 
