@@ -103,9 +103,11 @@ def test_start_frame_keeps_video_frame_numbers(processed, workspace, tmp_path):
 
 
 def test_landmarks_from_the_match_videos(workspace, tmp_path):
-    """The court lines in the videos place the floor landmarks; the clicked posts stay."""
+    """The court lines in the videos place the floor landmarks (and points on the net tape,
+    when it is found); the clicked posts stay."""
     import numpy as np
 
+    from hawkeye import court
     from hawkeye.landmarks import landmarks_from_match
     from hawkeye.workspace import Rig, read_cameras
 
@@ -118,8 +120,10 @@ def test_landmarks_from_the_match_videos(workspace, tmp_path):
     for cam in ("left", "right"):
         lm = first[cam]
         assert rig.clicks_path(cam).exists()
-        raised = lm.xyz_m[:, 2] > 0
-        assert raised.any() and np.isnan(lm.sigma_px[raised]).all()
+        tape = np.isin(lm.names, [t.name for t in court.TAPE_LANDMARKS])
+        clicked_raised = (lm.xyz_m[:, 2] > 0) & ~tape
+        assert clicked_raised.any() and np.isnan(lm.sigma_px[clicked_raised]).all()
+        assert np.isfinite(lm.sigma_px[tape]).all()
         found = np.isfinite(lm.sigma_px)
         err = np.linalg.norm(lm.uv_px[found] - truth[cam].project(lm.xyz_m[found]), axis=1)
         c = clicked[cam]
