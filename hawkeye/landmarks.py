@@ -683,8 +683,8 @@ def _fine_fit(camera: CameraModel, evidence: np.ndarray, config: LandmarkConfig,
             if np.array_equal(new_keep, keep):
                 break
             keep = new_keep
-        last = {"xyz": xyz[keep], "uv": targets[keep], "line": s["line"][valid][keep],
-                "resid": r[keep], "n": int(keep.sum()),
+        last = {"xyz": xyz[keep], "dir": direc[keep], "uv": targets[keep],
+                "line": s["line"][valid][keep], "resid": r[keep], "n": int(keep.sum()),
                 "coverage": float(keep.sum() / len(s["xyz"]))}
     if config.use_net_tape and "resid" in last:
         camera, last = _with_tape(camera, evidence, config, last, free, prior, noise)
@@ -709,7 +709,7 @@ def _with_tape(camera: CameraModel, evidence: np.ndarray, config: LandmarkConfig
     if valid.sum() < max(config.min_tape_points, 0.5 * clear.sum()):
         return camera, fit
     xyz = np.vstack([fit["xyz"], t["xyz"][valid]])
-    direc = np.vstack([_line_directions(fit), t["dir"][valid]])
+    direc = np.vstack([fit["dir"], t["dir"][valid]])
     targets = np.vstack([fit["uv"], uv[valid] + off[valid, None] * n[valid]])
     joint = _line_fit(camera, xyz, direc, targets, free, prior)
     p_uv, p_n = _projected_normals(joint, xyz, direc)
@@ -720,16 +720,8 @@ def _with_tape(camera: CameraModel, evidence: np.ndarray, config: LandmarkConfig
     if floor_rms > 1.2 * old_rms or np.any(np.abs(r[~floor]) > config.outlier_sigma * sigma):
         return camera, fit
     line = np.concatenate([fit["line"], np.full(int((~floor).sum()), TAPE_LINE)])
-    return joint, {**fit, "xyz": xyz, "uv": targets, "line": line, "resid": r,
+    return joint, {**fit, "xyz": xyz, "dir": direc, "uv": targets, "line": line, "resid": r,
                    "n": len(xyz), "tape_points": int((~floor).sum())}
-
-
-def _line_directions(fit: dict) -> np.ndarray:
-    """(N, 3) unit directions of the floor centre-lines of a fit's accepted points."""
-    out = np.zeros((len(fit["line"]), 3))
-    for i, (_, a, b) in enumerate(CENTRE_LINES):
-        out[fit["line"] == i] = (b - a) / np.linalg.norm(b - a)
-    return out
 
 
 def _clear_of_floor_lines_px(camera: CameraModel, uv: np.ndarray, clearance_px: float
