@@ -216,13 +216,9 @@ def model_samples(camera: CameraModel, spacing_px: float, margin_px: float) -> d
         pts = a + t[:, None] * (b - a)
         uv = camera.project(pts)
         front = camera.depth_m(pts) > 0
-        step = np.linalg.norm(np.diff(uv, axis=0), axis=1)
-        step = np.where(np.isfinite(step), step, 0.0)
-        arc = np.concatenate([[0.0], np.cumsum(step)])
-        if arc[-1] < 2 * spacing_px:
+        j = _evenly_spaced(uv, spacing_px)
+        if j is None:
             continue
-        targets = np.arange(0.5 * spacing_px, arc[-1], spacing_px)
-        j = np.clip(np.searchsorted(arc, targets), 0, len(pts) - 1)
         keep = front[j] & camera.in_image(uv[j], margin_px) & _clear_of_other_lines(pts[j], name)
         j = j[keep]
         xyz_all.append(pts[j])
@@ -232,6 +228,17 @@ def model_samples(camera: CameraModel, spacing_px: float, margin_px: float) -> d
         return {"xyz": np.zeros((0, 3)), "dir": np.zeros((0, 3)), "line": np.zeros(0, int)}
     return {"xyz": np.vstack(xyz_all), "dir": np.vstack(dir_all),
             "line": np.concatenate(idx_all)}
+
+
+def _evenly_spaced(uv: np.ndarray, spacing_px: float) -> np.ndarray | None:
+    """Indices into a densely sampled projected curve uv (N, 2) about ``spacing_px`` apart
+    along it in the image (non-finite steps count as 0); None if it is shorter than two."""
+    step = np.linalg.norm(np.diff(uv, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(np.where(np.isfinite(step), step, 0.0))])
+    if arc[-1] < 2 * spacing_px:
+        return None
+    targets = np.arange(0.5 * spacing_px, arc[-1], spacing_px)
+    return np.clip(np.searchsorted(arc, targets), 0, len(uv) - 1)
 
 
 TAPE_LINE = -1  # the ``line`` index of net-tape samples (not one of CENTRE_LINES)
@@ -254,13 +261,10 @@ def tape_samples(camera: CameraModel, spacing_px: float, margin_px: float) -> di
     x = np.linspace(-half, half, int(2 * half / 0.01) + 1)
     pts = _tape_centre(x)
     uv = camera.project(pts)
-    step = np.linalg.norm(np.diff(uv, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(np.where(np.isfinite(step), step, 0.0))])
-    empty = {"xyz": np.zeros((0, 3)), "dir": np.zeros((0, 3)), "line": np.zeros(0, int)}
-    if arc[-1] < 2 * spacing_px:
-        return empty
-    j = np.clip(np.searchsorted(arc, np.arange(0.5 * spacing_px, arc[-1], spacing_px)),
-                1, len(pts) - 2)
+    j = _evenly_spaced(uv, spacing_px)
+    if j is None:
+        return {"xyz": np.zeros((0, 3)), "dir": np.zeros((0, 3)), "line": np.zeros(0, int)}
+    j = np.clip(j, 1, len(pts) - 2)  # both neighbours exist, for the direction
     j = j[(camera.depth_m(pts[j]) > 0) & camera.in_image(uv[j], margin_px)]
     direc = pts[j + 1] - pts[j - 1]
     direc /= np.linalg.norm(direc, axis=1, keepdims=True)
