@@ -43,6 +43,7 @@ from hawkeye.records import Points3D, Shots, Track
 from hawkeye.stereo import in_play_volume
 
 CHI2_3DOF_999 = 16.27  # 99.9 % quantile of chi-square with 3 degrees of freedom
+_REST_AFTER_S = 1.0  # a flight's rest (the still track where it came to rest) starts within this
 
 
 @dataclass(frozen=True)
@@ -283,7 +284,7 @@ class _Segment:
     """One continuous track (a flight, or a piece of one)."""
 
     track_id: int
-    kf: _DragEKF
+    kf: _DragEKF | None  # None once ended
     rows: list[_Row] = field(default_factory=list)
     end: str = "open"
     still_rows: int = 0
@@ -309,12 +310,13 @@ class ShuttleTracker:
         self.fps = float(fps)
         self.dt = 1.0 / self.fps
         self.cfg = config
-        self.segments: list[_Segment] = []
+        self.segments: list[_Segment] = []  # ended, not yet committed
         self.tracks: list[_Segment] = []  # live tracks
         self._chains: list[list[int]] = []
         self._still_spots: list[list] = []  # [xyz, last frame seen]
-        self._store: list[tuple] = []  # (frame, xyz, cov, uv_l, uv_r)
-        self._R: list[np.ndarray] = []  # each stored point's measurement covariance (3, 3)
+        self._store: dict[int, tuple] = {}  # point id -> (frame, xyz, cov, uv_l, uv_r)
+        self._R: dict[int, np.ndarray] = {}  # each stored point's measurement covariance
+        self._next_point = 0
         self._last_frame: int | None = None
         self._next_id = 0
         self._free_by_frame: dict[int, list[int]] = {}
@@ -323,6 +325,12 @@ class ShuttleTracker:
         self.forget_frames = (config.init_frames + 1) * (config.init_gap_frames + 1) + 4
         self._taken: set[int] = set()
         self._recent: deque[tuple[int, list[int]]] = deque()
+        # rallies are committed (segmented, and their rows and points released) as soon as
+        # nothing later can change them; see _commit_closed_rallies
+        self._committed: list[TrackingResult] = []
+        self._n_committed_rallies = 0
+        self._rests_tried_until = -1
+        self._quiet_frames = int(np.ceil(max(config.max_coast_s, _REST_AFTER_S) * self.fps)) + 1
 
     # -- per frame ---------------------------------------------------------------------------
 
@@ -338,12 +346,15 @@ class ShuttleTracker:
         ids = []
         R = measurement_cov(points.cov_m2, self.cfg)
         for k in range(len(points)):  # copies: a kept point must not keep its frame's arrays
-            self._store.append((frame, points.xyz_m[k].copy(), points.cov_m2[k].copy(),
-                                points.uv_left[k].copy(), points.uv_right[k].copy()))
-            self._R.append(R[k].copy())
-            ids.append(len(self._store) - 1)
+            i = self._next_point
+            self._next_point += 1
+            self._store[i] = (frame, points.xyz_m[k].copy(), points.cov_m2[k].copy(),
+                              points.uv_left[k].copy(), points.uv_right[k].copy())
+            self._R[i] = R[k].copy()
+            ids.append(i)
         state = self._step(frame, ids)
         self._forget_untaken(frame, ids)
+        self._commit_closed_rallies(frame)
         return state
 
     def _forget_untaken(self, frame: int, ids: list[int]) -> None:
@@ -356,8 +367,21 @@ class ShuttleTracker:
                 if i in self._taken:
                     self._taken.discard(i)
                 else:
-                    self._store[i] = None
-                    self._R[i] = None
+                    self._store.pop(i, None)
+                    self._R.pop(i, None)
+
+    @property
+    def committed_rallies(self) -> int:
+        """Rallies already segmented and released (see _commit_closed_rallies)."""
+        return self._n_committed_rallies
+
+    @property
+    def oldest_held_frame(self) -> int | None:
+        """The earliest frame whose point or track row the tracker still holds (None if none):
+        everything before it has been committed or forgotten."""
+        frames = [p[0] for p in self._store.values()]
+        frames += [s.rows[0].frame for s in self.segments + self.tracks]
+        return min(frames) if frames else None
 
     @property
     def active(self) -> _Segment | None:
@@ -445,6 +469,7 @@ class ShuttleTracker:
         while seg.rows and seg.rows[-1].point < 0:  # trailing coasting is not tracking
             seg.rows.pop()
         seg.end = reason
+        seg.kf = None  # the rows keep what later steps need
         if seg.rows:
             self.segments.append(seg)
         self.tracks.remove(seg)
@@ -656,7 +681,74 @@ class ShuttleTracker:
         for seg in list(self.tracks):
             self._end(seg, "lost")
         self.segments.sort(key=lambda s: s.rows[0].frame)
-        return segment_tracks(self.segments, self._store, self.fps, self.cfg)
+        rallies = _group_rallies(self.segments, self._store, self.fps, self.cfg)
+        last = _rallies_result(rallies, self._store, self.fps, self.cfg,
+                               self._n_committed_rallies)
+        return _concat_results(self._committed + [last])
+
+    # -- rallies committed as the match goes --------------------------------------------------
+
+    def _commit_closed_rallies(self, frame: int) -> None:
+        """Segment and release the rallies that nothing later can change (memory stays flat).
+
+        A rally is closed when its shuttle came to rest (the next flight starts a new rally)
+        at a clean cut B, the rest's last frame (see :meth:`_clean_cut`). The rallies up to B
+        then segment as the whole match would; only a glimpse just after B (too short to
+        stand alone) is judged without the flights before B. Tracks that start before B and
+        were not kept are dropped. Each new rest is tried once, when every track that could
+        start near it has started (``_horizon``).
+        """
+        horizon = self._horizon(frame)
+        q = self._quiet_frames
+        rests = [s.rows[-1].frame for s in self.segments if s.end == "still"
+                 and self._rests_tried_until < s.rows[-1].frame < horizon - q]
+        if not rests:
+            return
+        self._rests_tried_until = max(rests)
+        ready = sorted((replace(s, rows=list(s.rows)) for s in self.segments
+                        if s.rows[-1].frame < horizon), key=lambda s: s.rows[0].frame)
+        rallies = _group_rallies(ready, self._store, self.fps, self.cfg)
+        for k in range(len(rallies) - 1, -1, -1):
+            cut = rallies[k][-1].rows[-1].frame
+            if rallies[k][-1].end == "still" and cut < horizon - q and self._clean_cut(cut):
+                self._commit(rallies[: k + 1], cut)
+                return
+
+    def _horizon(self, frame: int) -> int:
+        """No track that starts from now on has a row before this frame (a chain's points
+        are recent; a new track reaches back init_gap_frames + 1 frames before them)."""
+        first = [frame] + [s.rows[0].frame for s in self.tracks]
+        first += [self._store[c[0]][0] for c in self._chains if c[0] in self._store]
+        return min(first) - self.cfg.init_gap_frames - 2
+
+    def _clean_cut(self, cut: int) -> bool:
+        """Nothing around the cut ties the rallies before it to what comes after: no still
+        track or solid flight spans it, no still track starts within _REST_AFTER_S after
+        it (a flight before could come to rest there) and no solid flight within
+        max_coast_s (it could adjoin or bridge a flight before). Glimpses (flights too short
+        to stand alone) after the cut are judged against the flights after it only."""
+        cfg, fps = self.cfg, self.fps
+        for s in self.segments + self.tracks:
+            first, last = s.rows[0].frame, s.rows[-1].frame
+            spans = first <= cut < last
+            if not (spans or cut < first <= cut + self._quiet_frames):
+                continue
+            if s in self.tracks or _is_still(s, self._store, fps, cfg):
+                return False
+            if ((spans or first <= cut + cfg.max_coast_s * fps + 1) and _solid(s, fps, cfg)
+                    and _is_flight(replace(s, rows=list(s.rows)), self._store, fps, cfg)):
+                return False
+        return True
+
+    def _commit(self, rallies: list[list[_Flight]], cut: int) -> None:
+        self._committed.append(_rallies_result(rallies, self._store, self.fps, self.cfg,
+                                               self._n_committed_rallies))
+        self._n_committed_rallies += len(rallies)
+        self.segments = [s for s in self.segments if s.rows[0].frame > cut]
+        for i in [i for i, p in self._store.items() if p[0] <= cut]:
+            del self._store[i]
+            self._R.pop(i, None)
+            self._taken.discard(i)
 
 
 # --- batch ------------------------------------------------------------------------------------
@@ -826,6 +918,13 @@ def _select_flights(segments: list[_Segment], store: list, fps: float,
     return _drop_lone_glimpses(kept, fps, cfg), stills
 
 
+def _solid(seg: _Segment, fps: float, cfg: TrackerConfig) -> bool:
+    """Long enough to count as a flight on its own (see _drop_lone_glimpses)."""
+    n = sum(r.point >= 0 for r in seg.rows)
+    slow = _max_speed(seg) < cfg.slow_flight_speed_mps
+    return n >= (cfg.min_slow_flight_s if slow else cfg.min_flight_s) * fps
+
+
 def _drop_lone_glimpses(flights: list[_Segment], fps: float,
                         cfg: TrackerConfig) -> list[_Segment]:
     """Drop short tracks that no longer flight adjoins (ends within max_coast_s of it, where
@@ -833,12 +932,7 @@ def _drop_lone_glimpses(flights: list[_Segment], fps: float,
     each other: a few points of a hand, a head or a racket fit a drag flight as well as a
     shuttle's. Slow tracks must be longer (min_slow_flight_s),
     long enough for gravity to bend them visibly."""
-    def solid(seg: _Segment) -> bool:
-        n = sum(r.point >= 0 for r in seg.rows)
-        slow = _max_speed(seg) < cfg.slow_flight_speed_mps
-        return n >= (cfg.min_slow_flight_s if slow else cfg.min_flight_s) * fps
-
-    strong = [s for s in flights if solid(s)]
+    strong = [s for s in flights if _solid(s, fps, cfg)]
     reach = cfg.max_coast_s * fps
 
     def meets(end: _Row, start: _Row) -> bool:
@@ -875,7 +969,8 @@ def _rest_after(seg: _Segment, stills: list[_Segment], fps: float, cfg: TrackerC
     for st in stills:
         first = st.rows[0]
         dt_s = (first.frame - end.frame) / fps
-        if -cfg.max_coast_s <= dt_s <= 1.0 and np.linalg.norm(first.x[:3] - end.x[:3]) < 1.0:
+        close = np.linalg.norm(first.x[:3] - end.x[:3]) < 1.0
+        if -cfg.max_coast_s <= dt_s <= _REST_AFTER_S and close:
             stills.remove(st)  # a rest ends one flight only
             return st
     return None
@@ -1044,10 +1139,11 @@ def _closest_approach(s1, t_ref1, s2, t_ref2, lo, hi, fps, cfg):
     return best_t, best_xyz
 
 
-def _track_rows(rallies: list[list[_Flight]], store: list, fps: float) -> Track:
+def _track_rows(rallies: list[list[_Flight]], store: dict, fps: float,
+                first_rally: int = 0) -> Track:
     frames, xs, meas, uvl, uvr, xyzm, covm, rally, shot = ([] for _ in range(9))
     nan2, nan3, nan33 = np.full(2, np.nan), np.full(3, np.nan), np.full((3, 3), np.nan)
-    for r_i, flights in enumerate(rallies, start=1):
+    for r_i, flights in enumerate(rallies, start=first_rally + 1):
         for s_i, fl in enumerate(flights, start=1):
             for row in fl.rows:
                 frames.append(row.frame)
@@ -1082,12 +1178,17 @@ def _resplit(rows_a: list[_Row], rows_b: list[_Row], first_b: int):
 
 
 def segment_tracks(
-    segments: list[_Segment], store: list, fps: float, cfg: TrackerConfig = TrackerConfig()
+    segments: list[_Segment], store: dict, fps: float, cfg: TrackerConfig = TrackerConfig()
 ) -> TrackingResult:
     """Rallies and shots from the online tracker's segments (see the module docstring)."""
-    rallies = _group_rallies(segments, store, fps, cfg)
+    return _rallies_result(_group_rallies(segments, store, fps, cfg), store, fps, cfg)
+
+
+def _rallies_result(rallies: list[list[_Flight]], store: dict, fps: float, cfg: TrackerConfig,
+                    first_rally: int = 0) -> TrackingResult:
+    """Hits and shots of grouped rallies, numbered from first_rally + 1."""
     shot_rows = []
-    for r_i, flights in enumerate(rallies, start=1):
+    for r_i, flights in enumerate(rallies, start=first_rally + 1):
         first = flights[0].rows[0]
         # a serve (or a rally seen first in mid-flight): the hit lies between the first
         # tracked frame and the one before
@@ -1101,7 +1202,7 @@ def segment_tracks(
             if not fl.rows:
                 continue
             shot_rows.append((r_i, s_i, fl.rows[0].frame, fl.rows[-1].frame, hf, hx, fl.end))
-    track = _track_rows(rallies, store, fps)
+    track = _track_rows(rallies, store, fps, first_rally)
     if not shot_rows:
         return TrackingResult(track, Shots.empty())
     cols = list(zip(*shot_rows, strict=True))
@@ -1109,3 +1210,8 @@ def segment_tracks(
                   np.array(cols[3], int), np.array(cols[4], float), np.array(cols[5]),
                   np.array(cols[6], dtype=object))
     return TrackingResult(track, shots)
+
+
+def _concat_results(parts: list[TrackingResult]) -> TrackingResult:
+    return TrackingResult(Track.concat([p.track for p in parts]),
+                          Shots.concat([p.shots for p in parts]))

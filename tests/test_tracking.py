@@ -214,3 +214,40 @@ def test_feeding_the_tracker_in_batches_equals_tracking_all_points():
     np.testing.assert_array_equal(whole.track.frame, batched.track.frame)
     np.testing.assert_array_equal(whole.track.xyz_m, batched.track.xyz_m)
     assert len(whole.shots) == len(batched.shots)
+
+
+def test_closed_rallies_are_committed_as_the_match_goes_and_segment_as_a_whole():
+    """Memory stays flat: once a rally's shuttle lies still and nothing later can change the
+    rally, it is segmented and its rows and points are released. The result is the same as
+    segmenting every track at the end."""
+    rng = np.random.default_rng(7)
+    cams = make_rig("wide", (1280, 720), rng)
+    truth = synthetic_match(rng, FPS, rallies=4)
+    dets, _ = synthetic_detections(cams, truth, rng, clutter_per_frame=2.0)
+    points = stereo.match_frames(cams, dets["left"], dets["right"])
+    tracker = tracking.ShuttleTracker(FPS)
+    oldest_after_rally = {}
+    for f in range(truth.n_frames):
+        tracker.update(f, points.select(np.flatnonzero(points.frame == f)))
+        oldest_after_rally.setdefault(tracker.committed_rallies, tracker.oldest_held_frame)
+    online = tracker.finish()
+    assert tracker.committed_rallies >= 3
+    # once rally k is committed, nothing of its flights is held any more
+    for k in range(1, tracker.committed_rallies + 1):
+        landing = truth.frame[(truth.rally == k) & ~truth.still].max()
+        assert oldest_after_rally[k] is None or oldest_after_rally[k] > landing
+
+    class Uncommitted(tracking.ShuttleTracker):
+        def _commit_closed_rallies(self, frame: int) -> None:
+            pass
+
+    whole = Uncommitted(FPS)
+    for f in range(truth.n_frames):
+        whole.update(f, points.select(np.flatnonzero(points.frame == f)))
+    at_end = whole.finish()
+    np.testing.assert_array_equal(online.track.frame, at_end.track.frame)
+    np.testing.assert_array_equal(online.track.rally, at_end.track.rally)
+    np.testing.assert_array_equal(online.track.shot, at_end.track.shot)
+    np.testing.assert_allclose(online.track.xyz_m, at_end.track.xyz_m, atol=1e-9)
+    np.testing.assert_allclose(online.shots.hit_frame, at_end.shots.hit_frame, atol=1e-9)
+    assert online.shots.end.tolist() == at_end.shots.end.tolist()
