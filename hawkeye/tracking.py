@@ -915,7 +915,29 @@ def _select_flights(segments: list[_Segment], store: list, fps: float,
             kept.append(seg)
             taken |= _measured_frames(seg)
     kept.sort(key=lambda s: s.rows[0].frame)
-    return _drop_lone_glimpses(kept, fps, cfg), stills
+    return _drop_intruders(_drop_lone_glimpses(kept, fps, cfg), store, fps, cfg), stills
+
+
+def _drop_intruders(flights: list[_Segment], store: dict, fps: float,
+                    cfg: TrackerConfig) -> list[_Segment]:
+    """Drop the tracks between two flights when the later flight lies on the earlier one's
+    path (the shuttle flew out of sight and back; see _continues) and they do not: there is
+    one shuttle, so they are something else (a racket, a head). Only gaps of up to
+    _REST_AFTER_S are looked across: over longer ones the path is too uncertain."""
+    kept = list(flights)
+    i = 0
+    while i < len(kept) - 2:
+        a = kept[i]
+        for j in range(i + 2, len(kept)):
+            if (kept[j].rows[0].frame - a.rows[-1].frame) / fps > _REST_AFTER_S:
+                break
+            between = kept[i + 1:j]
+            if (_continues(a, kept[j], store, fps, cfg)
+                    and not any(_continues(a, m, store, fps, cfg) for m in between)):
+                del kept[i + 1:j]
+                break
+        i += 1
+    return kept
 
 
 def _solid(seg: _Segment, fps: float, cfg: TrackerConfig) -> bool:
