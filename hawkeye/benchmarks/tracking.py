@@ -381,6 +381,29 @@ def _score_video(truth: VideoTruth, points, result, n_frames, false_m=0.10):
                  rms_frames=truth.frame)
 
 
+NOT_SHUTTLE_PX = 8.0  # a point whose pixel is farther than this from the shuttle's image
+
+
+def not_shuttle_share(truth: VideoTruth, true_cams: dict[str, CameraModel], result,
+                      n_frames: int, tol_px: float = NOT_SHUTTLE_PX) -> float:
+    """Share of the track's measured points that are not the shuttle in both images: in
+    some camera the pixel used is more than tol_px from the true blob centroid's image (or
+    there is no shuttle then). Unlike a 3D distance this does not count a right pairing whose
+    depth is imprecise (a short baseline) as false."""
+    frames, xyz = _truth_with_rest(truth, n_frames)
+    where = {int(f): k for k, f in enumerate(frames)}
+    tr = result.track
+    m = np.flatnonzero(tr.measured)
+    if not len(m):
+        return float("nan")
+    k = np.array([where.get(int(f), -1) for f in tr.frame[m]])
+    far = k < 0
+    for cam, uv in ((true_cams["left"], tr.uv_left[m]), (true_cams["right"], tr.uv_right[m])):
+        d = np.linalg.norm(cam.project(xyz[np.maximum(k, 0)]) - uv, axis=1)
+        far |= d > tol_px
+    return float(np.mean(far))
+
+
 def observable_hits(truth: VideoTruth, margin_frames: int = 3) -> list:
     """Truth hits with the shuttle in both images for margin_frames after the hit (and, but
     for serves, before it): the others happen out of sight and no tracker can time them."""
@@ -444,7 +467,8 @@ def score_match(match, cams: dict[str, CameraModel], echo=print) -> None:
     from hawkeye import stereo, tracking
     from hawkeye.workspace import read_cameras
 
-    truth = read_video_truth(match, read_cameras(match.truth_path("cameras.json")))
+    true_cams = read_cameras(match.truth_path("cameras.json"))
+    truth = read_video_truth(match, true_cams)
     dets, ms, n, fps = _detect_video(match, cams)
     for name in ("hawkeye", "mog2"):
         t1 = time.perf_counter()
@@ -459,6 +483,8 @@ def score_match(match, cams: dict[str, CameraModel], echo=print) -> None:
             echo(f"    binocular, false = farther than 30 cm: false points "
                  f"{100 * s30.false_point_share:.2f} %, "
                  f"track recall {100 * s30.track_recall:.1f} %")
+        echo(f"    not the shuttle (a camera's pixel > {NOT_SHUTTLE_PX:g} px from its true image):"
+             f" {100 * not_shuttle_share(truth, true_cams, res, n):.2f} % of the track's points")
         echo(f"    RMS of the points against the true cork centre (no blob offset): "
              f"{1000 * _rms_vs_cork(truth, res):.1f} mm")
         seen = observable_hits(truth)
