@@ -44,6 +44,7 @@ import numpy as np
 from hawkeye.camera import CameraModel
 from hawkeye.court import PLAY_VOLUME_M
 from hawkeye.records import Detections
+from hawkeye.timing import add_time
 from hawkeye.video import reduce_grey
 
 _GRID = (32, 18)  # coarse grid of image positions for the expected shuttle size
@@ -580,31 +581,25 @@ class ShuttleDetector:
         diff = cv2.absdiff(gray, cv2.convertScaleAbs(self.bg, alpha=self.gain))
         self._track_noise(diff)
         raw = cv2.compare(diff, self._threshold_map(), cv2.CMP_GT)
-        t0 = self._time("difference", t0)
+        t0 = add_time(self.timings, "difference", t0)
         fg = self._open(raw)
         # fragments closer than group_gap_px are one object (a dark-clad player breaks up)
         grouped = fg if self.group_kernel is None else cv2.dilate(fg, self.group_kernel)
         n, labels, stats = connected_components(grouped, labels=self.labels)
-        t0 = self._time("opening and components", t0)
+        t0 = add_time(self.timings, "opening and components", t0)
         blobs, big, searched = self._candidates(n, fg, labels, stats, diff)
         if self.config.search_in_players:
             blobs = self._with_spots(blobs, big, searched, labels, stats, gray, diff, fg)
-        t0 = self._time("candidates", t0)
+        t0 = add_time(self.timings, "candidates", t0)
         self._update(gray, diff, self._object_mask(blobs, stats, big + list(searched)))
         self.prev_gray = (gray, self.prev_gray[0])
         self._absorb_still(gray, blobs)
         if big and self.frames_seen % self.ghost_every == 0:
             self._absorb_ghosts(gray, fg, labels, stats, big)
         clear_labels(labels, stats)
-        self._time("background update", t0)
+        add_time(self.timings, "background update", t0)
         blobs.sort(key=lambda b: -b.brightness)
         return _detections(blobs[: self.config.max_candidates], frame_index, self.d)
-
-    def _time(self, part: str, t0: float) -> float:
-        """Add the time since t0 to ``self.timings[part]`` (seconds); returns now."""
-        now = time.perf_counter()
-        self.timings[part] = self.timings.get(part, 0.0) + now - t0
-        return now
 
     def _is_reduced(self, frame: np.ndarray) -> bool:
         """A grey frame already at the working resolution of the calibrated size."""

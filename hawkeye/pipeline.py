@@ -21,7 +21,7 @@ import hawkeye
 from hawkeye.camera import CameraModel
 from hawkeye.errors import InputError
 from hawkeye.records import Points3D, Track
-from hawkeye.workers import add_time as _stage
+from hawkeye.timing import add_time as _stage
 from hawkeye.workspace import Match, atomic_dir, write_csv
 
 TRAJECTORY_COLUMNS = [

@@ -26,6 +26,7 @@ from pathlib import Path
 from hawkeye.camera import CameraModel
 from hawkeye.errors import InputError
 from hawkeye.records import Detections
+from hawkeye.timing import add_time
 
 BATCH_FRAMES = 12  # frames of detections sent at once (0.1 s at 120 fps)
 QUEUE_BATCHES = 4  # batches a worker may have waiting
@@ -75,13 +76,6 @@ def _put(out, item, stop) -> bool:
         except queue.Full:
             continue
     return False
-
-
-def add_time(timings: dict, name: str, t0: float) -> float:
-    """Add the seconds since t0 to ``timings[name]``; returns now (the next stage's t0)."""
-    now = time.perf_counter()
-    timings[name] = timings.get(name, 0.0) + now - t0
-    return now
 
 
 def peak_rss_mb() -> float:
