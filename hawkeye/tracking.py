@@ -69,6 +69,9 @@ class TrackerConfig:
         last still_zone_expiry_s), candidates within still_zone_m of it start no new track.
     min_flight_speed_mps : a track never faster than this (a shuttle carried in a hand, a
         foot) is not a flight and is dropped unless it is the landing of a flight.
+    skim_height_m, max_skim_s : a track whose points all lie below skim_height_m for longer
+        than max_skim_s is not a flight (a foot, a shuttle pushed along the floor): a
+        shuttle falls through the last 15 cm in ~0.06 s even on a flat drive.
     flight_check_s : a track's first points over this long must fit one drag flight.
     min_flight_s, slow_flight_speed_mps, min_slow_flight_s : a track that no other flight
         adjoins (within max_coast_s) needs measured points over at least min_flight_s
@@ -100,6 +103,8 @@ class TrackerConfig:
     still_zone_m: float = 0.25
     still_zone_expiry_s: float = 0.5
     min_flight_speed_mps: float = 3.0
+    skim_height_m: float = 0.15
+    max_skim_s: float = 0.08
     flight_check_s: float = 0.25
     min_flight_s: float = 0.06
     meet_slack_m: float = 0.3
@@ -875,6 +880,8 @@ def _is_flight(seg: _Segment, store: list, fps: float, cfg: TrackerConfig) -> bo
     if _max_speed(seg) < cfg.min_flight_speed_mps:
         return False
     t, xyz, cov = _measured(seg.rows, store)
+    if np.all(xyz[:, 2] < cfg.skim_height_m) and t[-1] - t[0] > cfg.max_skim_s * fps:
+        return False
     states = {r.frame: r.x for r in seg.rows}
     for k0 in range(min(3, len(t))):
         window = (t >= t[k0]) & (t <= t[k0] + cfg.flight_check_s * fps)

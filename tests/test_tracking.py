@@ -273,3 +273,35 @@ def test_a_track_in_the_gap_of_a_flight_that_flies_on_is_not_a_shot():
     used = res.track.xyz_meas_m[res.track.measured]
     assert np.min(np.linalg.norm(used[:, None] - other.xyz_m[None], axis=2)) > 0.5
     assert np.count_nonzero(res.track.measured) >= 0.95 * np.count_nonzero(~hidden)
+
+
+def test_a_track_skimming_the_floor_is_not_a_flight():
+    """After the landing a foot (or the shuttle pushed along) moves over the floor: no flight
+    stays within 15 cm of it that long, so it starts no rally (with depth noise like a short
+    baseline's, 0.17 s of it would fit a drag flight)."""
+    rng = np.random.default_rng(9)
+    p0, v0 = np.array([0.0, -5.0, 1.0]), np.array([0.3, 14.0, 8.0])
+    n_fly = int(flight.integrate_until_floor(p0, v0)[3] * FPS)
+    _, shot = _points_of_flight(p0, v0, np.arange(n_fly), rng)
+    rest = shot.xyz_m[-1] * [1, 1, 0] + [0, 0, 0.02]
+
+    def track(frames, xyz, sigma_m):
+        k = len(frames)
+        return Points3D(frames, xyz + rng.normal(0, sigma_m, (k, 3)),
+                        np.tile(np.eye(3) * sigma_m**2, (k, 1, 1)), np.zeros((k, 2)),
+                        np.zeros((k, 2)), np.zeros(k))
+
+    lying = track(np.arange(n_fly, n_fly + 60), np.tile(rest, (60, 1)), 0.005)
+    start, n = n_fly + 120, 10
+    t = np.arange(n) / FPS  # at 6 m/s, 6 cm above the floor, 3 m from the rest
+    foot = track(np.arange(start, start + n),
+                 rest + [3.0, 0.0, 0.04] + np.outer(t, [-6.0, 0.5, 0.0]), 0.02)
+    points = Points3D.concat([shot, lying, foot])
+    res = tracking.track_points(points, FPS, start + 60)
+    assert res.shots.rally.tolist() == [1]
+    assert not np.any(res.track.frame >= start)
+    # the same track a metre up is a flight (a glimpse of a shuttle)
+    up = Points3D(foot.frame, foot.xyz_m + [0, 0, 1.0], foot.cov_m2, foot.uv_left,
+                  foot.uv_right, foot.reproj_px)
+    res_up = tracking.track_points(Points3D.concat([shot, lying, up]), FPS, start + 60)
+    assert res_up.shots.rally.tolist() == [1, 2]
