@@ -188,8 +188,62 @@ def run(quick: bool = False) -> None:
         print("latency from floor contact to call (stream wait + compute), s:")
         print(lat.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
         print(f"  median {lat['latency_s'].median():.2f} s, max {lat['latency_s'].max():.2f} s")
+    _print_tracker_memory(1.0 if quick else 10.0)
     _compare_pyav(match_path, full, rates["pyav"])
     _compare_full_resolution(match_path, full, decode_fps)
+
+
+def _tracker_memory_child(minutes: float, queue) -> None:
+    """Feed the tracker a synthetic match of ``minutes`` (rallies of drag flights with
+    clutter and false pairings, ``benchmarks.tracking``) in the pipeline's batches; put the
+    process's RSS (MB) after each simulated minute, and the rallies found and committed."""
+    from hawkeye import stereo
+    from hawkeye.benchmarks.tracking import synthetic_detections, synthetic_match
+    from hawkeye.pipeline import STEREO_BATCH_FRAMES
+    from hawkeye.simulate import make_rig
+    from hawkeye.tracking import TrackerFeed
+
+    rng = np.random.default_rng(7)
+    cams = make_rig("wide", (1280, 720), rng)
+    truth = synthetic_match(rng, FPS, rallies=max(1, int(np.ceil(minutes * 60 / 3.0))))
+    dets, _ = synthetic_detections(cams, truth, rng)
+    points = stereo.match_frames(cams, dets["left"], dets["right"])
+    n = min(truth.n_frames, int(minutes * 60 * FPS))
+    feed, rss, minute = TrackerFeed(FPS), [], int(60 * FPS)
+    starts = np.searchsorted(points.frame, np.arange(0, n + STEREO_BATCH_FRAMES,
+                                                     STEREO_BATCH_FRAMES))
+    for k, first in enumerate(range(0, n, STEREO_BATCH_FRAMES)):
+        last = min(first + STEREO_BATCH_FRAMES, n) - 1
+        feed.add(points.select(np.arange(starts[k], starts[k + 1])), last)
+        if (last + 1) % minute < STEREO_BATCH_FRAMES:
+            rss.append(_rss_mb())
+    committed = feed.tracker.committed_rallies
+    result = feed.finish(n)
+    queue.put((rss, committed, len(set(result.track.rally.tolist()))))
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _print_tracker_memory(minutes: float) -> None:
+    """Memory of the tracker over a long match (the video match above is one minute)."""
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    t0 = time.perf_counter()
+    proc = ctx.Process(target=_tracker_memory_child, args=(minutes, queue))
+    proc.start()
+    rss, committed, rallies = queue.get()
+    proc.join()
+    marks = ", ".join(f"{m + 1} min {v:.0f}" for m, v in enumerate(rss))
+    print(f"tracker alone over a {minutes:g}-minute synthetic match ({FPS:.0f} fps, clutter and"
+          f" false pairings, fed in the pipeline's batches; a child process), RSS MB: {marks};"
+          f" {rallies} rallies, {committed} of them segmented and released while the match"
+          f" went on ({time.perf_counter() - t0:.0f} s)")
 
 
 def _compare_pyav(match_path: Path, full: dict, decode_fps: float) -> None:
