@@ -8,6 +8,11 @@
 3. Simulated rigs (``hawkeye.simulate.make_rig``, 0.3 px landmark noise, several seeds):
    held-out reprojection error and camera-centre error vs the true camera, a planted 25 px
    outlier, beside OpenCV ``calibrateCamera`` and ``solvePnP`` with the true intrinsics.
+4. The same rigs as the product calibrates them: each camera's view of the simulator's hall
+   rendered (``hawkeye.render``, Tsai lens), the floor landmarks and points on the net tape
+   found from the court lines and the tape (``hawkeye.landmarks``, started from the noisy
+   floor clicks), the net posts kept as 0.3 px clicks; ours (weighted by each landmark's
+   sigma) beside OpenCV ``calibrateCamera`` on the same landmarks.
 """
 
 from __future__ import annotations
@@ -55,6 +60,7 @@ def run(quick: bool = False) -> None:
     else:
         print(f"(skipped chessboard: {BOARD} absent)")
     _simulated(seeds=range(3) if quick else range(10))
+    _simulated_from_lines(seeds=range(2) if quick else range(10))
     print(f"\nbench calibration: {time.perf_counter() - t0:.1f} s")
 
 
@@ -352,3 +358,64 @@ def _simulated(seeds) -> None:
               f"mm, range {s.min():.1f}-{s.max():.1f} mm")
     print(f"planted {OUTLIER_PX:.0f} px outlier named and excluded: {named}/{total} cameras "
           "(pass = median <= 0.5 px, max <= 1.5 px, centre <= 30 mm)")
+
+
+def _found_landmarks(truth: CameraModel, xyz: np.ndarray, uv: np.ndarray, names: list[str],
+                     rng: np.random.Generator):
+    """The landmarks the product would calibrate from: the rendered hall's court lines and
+    net tape (found from the noisy floor clicks) plus the clicked landmarks the finder does
+    not give (the net posts); None when the finder fails."""
+    from hawkeye import render
+    from hawkeye.landmarks import LandmarkConfig, find_landmarks, merge_clicked
+    from hawkeye.workspace import Landmarks
+
+    seen = truth.in_image(uv) & (truth.depth_m(xyz) > 0)
+    clicked = Landmarks([n for n, k in zip(names, seen, strict=True) if k], xyz[seen], uv[seen])
+    image = render.render_background(render.Lens(truth, "tsai"), render.make_style(rng), 2).image
+    floor = {n: (float(u), float(v)) for n, (u, v) in zip(clicked.names, clicked.uv_px,
+                                                          strict=True)
+             if court.LANDMARKS_BY_NAME[n].on_floor}
+    found = find_landmarks(image, LandmarkConfig(), clicks=floor)
+    return merge_clicked(found.landmarks, clicked) if found.ok else None
+
+
+def _simulated_from_lines(seeds) -> None:
+    from hawkeye.simulate import make_rig
+
+    names, xyz = court.landmark_array()
+    pts = _held_out_points()
+    print(f"\n== simulated rigs, 1280x720, seeds {seeds.start}..{seeds.stop - 1}, calibrated as "
+          f"the product does: floor landmarks and net-tape points from the rendered hall's lines "
+          f"and tape, net posts clicked ({NOISE_PX} px) ==")
+    stats: dict[tuple[str, str], list] = {}
+    counts: dict[str, list] = {}
+    for layout in ("wide", "binocular"):
+        for seed in seeds:
+            rng = np.random.default_rng(1000 + seed)
+            for truth in make_rig(layout, (1280, 720), rng).values():
+                uv = truth.project(xyz) + rng.normal(0.0, NOISE_PX, (len(xyz), 2))
+                lm = _found_landmarks(truth, xyz, uv, names, rng)
+                if lm is None:
+                    for lab in ("Tsai (ours)", "OpenCV calibrateCamera"):
+                        stats.setdefault((layout, lab), []).append((np.nan,) * 3)
+                    continue
+                r = calibrate_tsai(lm.xyz_m, lm.uv_px, truth.image_size, names=list(lm.names),
+                                   sigma_px=lm.sigma_px)
+                stats.setdefault((layout, "Tsai (ours)"), []).append(
+                    _score(r.camera, truth, pts))
+                stats.setdefault((layout, "OpenCV calibrateCamera"), []).append(
+                    _score(_opencv_calibrate(lm.xyz_m, lm.uv_px, truth.image_size), truth, pts))
+                counts.setdefault(layout, []).append(
+                    (len(lm.names), sum(n.startswith("net_tape_x") for n in lm.names)))
+    print(f"{'layout':10s}{'method':26s}{'median px':>22s}{'max px':>22s}{'centre mm':>22s}"
+          f"{'  pass':>8s}")
+    for (layout, lab), v in stats.items():
+        a = np.array(v, float)
+        ok = np.mean((a[:, 0] <= 0.5) & (a[:, 1] <= 1.5) & (a[:, 2] <= 30.0))
+        cells = "".join(f"{np.nanmedian(a[:, i]):11.2f} /{np.nanmax(a[:, i]):8.2f}"
+                        for i in range(3))
+        print(f"{layout:10s}{lab:26s}{cells}{100 * ok:7.0f}%")
+    for layout, c in counts.items():
+        c = np.array(c)
+        print(f"{layout}: {len(c)} cameras found their landmarks ({c[:, 0].min()}-"
+              f"{c[:, 0].max()} each, {c[:, 1].min()}-{c[:, 1].max()} on the tape)")
