@@ -18,10 +18,13 @@ when the shuttle lies still. Which tracks were the shuttle is decided when they 
 ``FrameState`` is provisional.
 
 A hit is an abrupt velocity change: the filter loses the shuttle and a new track starts close by
-in space and time. Afterwards (:func:`segment_tracks`) consecutive tracks are joined into
-rallies (split where the shuttle lay still or was gone longer than ``rally_gap_s``), the
-boundary between two flights is re-placed by fitting a drag flight to each side, and the hit
-time is where the two fitted curves meet (closest approach), to a fraction of a frame.
+in space and time. When a rally has closed (its shuttle lies still, and no track around that
+moment ties it to what follows) and at the end (:func:`segment_tracks`), consecutive tracks are
+joined into rallies (split where the shuttle lay still or was gone longer than
+``rally_gap_s``), the boundary between two flights is re-placed by fitting a drag flight to
+each side, and the hit time is where the two fitted curves meet (closest approach), to a
+fraction of a frame. A closed rally's rows and points are then released, so memory stays flat
+in the length of the match.
 
 What is tracked is the blob centroid, which lies a few centimetres behind the cork along the
 flight; converting it to the cork centre is the caller's job
@@ -809,7 +812,7 @@ class _Flight:
     end: str
 
 
-def _rows_still(rows: list[_Row], store: list, fps: float, cfg: TrackerConfig) -> bool:
+def _rows_still(rows: list[_Row], store: dict, fps: float, cfg: TrackerConfig) -> bool:
     """The measured points of these rows stay low and move slower than still_speed_mps:
     the displacement between the means of the first and the last third, over the time
     between them (robust to the depth noise that makes filtered speeds jitter)."""
@@ -824,7 +827,7 @@ def _rows_still(rows: list[_Row], store: list, fps: float, cfg: TrackerConfig) -
     return bool(np.median(xyz[:, 2]) < cfg.still_height_m and moved < cfg.still_speed_mps * dt_s)
 
 
-def _is_still(seg: _Segment, store: list, fps: float, cfg: TrackerConfig) -> bool:
+def _is_still(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bool:
     return _rows_still(seg.rows, store, fps, cfg)
 
 
@@ -832,7 +835,7 @@ def _max_speed(seg: _Segment) -> float:
     return float(max(np.linalg.norm(r.x[3:]) for r in seg.rows))
 
 
-def _continues(a: _Segment, b: _Segment, store: list, fps: float, cfg: TrackerConfig) -> bool:
+def _continues(a: _Segment, b: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bool:
     """True when a's filter, run on, accepts b's first few measured points (no hit between).
 
     One point is not enough: just after a hit the shuttle has barely left the old path.
@@ -873,7 +876,7 @@ def _one_flight(t_frames, xyz_m, cov_m2, state0, fps: float, cfg: TrackerConfig)
     return False
 
 
-def _is_flight(seg: _Segment, store: list, fps: float, cfg: TrackerConfig) -> bool:
+def _is_flight(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bool:
     """A shuttle flight (not a hand, head or racket): fast enough somewhere, and its first
     flight_check_s of points on one drag flight (a player's body does not fall like one).
     The first point or two may belong to the flight before a hit: then they are dropped."""
@@ -899,7 +902,7 @@ def _measured_frames(seg: _Segment) -> set[int]:
     return {r.frame for r in seg.rows if r.point >= 0}
 
 
-def _select_flights(segments: list[_Segment], store: list, fps: float,
+def _select_flights(segments: list[_Segment], store: dict, fps: float,
                     cfg: TrackerConfig) -> tuple[list[_Segment], list[_Segment]]:
     """Shuttle flights (overlaps resolved in favour of the longer track) and still segments."""
     stills = [s for s in segments if _is_still(s, store, fps, cfg)]
@@ -922,29 +925,7 @@ def _select_flights(segments: list[_Segment], store: list, fps: float,
             kept.append(seg)
             taken |= _measured_frames(seg)
     kept.sort(key=lambda s: s.rows[0].frame)
-    return _drop_intruders(_drop_lone_glimpses(kept, fps, cfg), store, fps, cfg), stills
-
-
-def _drop_intruders(flights: list[_Segment], store: dict, fps: float,
-                    cfg: TrackerConfig) -> list[_Segment]:
-    """Drop the tracks between two flights when the later flight lies on the earlier one's
-    path (the shuttle flew out of sight and back; see _continues) and they do not: there is
-    one shuttle, so they are something else (a racket, a head). Only gaps of up to
-    _REST_AFTER_S are looked across: over longer ones the path is too uncertain."""
-    kept = list(flights)
-    i = 0
-    while i < len(kept) - 2:
-        a = kept[i]
-        for j in range(i + 2, len(kept)):
-            if (kept[j].rows[0].frame - a.rows[-1].frame) / fps > _REST_AFTER_S:
-                break
-            between = kept[i + 1:j]
-            if (_continues(a, kept[j], store, fps, cfg)
-                    and not any(_continues(a, m, store, fps, cfg) for m in between)):
-                del kept[i + 1:j]
-                break
-        i += 1
-    return kept
+    return _drop_lone_glimpses(kept, fps, cfg), stills
 
 
 def _solid(seg: _Segment, fps: float, cfg: TrackerConfig) -> bool:
@@ -1006,7 +987,7 @@ def _rest_after(seg: _Segment, stills: list[_Segment], fps: float, cfg: TrackerC
 
 
 def _group_rallies(
-    segments: list[_Segment], store: list, fps: float, cfg: TrackerConfig
+    segments: list[_Segment], store: dict, fps: float, cfg: TrackerConfig
 ) -> list[list[_Flight]]:
     """Rallies as lists of flights (shots), in time order."""
     flights, stills = _select_flights(segments, store, fps, cfg)
@@ -1037,7 +1018,7 @@ def _group_rallies(
     return rallies
 
 
-def _measured(rows: list[_Row], store: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _measured(rows: list[_Row], store: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     m = [r for r in rows if r.point >= 0]
     t = np.array([r.frame for r in m], float)
     xyz = np.array([store[r.point][1] for r in m]).reshape(-1, 3)
@@ -1105,7 +1086,7 @@ def fit_flight(
 
 
 def _hit_between(
-    a: _Flight, b: _Flight, store: list, fps: float, cfg: TrackerConfig
+    a: _Flight, b: _Flight, store: dict, fps: float, cfg: TrackerConfig
 ) -> tuple[float, np.ndarray, int]:
     """Fractional hit frame, hit position and the first frame of the new flight.
 

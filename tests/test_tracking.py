@@ -253,28 +253,6 @@ def test_closed_rallies_are_committed_as_the_match_goes_and_segment_as_a_whole()
     assert online.shots.end.tolist() == at_end.shots.end.tolist()
 
 
-def test_a_track_in_the_gap_of_a_flight_that_flies_on_is_not_a_shot():
-    """The shuttle flies out of sight and back on the same path; a short flight-like track
-    elsewhere in the gap (a racket, a head) is not the shuttle: no hit, one shot."""
-    rng = np.random.default_rng(8)
-    p0, v0 = np.array([0.0, -5.0, 1.0]), np.array([0.5, 12.0, 9.0])
-    n_fly = int(flight.integrate_until_floor(p0, v0)[3] * FPS)
-    frames = np.arange(n_fly)
-    _, shuttle = _points_of_flight(p0, v0, frames, rng)
-    hidden = (frames >= 30) & (frames < 60)  # 0.5 s above the cameras' view
-    _, other = _points_of_flight(np.array([2.5, 0.5, 1.2]), np.array([-4.0, 3.0, 2.0]),
-                                 np.arange(12), rng)
-    other = Points3D(other.frame + 40, other.xyz_m, other.cov_m2, other.uv_left,
-                     other.uv_right, other.reproj_px)
-    points = Points3D.concat([shuttle.select(~hidden), other])
-    res = tracking.track_points(points.select(np.argsort(points.frame, kind="stable")), FPS,
-                                n_fly + 30)
-    assert len(res.shots) == 1
-    used = res.track.xyz_meas_m[res.track.measured]
-    assert np.min(np.linalg.norm(used[:, None] - other.xyz_m[None], axis=2)) > 0.5
-    assert np.count_nonzero(res.track.measured) >= 0.95 * np.count_nonzero(~hidden)
-
-
 def test_a_track_skimming_the_floor_is_not_a_flight():
     """After the landing a foot (or the shuttle pushed along) moves over the floor: no flight
     stays within 15 cm of it that long, so it starts no rally (with depth noise like a short
