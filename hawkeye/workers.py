@@ -186,10 +186,9 @@ class CameraWorkers:
             try:
                 msg = q.get(timeout=POLL_S)
             except queue.Empty:
-                if not worker.is_alive():
-                    raise RuntimeError(f"the {job.name} camera worker stopped without a word"
-                                       ) from None
-                continue
+                if worker.is_alive():
+                    continue
+                msg = self._last_words(job, q, worker)
             if msg[0] == "batch":
                 yield from msg[1]
             elif msg[0] == "end":
@@ -199,6 +198,17 @@ class CameraWorkers:
                 raise InputError(msg[1], msg[2])
             else:
                 raise RuntimeError(msg[1])
+
+    @staticmethod
+    def _last_words(job: CameraJob, q, worker) -> tuple:
+        """The message of a worker found stopped: it may have put its last batch or its end
+        just before it exited, after the wait above gave up (a loaded machine)."""
+        try:
+            return q.get(timeout=1.0)
+        except queue.Empty:
+            code = getattr(worker, "exitcode", None)
+            raise RuntimeError(f"the {job.name} camera worker stopped without a word"
+                               + (f" (exit code {code})" if code is not None else "")) from None
 
     def close(self) -> None:
         """Stop the workers and wait for them; the end messages still in the queues (a

@@ -50,3 +50,41 @@ def test_stopping_early_does_not_hang(tmp_path):
         first = next(iter(workers.streams()[0]))
     assert first is not None
     assert not any(w.is_alive() for w in workers.workers)
+
+
+class _LateQueue:
+    """A queue whose message arrives just after the first wait gave up (a loaded machine)."""
+
+    def __init__(self, messages):
+        self.messages, self.waits = list(messages), 0
+
+    def get(self, timeout=None):
+        import queue
+
+        self.waits += 1
+        if self.waits == 1 or not self.messages:
+            raise queue.Empty
+        return self.messages.pop(0)
+
+
+class _Exited:
+    exitcode = 0
+
+    def is_alive(self):
+        return False
+
+
+def test_a_worker_that_exited_right_after_its_last_message_is_not_an_error():
+    from types import SimpleNamespace
+
+    from hawkeye.workers import WorkerEnd
+
+    workers = CameraWorkers.__new__(CameraWorkers)
+    workers.jobs, workers.ends = [SimpleNamespace(name="left")], {}
+    workers.queues, workers.workers = [_LateQueue([("end", WorkerEnd(frames=3))])], [_Exited()]
+    assert list(workers.streams()[0]) == []
+    assert workers.ends["left"].frames == 3
+    # a worker that exited with nothing left to say is an error that says so
+    workers.queues = [_LateQueue([])]
+    with pytest.raises(RuntimeError, match="stopped without a word"):
+        list(workers.streams()[0])
