@@ -108,10 +108,13 @@ def run_camera(job: CameraJob, out, stop, single_threaded_cv: bool = False) -> N
         end.stopped_early = stream.stopped_early
         end.timings.update({f"detect: {k}": v for k, v in detector.timings.items()})
         end.peak_rss_mb = peak_rss_mb()
-        try:  # even after a stop: the consumer collects the figures while it drains
-            out.put(("end", end), timeout=1.0)
-        except queue.Full:
-            pass
+        # the end is never dropped while the consumer reads on (it may be busy for seconds:
+        # segmenting a long rally); after a stop it is collected while the queue drains
+        if not _put(out, ("end", end), stop):
+            try:
+                out.put(("end", end), timeout=1.0)
+            except queue.Full:
+                pass
     except InputError as e:
         _put(out, ("input-error", str(e.path), e.problem), stop)
     except Exception as e:  # surfaced in the consumer

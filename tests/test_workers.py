@@ -6,7 +6,7 @@ import pytest
 
 from hawkeye.detection import DetectorConfig
 from hawkeye.errors import InputError
-from hawkeye.workers import CameraJob, CameraWorkers
+from hawkeye.workers import BATCH_FRAMES, CameraJob, CameraWorkers
 
 
 def write_video(path, n: int, size=(160, 96), fps: float = 30.0):
@@ -88,3 +88,20 @@ def test_a_worker_that_exited_right_after_its_last_message_is_not_an_error():
     workers.queues = [_LateQueue([])]
     with pytest.raises(RuntimeError, match="stopped without a word"):
         list(workers.streams()[0])
+
+
+@pytest.mark.parametrize("mode", ["processes", "threads"])
+def test_the_end_arrives_however_long_the_consumer_is_busy(tmp_path, mode):
+    """The queue fills while the consumer is busy (the tracker segmenting a long rally);
+    the worker must wait to give its end, not drop it."""
+    import time
+
+    video = write_video(tmp_path / "a.avi", 75)  # more batches than the queue holds
+    jobs = [CameraJob("left", video, None, 30.0, DetectorConfig(downscale=1))]
+    with CameraWorkers(jobs, mode) as workers:
+        frames = []
+        for det in workers.streams()[0]:
+            frames.append(det)
+            if len(frames) == 3 * BATCH_FRAMES:  # the rest fills the queue, but for the end
+                time.sleep(2.5)  # longer than any timeout of the worker's
+    assert len(frames) == 75 and workers.ends["left"].frames == 75
