@@ -78,17 +78,29 @@ def _put(out, item, stop) -> bool:
     return False
 
 
+def _status_mb(field: str) -> float | None:
+    """A memory field of /proc/self/status (kB there), MB; None where there is none."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(f"{field}:"):
+                return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return None
+
+
 def peak_rss_mb() -> float:
     """This process's peak resident memory, MB: VmHWM of /proc/self/status where there is
     one (getrusage's maxrss of a spawned process starts from its parent's, Linux keeps it
     across exec), else getrusage."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return float(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    peak = _status_mb("VmHWM")
+    return peak if peak is not None else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def rss_mb() -> float:
+    """This process's resident memory now, MB (VmRSS; NaN where /proc is not there)."""
+    now = _status_mb("VmRSS")
+    return now if now is not None else float("nan")
 
 
 def run_camera(job: CameraJob, out, stop, single_threaded_cv: bool = False) -> None:

@@ -202,6 +202,7 @@ def _tracker_memory_child(minutes: float, queue) -> None:
     from hawkeye.pipeline import STEREO_BATCH_FRAMES
     from hawkeye.simulate import make_rig
     from hawkeye.tracking import TrackerFeed
+    from hawkeye.workers import rss_mb
 
     rng = np.random.default_rng(7)
     cams = make_rig("wide", (1280, 720), rng)
@@ -216,18 +217,10 @@ def _tracker_memory_child(minutes: float, queue) -> None:
         last = min(first + STEREO_BATCH_FRAMES, n) - 1
         feed.add(points.select(np.arange(starts[k], starts[k + 1])), last)
         if (last + 1) % minute < STEREO_BATCH_FRAMES:
-            rss.append(_rss_mb())
+            rss.append(rss_mb())
     committed = feed.tracker.committed_rallies
     result = feed.finish(n)
     queue.put((rss, committed, len(set(result.track.rally.tolist()))))
-
-
-def _rss_mb() -> float:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS"):
-                return int(line.split()[1]) / 1024
-    return float("nan")
 
 
 def _print_tracker_memory(minutes: float) -> None:
