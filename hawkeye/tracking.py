@@ -337,6 +337,7 @@ class ShuttleTracker:
         # nothing later can change them; see _commit_closed_rallies
         self._committed: list[TrackingResult] = []
         self._n_committed_rallies = 0
+        self._rests: list[int] = []  # last frames of ended still tracks not yet tried
         self._rests_tried_until = -1
         self._quiet_frames = int(np.ceil(max(config.max_coast_s, _REST_AFTER_S) * self.fps)) + 1
 
@@ -480,6 +481,8 @@ class ShuttleTracker:
         seg.kf = None  # the rows keep what later steps need
         if seg.rows:
             self.segments.append(seg)
+            if reason == "still":
+                self._rests.append(seg.rows[-1].frame)
         self.tracks.remove(seg)
 
     # -- still shuttles ---------------------------------------------------------------------
@@ -706,13 +709,15 @@ class ShuttleTracker:
         were not kept are dropped. Each new rest is tried once, when every track that could
         start near it has started (``_horizon``).
         """
+        if not self._rests:  # most frames: nothing new came to rest
+            return
         horizon = self._horizon(frame)
         q = self._quiet_frames
-        rests = [s.rows[-1].frame for s in self.segments if s.end == "still"
-                 and self._rests_tried_until < s.rows[-1].frame < horizon - q]
+        rests = [r for r in self._rests if self._rests_tried_until < r < horizon - q]
         if not rests:
             return
         self._rests_tried_until = max(rests)
+        self._rests = [r for r in self._rests if r > self._rests_tried_until]
         ready = sorted((replace(s, rows=list(s.rows)) for s in self.segments
                         if s.rows[-1].frame < horizon), key=lambda s: s.rows[0].frame)
         rallies = _group_rallies(ready, self._store, self.fps, self.cfg)
