@@ -295,6 +295,20 @@ def _score(cam, truth: CameraModel, pts: np.ndarray) -> tuple[float, float, floa
     return float(np.median(e)), float(e.max()), dc
 
 
+def _print_scores(stats: dict[tuple[str, str], list]) -> None:
+    """One row per (layout, method): median / worst over the cameras of the held-out median
+    and max (px) and the centre error (mm), and the share that passes all three."""
+    print(f"{'layout':10s}{'method':26s}{'median px':>22s}{'max px':>22s}{'centre mm':>22s}"
+          f"{'  pass':>8s}")
+    print(f"{'':36s}{'(median / worst)':>22s}{'(median / worst)':>22s}{'(median / worst)':>22s}")
+    for (layout, lab), v in stats.items():
+        a = np.array(v, float)
+        ok = np.mean((a[:, 0] <= 0.5) & (a[:, 1] <= 1.5) & (a[:, 2] <= 30.0))
+        cells = "".join(f"{np.nanmedian(a[:, i]):11.2f} /{np.nanmax(a[:, i]):8.2f}"
+                        for i in range(3))
+        print(f"{layout:10s}{lab:26s}{cells}{100 * ok:7.0f}%")
+
+
 def _simulated(seeds) -> None:
     from hawkeye.simulate import make_rig
 
@@ -341,17 +355,7 @@ def _simulated(seeds) -> None:
                     _score(_opencv_calibrate(xyz, uv_b, truth.image_size), brown, pts))
                 stats.setdefault((layout, "centre sigma"), []).append(
                     1e3 * float(np.linalg.norm(r.centre_sigma_m)))
-    print(f"{'layout':10s}{'method':26s}{'median px':>22s}{'max px':>22s}{'centre mm':>22s}"
-          f"{'  pass':>8s}")
-    print(f"{'':36s}{'(median / worst)':>22s}{'(median / worst)':>22s}{'(median / worst)':>22s}")
-    for (layout, lab), v in stats.items():
-        if lab == "centre sigma":
-            continue
-        a = np.array(v)
-        ok = np.mean((a[:, 0] <= 0.5) & (a[:, 1] <= 1.5) & (a[:, 2] <= 30.0))
-        cells = "".join(f"{np.nanmedian(a[:, i]):11.2f} /{np.nanmax(a[:, i]):8.2f}"
-                        for i in range(3))
-        print(f"{layout:10s}{lab:26s}{cells}{100 * ok:7.0f}%")
+    _print_scores({k: v for k, v in stats.items() if k[1] != "centre sigma"})
     for layout in ("wide", "binocular"):
         s = np.array(stats[layout, "centre sigma"])
         print(f"{layout}: the fit's own 1-sigma of the camera centre: median {np.median(s):.1f} "
@@ -407,14 +411,7 @@ def _simulated_from_lines(seeds) -> None:
                     _score(_opencv_calibrate(lm.xyz_m, lm.uv_px, truth.image_size), truth, pts))
                 counts.setdefault(layout, []).append(
                     (len(lm.names), sum(n.startswith("net_tape_x") for n in lm.names)))
-    print(f"{'layout':10s}{'method':26s}{'median px':>22s}{'max px':>22s}{'centre mm':>22s}"
-          f"{'  pass':>8s}")
-    for (layout, lab), v in stats.items():
-        a = np.array(v, float)
-        ok = np.mean((a[:, 0] <= 0.5) & (a[:, 1] <= 1.5) & (a[:, 2] <= 30.0))
-        cells = "".join(f"{np.nanmedian(a[:, i]):11.2f} /{np.nanmax(a[:, i]):8.2f}"
-                        for i in range(3))
-        print(f"{layout:10s}{lab:26s}{cells}{100 * ok:7.0f}%")
+    _print_scores(stats)
     for layout, c in counts.items():
         c = np.array(c)
         print(f"{layout}: {len(c)} cameras found their landmarks ({c[:, 0].min()}-"
