@@ -39,6 +39,7 @@ import time
 from dataclasses import dataclass, replace
 
 import cv2
+import numba
 import numpy as np
 
 from hawkeye.camera import CameraModel
@@ -232,78 +233,119 @@ class _Blob:
 
 def measure_components(fg: np.ndarray, labels: np.ndarray, stats: np.ndarray,
                        ids: np.ndarray, diff: np.ndarray, floor: float) -> list[_Blob]:
-    """Measure the components ``ids`` in one vectorised pass over the foreground pixels.
+    """Measure the components ``ids`` (labels in ``labels``, boxes in ``stats``).
 
-    Centroid weighted by ``diff - floor`` (box-filter downscaling preserves first moments,
-    so it stays sub-pixel); second moments give the axes (elongation, blur direction).
-    Positions are working-resolution pixels.
+    fg : (h, w) uint8 foreground (non-zero = in).  diff : (h, w) uint8 weights.  Each
+    component's pixels are its foreground pixels plus the one-pixel rim around them (its
+    faint edge, and so that an opening that clipped one side does not shift the centroid);
+    a rim pixel belongs to the highest label among its 8 neighbours. Centroid weighted by
+    ``diff - floor`` (box-filter downscaling preserves first moments, so it stays
+    sub-pixel); second moments give the axes (elongation, blur direction); brightness is
+    the mean ``diff`` of the foreground pixels. Positions are working-resolution pixels.
     """
-    pts = cv2.findNonZero(fg)
-    if pts is None or len(ids) == 0:
+    ids = np.asarray(ids, np.int64).reshape(-1)
+    if len(ids) == 0:
         return []
-    pts = pts.reshape(-1, 2)
-    xs, ys = pts[:, 0], pts[:, 1]
-    lab = labels[ys, xs]
-    # the one-pixel rim around each component counts too (its faint edge, and so that an
-    # opening that clipped one side does not shift the centroid)
-    rim_x, rim_y, rim_lab = _rim_pixels(fg, labels)
-    lut = np.full(len(stats), -1, np.int64)
-    lut[ids] = np.arange(len(ids))
-    xs = np.concatenate([xs, rim_x]).astype(np.intp)
-    ys = np.concatenate([ys, rim_y]).astype(np.intp)
-    sel = lut[np.concatenate([lab, rim_lab])]
-    inner = np.concatenate([np.ones(len(lab), bool), np.zeros(len(rim_lab), bool)])
-    on = sel >= 0
-    xs, ys, sel, inner = xs[on], ys[on], sel[on], inner[on]
-    d = diff[ys, xs].astype(np.float64)
-    xs, ys = xs.astype(np.float64), ys.astype(np.float64)
-    w = np.maximum(d - floor, 0.0) + 1e-6 * inner
-    m = len(ids)
-    sw = np.bincount(sel, w, m)
-    mx, my = np.bincount(sel, w * xs, m) / sw, np.bincount(sel, w * ys, m) / sw
-    dx, dy = xs - mx[sel], ys - my[sel]
-    cxx = np.bincount(sel, w * dx * dx, m) / sw
-    cyy = np.bincount(sel, w * dy * dy, m) / sw
-    cxy = np.bincount(sel, w * dx * dy, m) / sw
-    count = np.bincount(sel, inner, m)
-    brightness = np.bincount(sel, d * inner, m) / np.maximum(count, 1)
+    sums = np.zeros((len(ids), 8))
+    _moments_kernel(np.ascontiguousarray(fg), np.ascontiguousarray(labels, np.int32),
+                    np.ascontiguousarray(diff), np.ascontiguousarray(stats[ids, :4], np.int64),
+                    ids, float(floor), sums)
+    _, mx, my, cxx, cyy, cxy, count, diff_sum = sums.T
+    brightness = diff_sum / np.maximum(count, 1.0)
     half_tr = 0.5 * (cxx + cyy)
     root = np.hypot(0.5 * (cxx - cyy), cxy)
     l1 = half_tr + root + 1.0 / 12.0  # a pixel's own variance floors the minor axis
     l2 = np.maximum(half_tr - root, 0.0) + 1.0 / 12.0
     angle = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
     h, w_img = labels.shape
-    blobs = []
-    for j, k in enumerate(ids):
-        x, y, bw, bh = (int(v) for v in stats[k, :4])
-        box = (max(x - 1, 0), max(y - 1, 0), min(x + bw + 1, w_img), min(y + bh + 1, h))
-        blobs.append(_Blob(u=float(mx[j]), v=float(my[j]), area=float(count[j]),
-                           elongation=float(np.sqrt(l1[j] / l2[j])), angle=float(angle[j]),
-                           brightness=float(brightness[j]), width=4.0 * float(np.sqrt(l2[j])),
-                           length=4.0 * float(np.sqrt(l1[j])), box=box))
-    return blobs
+    x, y, bw, bh = stats[ids, :4].T
+    boxes = np.column_stack([np.maximum(x - 1, 0), np.maximum(y - 1, 0),
+                             np.minimum(x + bw + 1, w_img), np.minimum(y + bh + 1, h)])
+    # one conversion to Python floats for all the components (not one per value)
+    values = np.column_stack([mx, my, count, np.sqrt(l1 / l2), angle, brightness,
+                              4.0 * np.sqrt(l2), 4.0 * np.sqrt(l1)]).tolist()
+    return [_Blob(*row, box=tuple(box)) for row, box in zip(values, boxes.tolist(), strict=True)]
 
 
-def _rim_pixels(fg: np.ndarray, labels: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pixels just outside the foreground (8-neighbours), with the label of a neighbour."""
-    rim = cv2.subtract(cv2.dilate(fg, np.ones((3, 3), np.uint8)), fg)
-    pts = cv2.findNonZero(rim)
-    if pts is None:
-        return np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0, np.int64)
-    pts = pts.reshape(-1, 2)
-    x, y = pts[:, 0].astype(np.intp), pts[:, 1].astype(np.intp)
-    h, w = labels.shape
-    flat = labels.reshape(-1)
-    # neighbour indices clipped to the image once (flat = row * w + column)
-    cols = (np.maximum(x - 1, 0), x, np.minimum(x + 1, w - 1))
-    rows = (np.maximum(y - 1, 0) * w, y * w, np.minimum(y + 1, h - 1) * w)
-    best = np.zeros(len(x), np.int32)
-    for i, row in enumerate(rows):
-        for j, col in enumerate(cols):
+@numba.njit(cache=True)
+def _rim_label(fg, labels, y, x):
+    """Label a pixel takes as rim (the highest of its 8 neighbours' labels, neighbours
+    clipped to the image) or -1 if it is not rim (no neighbour brighter in ``fg``: the
+    3x3 dilation of ``fg``, in-image neighbours only, does not exceed the pixel)."""
+    h, w = fg.shape
+    own, rim = fg[y, x], False
+    for yy in range(max(y - 1, 0), min(y + 2, h)):
+        for xx in range(max(x - 1, 0), min(x + 2, w)):
+            if fg[yy, xx] > own:
+                rim = True
+    if not rim:
+        return -1
+    rows = (max(y - 1, 0), y, min(y + 1, h - 1))
+    cols = (max(x - 1, 0), x, min(x + 1, w - 1))
+    best = 0
+    for i in range(3):
+        for j in range(3):
             if i != 1 or j != 1:
-                np.maximum(best, flat[row + col], out=best)
-    return x, y, best
+                best = max(best, labels[rows[i], cols[j]])
+    return best
+
+
+@numba.njit(cache=True, error_model="numpy")  # 0 / 0 -> NaN, as in numpy
+def _moments_kernel(fg, labels, diff, boxes, ids, floor, out):
+    """Per component j (label ids[j], box (x, y, w, h) boxes[j]): out[j] = (sum of weights,
+    weighted mean x, mean y, weighted central second moments xx, yy, xy, foreground pixel
+    count, sum of diff over the foreground pixels). Weights max(diff - floor, 0), plus 1e-6
+    on foreground pixels. Pixels are summed foreground first, then rim, each in row-major
+    order (the order of a whole-image pass)."""
+    h, w = fg.shape
+    px_x = np.empty(0, np.int64)
+    px_y = np.empty(0, np.int64)
+    px_w = np.empty(0, np.float64)
+    for j in range(ids.shape[0]):
+        k = ids[j]
+        x0, y0 = max(boxes[j, 0] - 1, 0), max(boxes[j, 1] - 1, 0)
+        x1 = min(boxes[j, 0] + boxes[j, 2] + 1, w)
+        y1 = min(boxes[j, 1] + boxes[j, 3] + 1, h)
+        if px_x.shape[0] < (x1 - x0) * (y1 - y0):
+            size = (x1 - x0) * (y1 - y0)
+            px_x, px_y, px_w = np.empty(size, np.int64), np.empty(size, np.int64), np.empty(size)
+        n = 0
+        count = diff_sum = 0.0
+        for y in range(y0, y1):  # the component's own pixels
+            for x in range(x0, x1):
+                if fg[y, x] != 0 and labels[y, x] == k:
+                    px_x[n], px_y[n], px_w[n] = x, y, _weight(diff[y, x], floor) + 1e-6
+                    n += 1
+                    count += 1.0
+                    diff_sum += float(diff[y, x])
+        for y in range(y0, y1):  # then its rim
+            for x in range(x0, x1):
+                if _rim_label(fg, labels, y, x) == k:
+                    px_x[n], px_y[n], px_w[n] = x, y, _weight(diff[y, x], floor) + 0.0
+                    n += 1
+        sw = sx = sy = 0.0
+        for i in range(n):
+            sw += px_w[i]
+            sx += px_w[i] * px_x[i]
+            sy += px_w[i] * px_y[i]
+        mx, my = sx / sw, sy / sw
+        cxx = cyy = cxy = 0.0
+        for i in range(n):
+            dx, dy = px_x[i] - mx, px_y[i] - my
+            cxx += px_w[i] * dx * dx
+            cyy += px_w[i] * dy * dy
+            cxy += px_w[i] * dx * dy
+        out[j, 0], out[j, 1], out[j, 2] = sw, mx, my
+        out[j, 3], out[j, 4], out[j, 5] = cxx / sw, cyy / sw, cxy / sw
+        out[j, 6], out[j, 7] = count, diff_sum
+
+
+@numba.njit(cache=True)
+def _weight(d, floor):
+    """max(d - floor, 0) as np.maximum gives it (NaN stays NaN)."""
+    t = float(d) - floor
+    return t if (t > 0.0 or t != t) else 0.0
+
 
 
 def connected_components(mask: np.ndarray, block_px: int = 8,

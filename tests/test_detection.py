@@ -20,6 +20,7 @@ from hawkeye.detection import (
     auto_downscale,
     connected_components,
     expected_size_map,
+    measure_components,
     mog2_detector,
     to_gray,
 )
@@ -407,3 +408,48 @@ def test_centroid_at_half_resolution_stays_subpixel(monkeypatch):
     assert len(errors[2]) >= 0.97 * len(errors[1]) and len(errors[1]) > 140
     assert np.all(rms[2] < 0.2), rms  # measured 0.06 (0.13 at full resolution)
     assert np.all(rms[2] < rms[1] + 0.1), rms
+
+
+def _moments_by_whole_image_pass(fg, labels, ids, diff, floor):
+    """The components' weighted centroids, central second moments and brightness from one
+    whole-image pass (foreground pixels, then their rim: dilation minus foreground, each rim
+    pixel given its neighbours' highest label): the definition measure_components follows."""
+    ys, xs = np.nonzero(fg)
+    rim = cv2.subtract(cv2.dilate(fg, np.ones((3, 3), np.uint8)), fg)
+    ry, rx = np.nonzero(rim)
+    padded = np.pad(labels, 1, mode="edge")
+    rim_lab = np.max([padded[ry + 1 + dy, rx + 1 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)
+                      if dy or dx], axis=0)
+    out = {}
+    for k in ids:
+        inner = labels[ys, xs] == k
+        mine = rim_lab == k
+        x = np.concatenate([xs[inner], rx[mine]]).astype(float)
+        y = np.concatenate([ys[inner], ry[mine]]).astype(float)
+        d = np.concatenate([diff[ys, xs][inner], diff[ry, rx][mine]]).astype(float)
+        w = np.maximum(d - floor, 0.0) + 1e-6 * (np.arange(len(x)) < inner.sum())
+        mx, my = (w * x).sum() / w.sum(), (w * y).sum() / w.sum()
+        cov = [(w * (x - mx) ** 2).sum() / w.sum(), (w * (y - my) ** 2).sum() / w.sum(),
+               (w * (x - mx) * (y - my)).sum() / w.sum()]
+        out[k] = (mx, my, cov, d[: inner.sum()].mean(), inner.sum())
+    return out
+
+
+def test_component_moments_match_a_whole_image_pass():
+    rng = np.random.default_rng(5)
+    fg = np.zeros((60, 90), np.uint8)
+    for _ in range(25):  # blobs of all sizes, some touching the border or each other
+        x, y = int(rng.integers(0, 90)), int(rng.integers(0, 60))
+        fg[y:y + int(rng.integers(1, 6)), x:x + int(rng.integers(1, 7))] = 255
+    diff = rng.integers(0, 256, fg.shape).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8, ltype=cv2.CV_32S)
+    ids = np.arange(1, n)
+    blobs = measure_components(fg, labels, stats, ids, diff, 20.0)
+    want = _moments_by_whole_image_pass(fg, labels, ids, diff, 20.0)
+    assert len(blobs) == n - 1
+    for k, b in zip(ids, blobs, strict=True):
+        mx, my, (cxx, cyy, cxy), bright, count = want[k]
+        assert b.u == pytest.approx(mx, abs=1e-9) and b.v == pytest.approx(my, abs=1e-9)
+        assert b.brightness == pytest.approx(bright) and b.area == count
+        half, root = 0.5 * (cxx + cyy), np.hypot(0.5 * (cxx - cyy), cxy)
+        assert b.length == pytest.approx(4 * np.sqrt(half + root + 1 / 12), rel=1e-9)
