@@ -33,6 +33,8 @@ flight; converting it to the cork centre is the caller's job
 
 from __future__ import annotations
 
+import functools
+import math
 from collections import deque
 from dataclasses import dataclass, field, replace
 
@@ -141,11 +143,14 @@ class FrameState:
 # --- motion model ----------------------------------------------------------------------------
 
 
+@functools.lru_cache(maxsize=64)
 def _model(cfg: TrackerConfig) -> np.ndarray:
     """The motion model's constants for the compiled kernels: [drag k = g / Vt^2 (1/m), g
-    (m/s^2), still height (m), still speed (m/s), RK4 step (s)]."""
-    return np.array([flight.G_MPS2 / cfg.terminal_speed_mps**2, flight.G_MPS2,
-                     cfg.still_height_m, cfg.still_speed_mps, cfg.substep_s])
+    (m/s^2), still height (m), still speed (m/s), RK4 step (s)] (cached per config, read-only)."""
+    model = np.array([flight.G_MPS2 / cfg.terminal_speed_mps**2, flight.G_MPS2,
+                      cfg.still_height_m, cfg.still_speed_mps, cfg.substep_s])
+    model.setflags(write=False)
+    return model
 
 
 def propagate(states: np.ndarray, dt_s: float, cfg: TrackerConfig) -> np.ndarray:
@@ -223,27 +228,79 @@ def _curve_kernel(states, t0, t, fps, model, out):
             out[:, k] = s
 
 
+def _mahalanobis2(y: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """(...) squared Mahalanobis distances y^T S^-1 y of (..., 3) residuals y under (..., 3, 3)
+    covariances S (one batched solve)."""
+    return (y * np.linalg.solve(S, y[..., None])[..., 0]).sum(axis=-1)
+
+
 def measurement_cov(cov_m2: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
     """(..., 3, 3) covariance the filter gives a measured point: its triangulation
     covariance ``cov_m2`` (..., 3, 3), m^2, inflated, plus a floor."""
     return cfg.meas_inflation * cov_m2 + cfg.meas_floor_m**2 * np.eye(3)
 
 
+@functools.lru_cache(maxsize=64)
+def _model_with_terminal_speed(cfg: TrackerConfig, terminal_speed_mps: float) -> np.ndarray:
+    """:func:`_model` of cfg with another terminal speed (m/s)."""
+    return _model(replace(cfg, terminal_speed_mps=terminal_speed_mps))
+
+
+# Perturbations of the numerical Jacobians: position (m) and velocity (m/s) components.
+_JACOBIAN_EPS = np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3])
+_JACOBIAN_EPS.setflags(write=False)
+
+
+@numba.njit(cache=True)
+def _transition_kernel(x, dt_s, model, eps):
+    """x (6,) state -> (6,) state dt_s later and the (6, 6) Jacobian d x(t+dt) / d x(t),
+    by central differences with steps eps (6,): the state and its 12 perturbations are
+    propagated together, as (13, 6) rows [x, x + eps_j e_j ..., x - eps_j e_j ...]."""
+    s = np.empty((13, 6))
+    for r in range(13):
+        for i in range(6):
+            s[r, i] = x[i]
+    for j in range(6):
+        s[1 + j, j] = x[j] + eps[j]
+        s[7 + j, j] = x[j] + -eps[j]
+    if dt_s != 0:
+        _propagate_rows(s, dt_s, model)
+    F = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            F[i, j] = (s[1 + j, i] - s[7 + j, i]) / (2 * eps[j])
+    return s[0].copy(), F
+
+
 def _transition(x: np.ndarray, dt_s: float, cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
     """Propagated (6,) state and (6, 6) Jacobian d x(t+dt) / d x(t) (central differences)."""
-    eps = np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3])
-    pert = np.vstack([np.zeros(6), np.diag(eps), -np.diag(eps)])
-    out = propagate(x[None, :] + pert, dt_s, cfg)
-    F = ((out[1:7] - out[7:13]) / (2 * eps[:, None])).T
-    return out[0], F
+    return _transition_kernel(np.ascontiguousarray(x, float), float(dt_s), _model(cfg),
+                              _JACOBIAN_EPS)
+
+
+@functools.lru_cache(maxsize=16)
+def _unit_process_noise(dt_s: float) -> np.ndarray:
+    """(6, 6) white-noise-acceleration Q of dt_s seconds for a unit sigma (1 m/s^2):
+    [[dt^4/4 I, dt^3/2 I], [dt^3/2 I, dt^2 I]] (cached, read-only)."""
+    q = np.zeros((6, 6))
+    for i in range(3):
+        q[i, i] = dt_s**4 / 4
+        q[i, 3 + i] = q[3 + i, i] = dt_s**3 / 2
+        q[3 + i, 3 + i] = dt_s**2
+    q.setflags(write=False)
+    return q
 
 
 def _process_noise(x: np.ndarray, dt_s: float, cfg: TrackerConfig) -> np.ndarray:
-    """(6, 6) discrete white-noise-acceleration Q, sigma growing with the drag."""
-    drag = np.linalg.norm(flight.acceleration(x[3:], cfg.terminal_speed_mps) - flight.GRAVITY)
+    """(6, 6) discrete white-noise-acceleration Q for the (6,) state x, sigma (m/s^2)
+    growing with the drag deceleration |flight.acceleration(v) - g|."""
+    vx, vy, vz = x[3:6].tolist()
+    k = flight.G_MPS2 / cfg.terminal_speed_mps**2 * math.sqrt(vx * vx + vy * vy + vz * vz)
+    # the drag alone, as flight.acceleration(v) - GRAVITY (same rounding)
+    dz = (-flight.G_MPS2 - k * vz) + flight.G_MPS2
+    drag = math.sqrt(k * vx * (k * vx) + k * vy * (k * vy) + dz * dz)
     sigma = cfg.accel_sigma_mps2 + cfg.drag_sigma_fraction * drag
-    q = np.array([[dt_s**4 / 4, dt_s**3 / 2], [dt_s**3 / 2, dt_s**2]]) * sigma**2
-    return np.kron(q, np.eye(3))
+    return _unit_process_noise(float(dt_s)) * sigma**2
 
 
 class _DragEKF(ExtendedKalmanFilter):
@@ -425,16 +482,17 @@ class ShuttleTracker:
     def _advance_tracks(self, frame: int, ids: list[int]) -> set[int]:
         """Predict every live track, give each at most one candidate (greedy on the
         Mahalanobis distance inside the gate, each candidate to one track), update."""
-        pairs = []
-        for t, seg in enumerate(self.tracks):
+        for seg in self.tracks:
             seg.kf.predict_dt(self.dt)
-            P = seg.kf.P[:3, :3]
-            for i in ids:
-                z, R = self._measurement(i)
-                y = z - seg.kf.x[:3, 0]
-                d2 = float(y @ np.linalg.solve(P + R, y))
-                if d2 <= self.cfg.gate_chi2:
-                    pairs.append((d2, t, i))
+        pairs = []
+        if self.tracks and ids:
+            z = np.array([self._store[i][1] for i in ids])  # (K, 3)
+            R = np.array([self._R[i] for i in ids])  # (K, 3, 3)
+            x = np.array([seg.kf.x[:3, 0] for seg in self.tracks])  # (T, 3) predicted
+            P = np.array([seg.kf.P[:3, :3] for seg in self.tracks])  # (T, 3, 3)
+            d2 = _mahalanobis2(z[None, :, :] - x[:, None, :], P[:, None] + R[None])  # (T, K)
+            for t, k in zip(*np.nonzero(d2 <= self.cfg.gate_chi2), strict=True):
+                pairs.append((float(d2[t, k]), int(t), ids[k]))
         pairs.sort()
         taken_t, used = set(), set()
         choice = {}
@@ -444,14 +502,18 @@ class ShuttleTracker:
                 used.add(i)
                 choice[t] = i
                 self._taken.add(i)
-        for t, seg in enumerate(list(self.tracks)):
+        tracks = list(self.tracks)
+        for t, seg in enumerate(tracks):
             i = choice.get(t, -1)
             if i >= 0:
                 z, R = self._measurement(i)
                 seg.kf.update(z.reshape(3, 1), _h_jacobian, _hx, R=R)
                 seg.n_measured += 1
             seg.rows.append(_Row(frame, seg.kf.x[:, 0].copy(), i, seg.kf.P.copy()))
-            self._check_end(seg, frame)
+        if tracks:
+            inside = in_play_volume(np.array([seg.rows[-1].x[:3] for seg in tracks]))
+            for seg, seg_inside in zip(tracks, inside, strict=True):
+                self._check_end(seg, frame, bool(seg_inside))
         return used
 
     def _end_coasting_near(self, xyz: np.ndarray) -> None:
@@ -460,10 +522,12 @@ class ShuttleTracker:
             if seg.rows[-1].point < 0 and np.linalg.norm(seg.rows[-1].x[:3] - xyz) < 1.5:
                 self._end(seg, "lost")
 
-    def _check_end(self, seg: _Segment, frame: int) -> None:
+    def _check_end(self, seg: _Segment, frame: int, inside: bool) -> None:
+        """End the track if its last row (frame) left the play volume (``inside`` False),
+        has coasted too long, or lies still."""
         cfg = self.cfg
         x = seg.rows[-1].x
-        if not in_play_volume(x[None, :3])[0]:
+        if not inside:
             self._end(seg, "lost")
             return
         if frame - seg.last_measured_frame > cfg.max_coast_s * self.fps:
@@ -501,13 +565,15 @@ class ShuttleTracker:
 
     # -- track initiation ---------------------------------------------------------------------
 
-    def _extension_scores(self, chains: list[list[int]], free: list[int],
-                          predictions: list[tuple] | None) -> np.ndarray:
-        """(len(chains), len(free)) chi-square scores of appending each of this frame's free
-        points to each chain (inf where implausible); the chains are all one point long, or
-        all longer. ``predictions`` (per chain: position, covariance without the new point's;
-        None for one-point chains) depend only on the chain and the frame, so they are made
-        once for all the points.
+    def _extension_scores(self, chains: list[list[int]], f_p: int, p: np.ndarray,
+                          R: np.ndarray, predictions: tuple[np.ndarray, np.ndarray] | None
+                          ) -> np.ndarray:
+        """(len(chains), K) chi-square scores of appending each of the K free points of frame
+        f_p (positions p (K, 3), m; measurement covariances R (K, 3, 3), m^2) to each chain
+        (inf where implausible); the chains are all one point long, or all longer.
+        ``predictions`` (per chain: (C, 3) positions, m, and (C, 3, 3) covariances
+        without the new point's, m^2; None for one-point chains) depend only on the chain and
+        the frame, so they are made once for all the points.
 
         Two points: within reach of the fastest shuttle. Three: the drag prediction from the
         last two, gated with the covariance of the second difference and a generous model
@@ -515,26 +581,23 @@ class ShuttleTracker:
         the last three points extrapolated, corrected by the drag flight's jerk; this test
         does not depend on the drag coefficient and is tight.
         """
-        f_p = self._store[free[0]][0]
-        p = np.array([self._store[i][1] for i in free])  # (K, 3)
         if predictions is None:
             f_q = np.array([self._store[c[-1]][0] for c in chains], float)
             q = np.array([self._store[c[-1]][1] for c in chains])  # (C, 3)
             dist = np.linalg.norm(p[None, :, :] - q[:, None, :], axis=2)
             reach = self.cfg.init_max_speed_mps * (f_p - f_q) * self.dt
             return np.where(dist <= reach[:, None], 0.0, np.inf)
-        pred = np.array([x for x, _ in predictions])  # (C, 3)
-        S0 = np.array([S for _, S in predictions])  # (C, 3, 3)
-        R = np.array([self._R[i] for i in free])  # (K, 3, 3)
+        pred, S0 = predictions  # (C, 3), (C, 3, 3)
         y = p[None, :, :] - pred[:, None, :]  # (C, K, 3)
         S = S0[:, None] + R[None]
         d2 = np.einsum("cki,cki->ck", y, np.linalg.solve(S, y[..., None])[..., 0])
         return np.where(d2 <= self.cfg.gate_chi2, d2, np.inf)
 
-    def _second_difference_predictions(self, chains: list[list[int]], f_p: int) -> list:
-        """For each two-point chain: the predicted position at frame f_p from its points,
-        and the covariance of the second difference without the new point's own (3, 3).
-        The drag flights are integrated together (one RK4 run per gap length)."""
+    def _second_difference_predictions(self, chains: list[list[int]], f_p: int
+                                       ) -> tuple[np.ndarray, np.ndarray]:
+        """For the C two-point chains: the (C, 3) predicted positions at frame f_p from their
+        points, and the (C, 3, 3) covariances of the second difference without the new
+        point's own. The drag flights are integrated together (one RK4 run per gap length)."""
         cfg, dt = self.cfg, self.dt
         f_o = np.array([self._store[c[-2]][0] for c in chains], float)
         f_q = np.array([self._store[c[-1]][0] for c in chains], float)
@@ -556,28 +619,34 @@ class ShuttleTracker:
         for gap in np.unique(gaps):
             ks = np.flatnonzero(gaps == gap)
             pred[ks] = propagate(start[ks], gap * dt, cfg)[:, :3]
-        return list(zip(pred, S, strict=True))
+        return pred, S
 
-    def _third_difference_prediction(self, chain: list[int], f_p: int):
-        """Predicted position at frame f_p from the quadratic through the chain's last three
-        points plus the drag flight's jerk, and its covariance without the new point's."""
+    def _third_difference_predictions(self, chains: list[list[int]], f_p: int
+                                      ) -> tuple[np.ndarray, np.ndarray]:
+        """For the C chains of three or more points: the (C, 3) predicted positions at frame
+        f_p, m, from the quadratic through each chain's last three points plus the drag
+        flight's jerk, and their (C, 3, 3) covariances without the new point's, m^2."""
         cfg, dt = self.cfg, self.dt
-        ids = chain[-3:]
-        t = np.array([self._store[j][0] for j in ids], float) * dt
-        x = np.array([self._store[j][1] for j in ids])
+        ids = [c[-3:] for c in chains]
+        t = np.array([[self._store[j][0] for j in c] for c in ids], float) * dt  # (C, 3) s
+        x = np.array([[self._store[j][1] for j in c] for c in ids])  # (C, 3, 3) m
+        R = np.array([[self._R[j] for j in c] for c in ids])  # (C, 3, 3, 3) m^2
         tp = f_p * dt
-        w = np.array([np.prod([(tp - t[m]) / (t[k] - t[m]) for m in range(3) if m != k])
-                      for k in range(3)])  # Lagrange weights of the quadratic at tp
-        v = (x[2] - x[1]) / (t[2] - t[1])
+        # Lagrange weights (C, 3) of the quadratic through the three points, at tp
+        w = np.stack([(tp - t[:, m]) / (t[:, k] - t[:, m]) * ((tp - t[:, n]) / (t[:, k] - t[:, n]))
+                      for k, m, n in ((0, 1, 2), (1, 0, 2), (2, 0, 1))], axis=1)
+        v = (x[:, 2] - x[:, 1]) / (t[:, 2] - t[:, 1])[:, None]  # (C, 3) m/s
         h = 1e-3
         a = flight.acceleration(v, cfg.terminal_speed_mps)
-        jerk = (flight.acceleration(v + h * a, cfg.terminal_speed_mps) - a) / h
-        span = np.prod(tp - t)
-        model_m = cfg.accel_sigma_mps2 * dt * dt + 0.5 * np.linalg.norm(jerk) * abs(span) / 6
-        S = model_m**2 * np.eye(3)
-        for wk, j in zip(w, ids, strict=True):
-            S = S + wk**2 * self._measurement(j)[1]
-        return w @ x + jerk * span / 6, S
+        jerk = (flight.acceleration(v + h * a, cfg.terminal_speed_mps) - a) / h  # (C, 3)
+        span = np.prod(tp - t, axis=1)  # (C,) s^3
+        model_m = (cfg.accel_sigma_mps2 * dt * dt
+                   + 0.5 * np.linalg.norm(jerk, axis=1) * np.abs(span) / 6)
+        S = model_m[:, None, None] ** 2 * np.eye(3)
+        for k in range(3):
+            S = S + (w[:, k] ** 2)[:, None, None] * R[:, k]
+        pred = w[:, 0, None] * x[:, 0] + w[:, 1, None] * x[:, 1] + w[:, 2, None] * x[:, 2]
+        return pred + jerk * span[:, None] / 6, S
 
     def _grow_chains(self, frame: int, free: list[int]) -> None:
         """Extend candidate chains with this frame's free points (gaps up to init_gap_frames)."""
@@ -596,6 +665,8 @@ class ShuttleTracker:
     def _chain_scores(self, chains: list[list[int]], free: list[int], f_p: int) -> np.ndarray:
         """(len(chains), len(free)) extension scores, computed a chain length at a time."""
         out = np.empty((len(chains), len(free)))
+        p = np.array([self._store[i][1] for i in free])  # (K, 3)
+        R = np.array([self._R[i] for i in free])  # (K, 3, 3)
         groups: dict[int, list[int]] = {}
         for k, c in enumerate(chains):
             groups.setdefault(min(len(c), 3), []).append(k)
@@ -606,8 +677,8 @@ class ShuttleTracker:
             elif length == 2:
                 predictions = self._second_difference_predictions(group, f_p)
             else:
-                predictions = [self._third_difference_prediction(c, f_p) for c in group]
-            out[ks] = self._extension_scores(group, free, predictions)
+                predictions = self._third_difference_predictions(group, f_p)
+            out[ks] = self._extension_scores(group, f_p, p, R, predictions)
         return out
 
     def _confirmed_chain(self, frame: int) -> list[int] | None:
@@ -868,14 +939,21 @@ def _continues(a: _Segment, b: _Segment, store: dict, fps: float, cfg: TrackerCo
     return checked > 0
 
 
+@functools.lru_cache(maxsize=256)
+def _chi2_999(dof: int) -> float:
+    """99.9 % quantile of chi-square with dof degrees of freedom."""
+    return float(chi2.ppf(0.999, dof))
+
+
 def _one_flight(t_frames, xyz_m, cov_m2, state0, fps: float, cfg: TrackerConfig) -> bool:
     """Measured points lie on one drag flight: the least-squares chi-square, for the nominal
     or an extreme terminal speed, within the 99.9 % quantile of its degrees of freedom."""
-    limit = chi2.ppf(0.999, 3 * len(t_frames) - 6)
+    limit = _chi2_999(3 * len(t_frames) - 6)
+    W = np.linalg.inv(measurement_cov(cov_m2, cfg))  # the same for every terminal speed
     lo, hi = flight.TERMINAL_SPEED_BOUNDS_MPS
     for vt in (cfg.terminal_speed_mps, lo, hi):
-        c = fit_flight(t_frames, xyz_m, cov_m2, t_frames[0], state0, fps,
-                       replace(cfg, terminal_speed_mps=vt))[1]
+        model = _model_with_terminal_speed(cfg, vt)
+        c = _fit_flight_weighted(t_frames, xyz_m, W, t_frames[0], state0, fps, model)[1]
         if c <= limit:
             return True
     return False
@@ -1057,32 +1135,107 @@ def fit_flight(
     Returns the (6,) state at t_ref and the chi-square of the fit (sum of Mahalanobis^2).
     """
     W = np.linalg.inv(measurement_cov(cov_m2, cfg))
-    x = np.asarray(state0, float).copy()
-    eps = np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3])
+    return _fit_flight_weighted(t_frames, xyz_m, W, t_ref, state0, fps, _model(cfg), iterations)
 
-    def residual_and_jac(x):
-        states = np.vstack([x, x + np.diag(eps)])  # (7, 6) propagated together
-        out = _curve(states, t_ref, t_frames, fps, cfg)[:, :, :3]
-        r = xyz_m - out[0]
-        with np.errstate(invalid="ignore", over="ignore"):  # a diverged trial gives NaN
-            J = (out[1:] - out[0]) / eps[:, None, None]  # (6, K, 3)
-        return r, np.transpose(J, (1, 2, 0))  # (K, 3, 6)
 
-    def cost(r):
-        return float(np.einsum("ka,kab,kb->", r, W, r)) if np.all(np.isfinite(r)) else np.inf
+def _fit_flight_weighted(t_frames, xyz_m, W, t_ref, state0, fps, model, iterations=5):
+    """:func:`fit_flight` with the (K, 3, 3) weights W (inverse measurement covariances,
+    1/m^2) and the motion model's constants (see :func:`_model`) given."""
+    x, c = _levenberg_marquardt_flight(
+        np.ascontiguousarray(t_frames, float).reshape(-1),
+        np.ascontiguousarray(xyz_m, float).reshape(-1, 3),
+        np.ascontiguousarray(W, float).reshape(-1, 3, 3), float(t_ref),
+        np.array(state0, float).reshape(6), float(fps), model, _JACOBIAN_EPS, int(iterations))
+    return x, float(c)
 
-    r, J = residual_and_jac(x)
-    c, lam = cost(r), 1e-6
-    for _ in range(iterations):  # Levenberg-Marquardt: damp when a step does not pay
-        A = np.einsum("kai,kab,kbj->ij", J, W, J)
-        b = np.einsum("kai,kab,kb->i", J, W, r)
+
+@numba.njit(cache=True)
+def _flight_residuals_and_jacobian(x, t_frames, xyz_m, t_ref, fps, model, eps):
+    """Residuals r (K, 3), m, of the points xyz_m (K, 3) at frames t_frames (K,) from the
+    flight through the state x (6,) at frame t_ref, and the Jacobian J (K, 3, 6) of the
+    flight's positions d p / d x (forward differences with steps eps (6,)). The state and
+    its 6 perturbations are propagated together."""
+    states = np.empty((7, 6))
+    for r in range(7):
+        for i in range(6):
+            states[r, i] = x[i]
+    for j in range(6):
+        states[1 + j, j] = x[j] + eps[j]
+    k_pts = t_frames.shape[0]
+    out = np.empty((7, k_pts, 6))
+    _curve_kernel(states, t_ref, t_frames, fps, model, out)
+    res = np.empty((k_pts, 3))
+    jac = np.empty((k_pts, 3, 6))
+    for k in range(k_pts):
+        for a in range(3):
+            res[k, a] = xyz_m[k, a] - out[0, k, a]
+            for j in range(6):
+                jac[k, a, j] = (out[1 + j, k, a] - out[0, k, a]) / eps[j]
+    return res, jac
+
+
+@numba.njit(cache=True)
+def _weighted_cost(res, W):
+    """Chi-square sum_k r_k^T W_k r_k of residuals res (K, 3) under weights W (K, 3, 3)
+    (inf when a residual is not finite: a diverged trial flight)."""
+    if not np.all(np.isfinite(res)):
+        return np.inf
+    c = 0.0
+    for k in range(res.shape[0]):
+        for a in range(3):
+            for b in range(3):
+                c += res[k, a] * W[k, a, b] * res[k, b]
+    return c
+
+
+@numba.njit(cache=True)
+def _normal_equations(jac, W, res):
+    """A = sum_k J_k^T W_k J_k (6, 6) and b = sum_k J_k^T W_k r_k (6,) from the Jacobian
+    jac (K, 3, 6), weights W (K, 3, 3) and residuals res (K, 3)."""
+    A = np.zeros((6, 6))
+    b = np.zeros(6)
+    wj = np.empty((3, 6))
+    wr = np.empty(3)
+    for k in range(jac.shape[0]):
+        for a in range(3):
+            wr[a] = 0.0
+            for j in range(6):
+                wj[a, j] = 0.0
+            for c in range(3):
+                wr[a] += W[k, a, c] * res[k, c]
+                for j in range(6):
+                    wj[a, j] += W[k, a, c] * jac[k, c, j]
+        for i in range(6):
+            for a in range(3):
+                b[i] += jac[k, a, i] * wr[a]
+                for j in range(6):
+                    A[i, j] += jac[k, a, i] * wj[a, j]
+    return A, b
+
+
+@numba.njit(cache=True)
+def _levenberg_marquardt_flight(t_frames, xyz_m, W, t_ref, state0, fps, model, eps,
+                                iterations):
+    """The drag flight (state (6,) at frame t_ref) through the points xyz_m (K, 3) at frames
+    t_frames (K,) with weights W (K, 3, 3): at most ``iterations`` Levenberg-Marquardt steps
+    from state0 (6,), damped when a step does not pay. Returns the state and its chi-square."""
+    x = state0.copy()
+    res, jac = _flight_residuals_and_jacobian(x, t_frames, xyz_m, t_ref, fps, model, eps)
+    c, lam = _weighted_cost(res, W), 1e-6
+    for _ in range(iterations):
+        A, b = _normal_equations(jac, W, res)
         if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
             break
-        step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), b)
-        r_new, J_new = residual_and_jac(x + step)
-        c_new = cost(r_new)
+        damped = A.copy()
+        for i in range(6):
+            damped[i, i] += lam * (A[i, i] + 1e-12)
+        step = np.linalg.solve(damped, b)
+        x_new = x + step
+        res_new, jac_new = _flight_residuals_and_jacobian(x_new, t_frames, xyz_m, t_ref, fps,
+                                                          model, eps)
+        c_new = _weighted_cost(res_new, W)
         if c_new < c:
-            x, r, J, c, lam = x + step, r_new, J_new, c_new, lam * 0.1
+            x, res, jac, c, lam = x_new, res_new, jac_new, c_new, lam * 0.1
             if np.all(np.abs(step[:3]) < 1e-5):
                 break
         else:

@@ -283,3 +283,56 @@ def test_a_track_skimming_the_floor_is_not_a_flight():
                   foot.uv_right, foot.reproj_px)
     res_up = tracking.track_points(Points3D.concat([shot, lying, up]), FPS, start + 60)
     assert res_up.shots.rally.tolist() == [1, 2]
+
+
+def test_transition_is_the_propagation_and_its_central_difference_jacobian():
+    cfg = tracking.TrackerConfig()
+    x = np.array([0.3, -4.0, 2.1, 3.0, 35.0, -6.0])
+    eps = np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3])
+    for dt_s in (1 / FPS, -2 / FPS):
+        x_next, F = tracking._transition(x, dt_s, cfg)
+        assert np.array_equal(x_next, tracking.propagate(x[None], dt_s, cfg)[0])
+        plus = tracking.propagate(x + np.diag(eps), dt_s, cfg)
+        minus = tracking.propagate(x - np.diag(eps), dt_s, cfg)
+        assert np.allclose(F, ((plus - minus) / (2 * eps[:, None])).T, rtol=1e-12, atol=1e-12)
+
+
+def test_process_noise_is_white_noise_acceleration_scaled_by_the_drag():
+    cfg = tracking.TrackerConfig()
+    x = np.array([0.0, 0.0, 2.0, 4.0, -30.0, 10.0])
+    dt_s = 1 / FPS
+    drag = np.linalg.norm(flight.acceleration(x[3:], cfg.terminal_speed_mps) - flight.GRAVITY)
+    sigma = cfg.accel_sigma_mps2 + cfg.drag_sigma_fraction * drag
+    q = np.array([[dt_s**4 / 4, dt_s**3 / 2], [dt_s**3 / 2, dt_s**2]]) * sigma**2
+    assert np.allclose(tracking._process_noise(x, dt_s, cfg), np.kron(q, np.eye(3)),
+                       rtol=1e-14, atol=0)
+
+
+def test_fit_flight_recovers_a_noise_free_flight_from_a_rough_start():
+    cfg = tracking.TrackerConfig()
+    truth = np.array([0.5, -5.0, 1.5, 1.0, 30.0, 8.0])
+    frames = np.arange(10.0, 22.0)
+    xyz = tracking._curve(truth, frames[0], frames, FPS, cfg)[0, :, :3]
+    cov = np.tile(np.eye(3) * 0.005**2, (len(frames), 1, 1))
+    start = truth + np.array([0.02, -0.03, 0.01, 1.5, -2.0, 1.0])
+    state, chi2 = tracking.fit_flight(frames, xyz, cov, frames[0], start, FPS, cfg)
+    assert np.allclose(state, truth, atol=1e-4) and chi2 < 1e-3
+
+
+def test_third_difference_predictions_of_chains_on_one_flight():
+    cfg = tracking.TrackerConfig()
+    tracker = tracking.ShuttleTracker(FPS, cfg)
+    truth = np.array([0.5, -5.0, 1.5, 1.0, 30.0, 8.0])
+    frames = np.arange(0.0, 5.0)
+    xyz = tracking._curve(truth, 0.0, frames, FPS, cfg)[0, :, :3]
+    for i, f in enumerate(frames):
+        tracker._store[i] = (int(f), xyz[i], np.eye(3) * 1e-6, None, None)
+        tracker._R[i] = tracking.measurement_cov(np.eye(3) * 1e-6, cfg)
+    # two chains at once (one skips a frame), each predicted as it would be alone
+    chains = [[0, 1, 2, 3], [0, 1, 3]]
+    pred, S = tracker._third_difference_predictions(chains, 4)
+    for c, (p, s) in enumerate(zip(pred, S, strict=True)):
+        alone_p, alone_s = tracker._third_difference_predictions([chains[c]], 4)
+        assert np.allclose(p, alone_p[0], rtol=1e-14) and np.allclose(s, alone_s[0], rtol=1e-14)
+        assert np.linalg.norm(p - xyz[4]) < 0.01  # within a centimetre of the flight
+        assert np.all(np.linalg.eigvalsh(s) > 0)
