@@ -426,7 +426,12 @@ def _reach_box(mask: np.ndarray, reach_px: int) -> tuple[int, int, int, int] | N
 def _uint8_quantiles(values: np.ndarray, qs: tuple[float, ...]) -> list[float]:
     """``np.quantile(values, q)`` (linear interpolation) of uint8 values for each q, from
     their histogram: no sort of the sample."""
-    cum = np.cumsum(np.bincount(values.ravel(), minlength=256))
+    return _histogram_quantiles(np.bincount(values.ravel(), minlength=256), qs)
+
+
+def _histogram_quantiles(hist: np.ndarray, qs: tuple[float, ...]) -> list[float]:
+    """:func:`_uint8_quantiles` of the values whose (256,) histogram is ``hist``."""
+    cum = np.cumsum(hist)
     n = int(cum[-1])
     out = []
     for q in qs:
@@ -436,6 +441,36 @@ def _uint8_quantiles(values: np.ndarray, qs: tuple[float, ...]) -> list[float]:
         t = pos - k
         out.append(float(a + (b - a) * t) if t < 0.5 else float(b - (b - a) * (1.0 - t)))
     return out
+
+
+@numba.njit(cache=True)
+def _grid_gain_ratios(gray, bg, update_mask, start, step, out):
+    """Frame / background ratios (float32) at the grid pixels (rows and columns start,
+    start + step, ...) that are background (``update_mask`` set) and not dark (bg > 8),
+    written to ``out`` in row-major order; returns how many."""
+    n = 0
+    for y in range(start, gray.shape[0], step):
+        for x in range(start, gray.shape[1], step):
+            if update_mask[y, x] > 0 and bg[y, x] > 8.0:
+                out[n] = np.float32(gray[y, x]) / bg[y, x]
+                n += 1
+    return n
+
+
+@numba.njit(cache=True)
+def _grid_histogram(diff, update_mask, start, step):
+    """(256,) histogram of ``diff`` at the grid pixels (as :func:`_grid_gain_ratios`) that
+    are background; of all the grid pixels when fewer than 50 are."""
+    background = np.zeros(256, np.int64)
+    every = np.zeros(256, np.int64)
+    n = 0
+    for y in range(start, diff.shape[0], step):
+        for x in range(start, diff.shape[1], step):
+            every[diff[y, x]] += 1
+            if update_mask[y, x] > 0:
+                background[diff[y, x]] += 1
+                n += 1
+    return background if n >= 50 else every
 
 
 def _to_full(uv_work: np.ndarray, downscale: int) -> np.ndarray:
@@ -537,7 +572,9 @@ class ShuttleDetector:
         k = int(round(gap / self.d)) - (1 if self.d > 1 else 0)
         self.group_kernel = np.ones((k, k), np.uint8) if k > 1 else None
         step = max(_SUBSAMPLE_STEP, int(np.sqrt(h * w / 12000.0)))  # ~12k samples
-        self.grid = (slice(step // 2, None, step),) * 2
+        self.grid_start, self.grid_step = step // 2, step  # rows and columns
+        self.ratios = np.empty(len(range(step // 2, h, step)) * len(range(step // 2, w, step)),
+                               np.float32)
         self.threshold = None
 
     def _setup_opening(self, w: int, h: int) -> None:
@@ -572,21 +609,18 @@ class ShuttleDetector:
 
     def _gain(self, gray: np.ndarray) -> float:
         """Median frame/background ratio over background pixels of a sparse grid."""
-        f = gray[self.grid].astype(np.float32)
-        b = self.bg[self.grid]
-        ok = (self.update_mask[self.grid] > 0) & (b > 8.0)
-        if ok.sum() < 50:
+        n = _grid_gain_ratios(gray, self.bg, self.update_mask, self.grid_start, self.grid_step,
+                              self.ratios)
+        if n < 50:
             return 1.0
         lo, hi = self.config.gain_limits
-        return float(np.clip(np.median(f[ok] / b[ok]), lo, hi))
+        return float(np.clip(np.median(self.ratios[:n]), lo, hi))
 
     def _track_noise(self, diff: np.ndarray) -> None:
         """Robust global sigma: MAD of |diff| over background pixels, averaged over time."""
         c = self.config
-        d = diff[self.grid]
-        ok = self.update_mask[self.grid] > 0
-        sample = d[ok] if ok.sum() >= 50 else d.ravel()
-        median, tail = _uint8_quantiles(sample, (0.5, 1.0 - c.max_false_pixel_frac))
+        hist = _grid_histogram(diff, self.update_mask, self.grid_start, self.grid_step)
+        median, tail = _histogram_quantiles(hist, (0.5, 1.0 - c.max_false_pixel_frac))
         sigma = max(MAD_TO_SIGMA * median, c.min_noise_gray)
         # Compressed video: most differences are 0 but the tail is heavy (blocks, ringing
         # at lines). The noise is then also measured by its tail: the threshold must leave
