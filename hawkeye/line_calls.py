@@ -116,9 +116,13 @@ class CallConfig:
     serve_min_points: int = 10
     serve_min_speed_mps: float = 4.0
     first_seen_from_net_m: float = 3.0
-    # a serve is judged only if seen crossing the net and hit below this height (the rules:
-    # 1.15 m at the hit, plus the error of a hit time known to a frame or two)
-    serve_max_hit_z_m: float = 1.6
+    # a serve is judged only if seen crossing the net and seen from near its hit: its fitted
+    # flight, followed back at most serve_max_unseen_s from its first point, comes down to
+    # serve_max_hit_z_m (the rules: 1.15 m at the hit, plus 0.1 m for the fit's error). A
+    # serve first seen at its apex (its first 0.3 s unseen) says little about where it was
+    # hit, and so about the server's half and the receiving court.
+    serve_max_hit_z_m: float = 1.25
+    serve_max_unseen_s: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -337,12 +341,14 @@ def _crosses_net_plane(fit: FlightFit) -> bool:
 
 
 def _serve_seen_from_hit(sf: _ShotFit, config: CallConfig) -> bool:
-    """The serve's flight is seen crossing the net, and hit (:func:`_server_position`)
-    below ``serve_max_hit_z_m``: only then does its start say where the server stood."""
+    """The serve's flight is seen crossing the net and seen from near its hit: followed back
+    at most ``serve_max_unseen_s`` from its first point, the fitted flight comes down to
+    ``serve_max_hit_z_m``. Only then does its start say where the server stood."""
     fit = sf.fit
     if not (fit.ok and fit.model == "drag" and _crosses_net_plane(fit)):
         return False
-    return bool(_server_position(sf, config)[2] <= config.serve_max_hit_z_m)
+    t = np.linspace(fit.t_first_s - config.serve_max_unseen_s, fit.t_first_s, 13)
+    return bool(np.nanmin(fit.position(t)[:, 2]) <= config.serve_max_hit_z_m)
 
 
 def _frame0(track: records.Track, fps: float) -> float:
@@ -568,7 +574,7 @@ def _shot_basics(sf: _ShotFit, land_contact: Contact | None, fps: float, frame0:
 
 def _server_position(sf: _ShotFit, config: CallConfig) -> np.ndarray:
     """(3,) where the serve starts, standing in for the server: the fitted flight at the
-    hit (at most 0.1 s before its first point; the tracker's hit point is where this flight
+    hit (at most ``serve_max_unseen_s`` before its first point; the tracker's hit point is where this flight
     met the track before it, which for a serve is no flight at all), else the tracker's hit
     point. A hit within ``centre_ambiguity_m`` of the centre line says little about the
     server's half (the racket reaches across it), so there the side comes from the flight:
@@ -578,7 +584,8 @@ def _server_position(sf: _ShotFit, config: CallConfig) -> np.ndarray:
     p = np.asarray(sf.hit_xyz, dtype=float).copy()
     if fit.ok:
         t_hit = sf.hit_t if np.isfinite(sf.hit_t) else fit.t_first_s
-        p = fit.position(np.array([np.clip(t_hit, fit.t_first_s - 0.1, fit.t_first_s)]))[0]
+        earliest = fit.t_first_s - config.serve_max_unseen_s
+        p = fit.position(np.array([np.clip(t_hit, earliest, fit.t_first_s)]))[0]
     if fit.ok and np.isfinite(p[0]) and abs(p[0]) < config.centre_ambiguity_m:
         vx = fit.velocity(np.array([fit.t_first_s]))[0, 0]
         if abs(vx) > 0.1:

@@ -241,6 +241,27 @@ def test_a_serve_seen_late_is_judged_from_its_fitted_hit(rig):
     assert row.serve_call == court.call_for(court.margin_m(*ps[-1, :2], area))
 
 
+def test_a_serve_first_seen_at_its_apex_is_not_judged(rig):
+    """A short serve hit at 0.96 m just right of the centre line, unseen for its first
+    0.2 s (the tracker starts it near its apex, 1.5 m up, over the other half): where it
+    was hit, and so which court receives it, is not known, so there is no serve call
+    rather than a confident one against the wrong court (the rule before called it OUT).
+    Seen from 0.05 s after its hit, the same serve is judged, and right."""
+    p0, v0 = [0.24, 2.14, 0.96], [-4.2, -9.1, 4.5]
+    _, ps, _, _ = flight.integrate_until_floor(np.asarray(p0), np.asarray(v0))
+    area = court.receiving_service_court("doubles", p0[0], p0[1])
+    for unseen_frames, judged in ((24, False), (6, True)):
+        part, shots = _single_shot_rally(np.random.default_rng(8), rig, p0, v0,
+                                         keep=slice(unseen_frames, None), occluded=(0, 0))
+        first = float(part.frame[part.measured.astype(bool)][0])
+        shots = replace(shots, hit_frame=np.array([first]))  # the tracker's: its first point
+        row = judge_match(part, shots, "doubles", FPS, FIT_ONLY).shots.iloc[0]
+        if judged:
+            assert row.serve_call == court.call_for(court.margin_m(*ps[-1, :2], area))
+        else:
+            assert row.serve_call == "NONE"
+
+
 def test_calibration_sigma_widens_the_contact_uncertainty(rig):
     """The default config adds the calibration's error (common to the whole flight, absent
     from the triangulation covariances) in quadrature to the fit's."""
