@@ -36,12 +36,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 from scipy.optimize import least_squares
 
 from hawkeye import flight
 
 CORK_RADIUS_M = flight.SHUTTLE.cork_radius_m
+G_MPS2 = flight.G_MPS2  # a module constant, so the compiled kernels see it as one
 
 
 @dataclass(frozen=True)
@@ -207,9 +209,8 @@ def _rk4_run(p: np.ndarray, v: np.ndarray, vt: np.ndarray, h: float, n: int,
 
     p, v : (B, 3) start states; vt : (B, 1) terminal speeds. With stop_z, may stop early
     once every member's z is below stop_z (the rows after a member's own crossing are
-    then not meaningful, only its first crossing is). Small batches run in plain Python
-    floats (an order of magnitude less overhead than numpy on 3-vectors), large ones
-    vectorised across the batch.
+    then not meaningful, only its first crossing is). Small batches run member by member
+    in a compiled loop (:func:`_rk4_members`), large ones vectorised across the batch.
     """
     with np.errstate(over="ignore", invalid="ignore"):  # a wild trial step: inf, rejected
         if len(p) <= 16:
@@ -219,24 +220,47 @@ def _rk4_run(p: np.ndarray, v: np.ndarray, vt: np.ndarray, h: float, n: int,
 
 def _rk4_run_scalar(p: np.ndarray, v: np.ndarray, vt: np.ndarray, h: float, n: int,
                     stop_z: float | None) -> tuple[np.ndarray, np.ndarray]:
-    g, hh, h6, sqrt = flight.G_MPS2, 0.5 * h, h / 6.0, math.sqrt
-    runs = []
-    for b in range(len(p)):
-        k = g / float(vt[b, 0]) ** 2
-        x, y, z = (float(c) for c in p[b])
-        a, bb, c = (float(c) for c in v[b])
-        rows = [(x, y, z, a, bb, c)]
+    """:func:`_rk4_run` member by member: positions and velocities (B, m, 3), m the longest
+    member's run (each member's rows after its own stop repeat its last row)."""
+    out = np.empty((len(p), n + 1, 6))
+    # the drag constants g / Vt^2 as Python computes them (its float ** 2 is C's pow, which
+    # can differ from Vt * Vt in the last bit)
+    k = np.array([G_MPS2 / float(w) ** 2 for w in np.asarray(vt, float).reshape(-1)])
+    lengths = _rk4_members(np.ascontiguousarray(p, float).reshape(-1, 3),
+                           np.ascontiguousarray(v, float).reshape(-1, 3), k, float(h), int(n),
+                           stop_z is not None, float(stop_z) if stop_z is not None else 0.0,
+                           out)
+    out = out[:, :int(lengths.max())] if len(p) else out[:, :1]
+    return out[:, :, :3], out[:, :, 3:]
+
+
+@numba.njit(cache=True)
+def _rk4_members(p, v, k, h, n, stop, stop_z, out):
+    """RK4 of the drag flight per member b of p, v (B, 3) m, m/s with drag constants
+    k = g / Vt^2 (B,) 1/m: out[b, :] (B, n + 1, 6) the rows [x, y, z, vx, vy, vz] every h
+    seconds (stopping after the first row with z < stop_z when ``stop``; later rows repeat
+    the last one, up to the longest run). Returns each member's run length (B,). The
+    arithmetic is that of plain Python floats, term by term in the order written."""
+    g, hh, h6 = G_MPS2, 0.5 * h, h / 6.0
+    lengths = np.empty(p.shape[0], np.int64)
+    for b in range(p.shape[0]):
+        kb = k[b]
+        x, y, z = p[b, 0], p[b, 1], p[b, 2]
+        a, bb, c = v[b, 0], v[b, 1], v[b, 2]
+        out[b, 0, 0], out[b, 0, 1], out[b, 0, 2] = x, y, z
+        out[b, 0, 3], out[b, 0, 4], out[b, 0, 5] = a, bb, c
+        rows = 1
         for _ in range(n):
-            s = k * sqrt(a * a + bb * bb + c * c)
+            s = kb * math.sqrt(a * a + bb * bb + c * c)
             a1x, a1y, a1z = -s * a, -s * bb, -g - s * c
             a2, b2, c2 = a + hh * a1x, bb + hh * a1y, c + hh * a1z
-            s = k * sqrt(a2 * a2 + b2 * b2 + c2 * c2)
+            s = kb * math.sqrt(a2 * a2 + b2 * b2 + c2 * c2)
             a2x, a2y, a2z = -s * a2, -s * b2, -g - s * c2
             a3, b3, c3 = a + hh * a2x, bb + hh * a2y, c + hh * a2z
-            s = k * sqrt(a3 * a3 + b3 * b3 + c3 * c3)
+            s = kb * math.sqrt(a3 * a3 + b3 * b3 + c3 * c3)
             a3x, a3y, a3z = -s * a3, -s * b3, -g - s * c3
             a4, b4, c4 = a + h * a3x, bb + h * a3y, c + h * a3z
-            s = k * sqrt(a4 * a4 + b4 * b4 + c4 * c4)
+            s = kb * math.sqrt(a4 * a4 + b4 * b4 + c4 * c4)
             a4x, a4y, a4z = -s * a4, -s * b4, -g - s * c4
             x += h6 * (a + 2 * a2 + 2 * a3 + a4)
             y += h6 * (bb + 2 * b2 + 2 * b3 + b4)
@@ -244,16 +268,20 @@ def _rk4_run_scalar(p: np.ndarray, v: np.ndarray, vt: np.ndarray, h: float, n: i
             a += h6 * (a1x + 2 * a2x + 2 * a3x + a4x)
             bb += h6 * (a1y + 2 * a2y + 2 * a3y + a4y)
             c += h6 * (a1z + 2 * a2z + 2 * a3z + a4z)
-            rows.append((x, y, z, a, bb, c))
-            if stop_z is not None and z < stop_z:
+            out[b, rows, 0], out[b, rows, 1], out[b, rows, 2] = x, y, z
+            out[b, rows, 3], out[b, rows, 4], out[b, rows, 5] = a, bb, c
+            rows += 1
+            if stop and z < stop_z:
                 break
-        runs.append(np.array(rows))
-    m = max(len(r) for r in runs)
-    out = np.empty((len(p), m, 6))
-    for b, r in enumerate(runs):
-        out[b, :len(r)] = r
-        out[b, len(r):] = r[-1]  # past its own crossing: held (only the crossing matters)
-    return out[:, :, :3], out[:, :, 3:]
+        lengths[b] = rows
+    longest = 0
+    for b in range(p.shape[0]):
+        longest = max(longest, lengths[b])
+    for b in range(p.shape[0]):
+        for r in range(lengths[b], longest):  # past its own crossing: held
+            for i in range(6):
+                out[b, r, i] = out[b, lengths[b] - 1, i]
+    return lengths
 
 
 def _rk4_run_numpy(p: np.ndarray, v: np.ndarray, vt: np.ndarray, h: float, n: int,
@@ -590,19 +618,58 @@ def _first_crossing(times: np.ndarray, pos: np.ndarray, vel: np.ndarray, t_from:
     tc = np.full(B, np.nan)
     pc, vc = np.full((B, 3), np.nan), np.full((B, 3), np.nan)
     for b in np.flatnonzero(has):
-        seg_t = times[k[b]:k[b] + 2]
-        lo, hi = 0.0, 1.0  # bisection on the Hermite cubic of the crossing interval
-        for _ in range(40):
-            mid = 0.5 * (lo + hi)
-            tm = np.array([seg_t[0] + mid * (seg_t[1] - seg_t[0])])
-            pm, _ = _hermite(seg_t, pos[b:b + 1, k[b]:k[b] + 2], vel[b:b + 1, k[b]:k[b] + 2],
-                             tm)
-            lo, hi = (mid, hi) if pm[0, 0, 2] > z0 else (lo, mid)
-        tc[b] = seg_t[0] + 0.5 * (lo + hi) * (seg_t[1] - seg_t[0])
-        p, v = _hermite(seg_t, pos[b:b + 1, k[b]:k[b] + 2], vel[b:b + 1, k[b]:k[b] + 2],
-                        np.array([tc[b]]))
-        pc[b], vc[b] = p[0, 0], v[0, 0]
+        i = k[b]
+        tc[b] = _bisect_crossing(times[i], times[i + 1], pos[b, i:i + 2], vel[b, i:i + 2], z0)
+        pc[b], vc[b] = _hermite_at(times[i], times[i + 1], pos[b, i:i + 2], vel[b, i:i + 2],
+                                   tc[b])
     return tc, pc, vc
+
+
+# The crossing's bisection evaluates the cubic of one grid interval 41 times: compiled
+# scalar loops, with the arithmetic of :func:`_hermite` on that interval term by term.
+
+
+@numba.njit(cache=True)
+def _hermite_weights(t0, t1, t):
+    """The Hermite basis at time t of the interval [t0, t1] (s) as :func:`_hermite` forms
+    it: (position weights of p0, m0, p1, m1; velocity weights of the same, per h; h)."""
+    h = t1 - t0
+    s = (t - t0) / h
+    s2, s3 = s * s, s * s * s
+    wp = (2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2)
+    wv = (6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, -6 * s2 + 6 * s, 3 * s2 - 2 * s)
+    return wp, wv, h
+
+
+@numba.njit(cache=True)
+def _bisect_crossing(t0, t1, pos, vel, z0):
+    """Time (s) in the grid interval [t0, t1] where the Hermite cubic through the nodes'
+    positions pos (2, 3) m and velocities vel (2, 3) m/s comes down to z = z0 (40
+    bisections of the interval, from a node above z0 to one at or below it)."""
+    lo, hi = 0.0, 1.0
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        wp, _, h = _hermite_weights(t0, t1, t0 + mid * (t1 - t0))
+        z = (wp[0] * pos[0, 2] + wp[1] * (vel[0, 2] * h) + wp[2] * pos[1, 2]
+             + wp[3] * (vel[1, 2] * h))
+        if z > z0:
+            lo = mid
+        else:
+            hi = mid
+    return t0 + 0.5 * (lo + hi) * (t1 - t0)
+
+
+@numba.njit(cache=True)
+def _hermite_at(t0, t1, pos, vel, t):
+    """(3,) position (m) and (3,) velocity (m/s) at time t of the Hermite cubic through the
+    interval's nodes (pos, vel (2, 3)), as :func:`_hermite` gives them."""
+    wp, wv, h = _hermite_weights(t0, t1, t)
+    p, v = np.empty(3), np.empty(3)
+    for a in range(3):
+        m0, m1 = vel[0, a] * h, vel[1, a] * h
+        p[a] = wp[0] * pos[0, a] + wp[1] * m0 + wp[2] * pos[1, a] + wp[3] * m1
+        v[a] = (wv[0] * pos[0, a] + wv[1] * m0 + wv[2] * pos[1, a] + wv[3] * m1) / h
+    return p, v
 
 
 def contact(fit: FlightFit, fps: float, frame0: float = 0.0, horizon_s: float = 3.0,

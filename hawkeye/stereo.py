@@ -14,6 +14,7 @@ All 3D is the court frame in metres; all pixels raw unless a name says ``_u`` (u
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -113,14 +114,21 @@ def triangulate_linear(
     return _dlt(Ps[0], Ps[1], xs[0], xs[1])
 
 
-def _project_with_jacobian(cam: CameraModel, xyz: np.ndarray, step_m: float = 1e-4):
-    """(N, 2) raw pixels and (N, 2, 3) d(pixels)/d(xyz) by central differences."""
+@functools.lru_cache(maxsize=8)
+def _jacobian_offsets(step_m: float) -> np.ndarray:
+    """(7, 3) m: no offset, then +step_m and -step_m along x, y, z (read-only)."""
+    offsets = np.vstack([np.zeros(3), np.eye(3) * step_m, -np.eye(3) * step_m])
+    offsets.setflags(write=False)
+    return offsets
+
+
+def _project_with_derivatives(cam: CameraModel, xyz: np.ndarray, step_m: float = 1e-4):
+    """(N, 2) raw pixels and (N, 3, 2) d(pixels)/d(xyz), axis by axis (the transposed
+    Jacobian), by central differences: the N points and their 6 offsets projected at once."""
     n = len(xyz)
-    offsets = np.vstack([np.zeros(3), np.eye(3) * step_m, -np.eye(3) * step_m])  # (7, 3)
-    stacked = (xyz[:, None, :] + offsets[None]).reshape(-1, 3)
+    stacked = (xyz[:, None, :] + _jacobian_offsets(step_m)[None]).reshape(-1, 3)
     uv = cam.project(stacked).reshape(n, 7, 2)
-    J = (uv[:, 1:4] - uv[:, 4:7]) / (2 * step_m)  # (N, 3, 2)
-    return uv[:, 0], np.transpose(J, (0, 2, 1))
+    return uv[:, 0], (uv[:, 1:4] - uv[:, 4:7]) / (2 * step_m)
 
 
 def refine_points(
@@ -150,10 +158,11 @@ def refine_points(
         Jtr = np.zeros((n, 3))
         sq = np.zeros(n)
         for cam, obs in zip((cams["left"], cams["right"]), uv, strict=True):
-            pred, J = _project_with_jacobian(cam, xyz)
+            pred, D = _project_with_derivatives(cam, xyz)  # D = J^T, (N, 3, 2)
             r = obs - pred
-            JtJ += np.einsum("nki,nkj->nij", J, J)
-            Jtr += np.einsum("nki,nk->ni", J, r)
+            # J^T J and J^T r written out over the two pixel coordinates
+            JtJ += D[:, :, None, 0] * D[:, None, :, 0] + D[:, :, None, 1] * D[:, None, :, 1]
+            Jtr += D[:, :, 0] * r[:, 0, None] + D[:, :, 1] * r[:, 1, None]
             sq += np.sum(r * r, axis=1)
         if it == iterations:
             break

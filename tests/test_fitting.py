@@ -11,7 +11,11 @@ from hawkeye.benchmarks.landing import ShotFlight, Sim3DConfig, measure_flight
 from hawkeye.fitting import (
     CORK_RADIUS_M,
     FitConfig,
+    _first_crossing,
+    _hermite,
     _model_states,
+    _rk4_run_numpy,
+    _rk4_run_scalar,
     contact,
     cork_from_centroid,
     fit_flight,
@@ -63,6 +67,42 @@ def test_coarse_rk4_model_matches_fine_integration(name, p0, v0):
     pos, _ = _model_states("drag", np.r_[p0, v0, flight.TERMINAL_SPEED_MPS][None], 0.0, t,
                            FitConfig().step_s, 0)
     assert np.abs(pos[0] - fine).max() < 1e-4  # 0.1 mm: far below the measurement noise
+
+
+def test_compiled_rk4_matches_the_vectorised_one_and_stops_at_the_floor():
+    rng = np.random.default_rng(3)
+    p = np.column_stack([rng.normal(0, 3, (6, 2)), rng.uniform(0.1, 3, 6)])
+    v = rng.normal(0, 20, (6, 3))
+    vt = rng.uniform(5.5, 8.0, (6, 1))
+    # backwards in time a fast shuttle's speed diverges within ~Vt^2 / (g |v|): a short run
+    for h, n_steps, stop_z in ((0.008, 300, None), (-0.008, 5, None), (0.004, 2000, 0.0125)):
+        pos_c, vel_c = _rk4_run_scalar(p, v, vt, h, n_steps, stop_z)
+        pos_v, vel_v = _rk4_run_numpy(p, v, vt, h, n_steps, None)
+        k = pos_c.shape[1]
+        if stop_z is None:
+            assert k == n_steps + 1
+        else:  # stopped once every member is below the floor, each held after its own
+            assert k < n_steps + 1 and np.all(pos_c[:, -1, 2] < stop_z)
+        for b in range(len(p)):
+            first_below = np.flatnonzero(pos_v[b, :, 2] < stop_z)[0] if stop_z else k - 1
+            n = min(k - 1, first_below)
+            np.testing.assert_allclose(pos_c[b, :n + 1], pos_v[b, :n + 1], rtol=1e-12,
+                                       atol=1e-12)
+            np.testing.assert_allclose(vel_c[b, :n + 1], vel_v[b, :n + 1], rtol=1e-12,
+                                       atol=1e-12)
+            assert np.all(pos_c[b, n:] == pos_c[b, n])
+
+
+def test_floor_crossing_lies_on_the_hermite_cubic():
+    times = np.arange(0.0, 2.0, 0.008)
+    p0, v0 = np.array([[0.0, -4.0, 1.5]]), np.array([[0.5, 12.0, 1.0]])
+    pos, vel = _rk4_run_scalar(p0, v0, np.array([[6.7]]), 0.008, len(times) - 1, None)
+    tc, pc, vc = _first_crossing(times, pos, vel, 0.0, CORK_RADIUS_M)
+    assert np.isfinite(tc[0])
+    p, dp = _hermite(times, pos, vel, tc)
+    assert pc[0, 2] == pytest.approx(CORK_RADIUS_M, abs=1e-9)
+    np.testing.assert_allclose(pc[0], p[0, 0], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(vc[0], dp[0, 0], rtol=1e-12, atol=1e-12)
 
 
 def test_noiseless_fit_recovers_the_flight_and_contact():
