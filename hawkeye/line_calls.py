@@ -574,12 +574,12 @@ def _shot_basics(sf: _ShotFit, land_contact: Contact | None, fps: float, frame0:
 
 def _server_position(sf: _ShotFit, config: CallConfig) -> np.ndarray:
     """(3,) where the serve starts, standing in for the server: the fitted flight at the
-    hit (at most ``serve_max_unseen_s`` before its first point; the tracker's hit point is where this flight
-    met the track before it, which for a serve is no flight at all), else the tracker's hit
-    point. A hit within ``centre_ambiguity_m`` of the centre line says little about the
-    server's half (the racket reaches across it), so there the side comes from the flight:
-    serves go cross-court, so the server's side is opposite to the shuttle's sideways
-    velocity."""
+    hit (at most ``serve_max_unseen_s`` before its first point; the tracker's hit point is
+    where this flight met the track before it, which for a serve is no flight at all), else
+    the tracker's hit point. A hit within ``centre_ambiguity_m`` of the centre line says
+    little about the server's half (the racket reaches across it), so there the side comes
+    from the flight: serves go cross-court, so the server's side is opposite to the shuttle's
+    sideways velocity."""
     fit = sf.fit
     p = np.asarray(sf.hit_xyz, dtype=float).copy()
     if fit.ok:

@@ -17,7 +17,8 @@ class _Columnar:
     def __len__(self) -> int:
         return len(getattr(self, fields(self)[0].name))
 
-    def select(self, index: np.ndarray):
+    def select(self, index: np.ndarray | slice):
+        """The rows at ``index`` (boolean mask or indices: copies; a slice: views)."""
         return type(self)(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
     @classmethod

@@ -48,6 +48,9 @@ from hawkeye.records import Points3D, Shots, Track
 from hawkeye.stereo import in_play_volume
 
 CHI2_3DOF_999 = 16.27  # 99.9 % quantile of chi-square with 3 degrees of freedom
+# A chain extension is tried (solved) unless |y|^2 > margin * gate * trace(S), a bound by
+# which its Mahalanobis distance is beyond the gate with room to spare for rounding.
+_GATE_BOUND_MARGIN = 1.0 + 1e-6
 _REST_AFTER_S = 1.0  # a flight's rest (the still track where it came to rest) starts within this
 
 
@@ -381,6 +384,9 @@ class ShuttleTracker:
         self._still_spots: list[list] = []  # [xyz, last frame seen]
         self._store: dict[int, tuple] = {}  # point id -> (frame, xyz, cov, uv_l, uv_r)
         self._R: dict[int, np.ndarray] = {}  # each stored point's measurement covariance
+        # each stored point as one (13,) row [frame, x, y, z, R (9, row-major)], so that
+        # the chain scores gather many points' frames, positions and covariances at once
+        self._rows: dict[int, np.ndarray] = {}
         self._next_point = 0
         self._last_frame: int | None = None
         self._next_id = 0
@@ -409,19 +415,28 @@ class ShuttleTracker:
             for f in range(self._last_frame + 1, frame):
                 self._step(f, [])
         self._last_frame = frame
+        ids = self._store_points(frame, points)
+        state = self._step(frame, ids)
+        self._forget_untaken(frame, ids)
+        self._commit_closed_rallies(frame)
+        return state
+
+    def _store_points(self, frame: int, points: Points3D) -> list[int]:
+        """Keep frame's points (their ids returned, in order): the point itself
+        (``_store``), its measurement covariance (``_R``) and its packed row (``_rows``)."""
         ids = []
         R = measurement_cov(points.cov_m2, self.cfg)
+        rows = np.hstack([np.full((len(points), 1), float(frame)), points.xyz_m,
+                          R.reshape(-1, 9)])
         for k in range(len(points)):  # copies: a kept point must not keep its frame's arrays
             i = self._next_point
             self._next_point += 1
             self._store[i] = (frame, points.xyz_m[k].copy(), points.cov_m2[k].copy(),
                               points.uv_left[k].copy(), points.uv_right[k].copy())
             self._R[i] = R[k].copy()
+            self._rows[i] = rows[k].copy()
             ids.append(i)
-        state = self._step(frame, ids)
-        self._forget_untaken(frame, ids)
-        self._commit_closed_rallies(frame)
-        return state
+        return ids
 
     def _forget_untaken(self, frame: int, ids: list[int]) -> None:
         """Drop the points of frames forget_frames back that no track took: by then no chain
@@ -435,6 +450,7 @@ class ShuttleTracker:
                 else:
                     self._store.pop(i, None)
                     self._R.pop(i, None)
+                    self._rows.pop(i, None)
 
     @property
     def committed_rallies(self) -> int:
@@ -474,6 +490,12 @@ class ShuttleTracker:
         return FrameState(row.frame, row.x[:3].copy(), row.x[3:].copy(), row.point >= 0,
                           best.track_id)
 
+    def _point_rows(self, ids: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The points ids' frames (K,), positions (K, 3), m, and measurement covariances
+        (K, 3, 3), m^2, gathered from their packed rows in one array."""
+        rows = np.array([self._rows[i] for i in ids]).reshape(-1, 13)
+        return rows[:, 0], rows[:, 1:4], rows[:, 4:].reshape(-1, 3, 3)
+
     def _measurement(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """Point i's position and measurement covariance: its triangulation covariance,
         inflated, plus a floor (computed once, when the point is stored)."""
@@ -486,8 +508,7 @@ class ShuttleTracker:
             seg.kf.predict_dt(self.dt)
         pairs = []
         if self.tracks and ids:
-            z = np.array([self._store[i][1] for i in ids])  # (K, 3)
-            R = np.array([self._R[i] for i in ids])  # (K, 3, 3)
+            _, z, R = self._point_rows(ids)  # (K, 3), (K, 3, 3)
             x = np.array([seg.kf.x[:3, 0] for seg in self.tracks])  # (T, 3) predicted
             P = np.array([seg.kf.P[:3, :3] for seg in self.tracks])  # (T, 3, 3)
             d2 = _mahalanobis2(z[None, :, :] - x[:, None, :], P[:, None] + R[None])  # (T, K)
@@ -582,16 +603,25 @@ class ShuttleTracker:
         does not depend on the drag coefficient and is tight.
         """
         if predictions is None:
-            f_q = np.array([self._store[c[-1]][0] for c in chains], float)
-            q = np.array([self._store[c[-1]][1] for c in chains])  # (C, 3)
+            f_q, q, _ = self._point_rows([c[-1] for c in chains])  # (C,), (C, 3)
             dist = np.linalg.norm(p[None, :, :] - q[:, None, :], axis=2)
             reach = self.cfg.init_max_speed_mps * (f_p - f_q) * self.dt
             return np.where(dist <= reach[:, None], 0.0, np.inf)
         pred, S0 = predictions  # (C, 3), (C, 3, 3)
         y = p[None, :, :] - pred[:, None, :]  # (C, K, 3)
-        S = S0[:, None] + R[None]
-        d2 = np.einsum("cki,cki->ck", y, np.linalg.solve(S, y[..., None])[..., 0])
-        return np.where(d2 <= self.cfg.gate_chi2, d2, np.inf)
+        # Most pairs are far outside the gate, which a bound shows without a solve: for
+        # the covariance S = S0 + R (symmetric positive definite) y^T S^-1 y >= |y|^2 /
+        # trace(S), the trace being at least the largest eigenvalue. Only the pairs the
+        # bound leaves (with a margin far above rounding) are solved, each as before.
+        trace_S = np.trace(S0, axis1=1, axis2=2)[:, None] + np.trace(R, axis1=1, axis2=2)[None]
+        outside = np.sum(y * y, axis=2) > _GATE_BOUND_MARGIN * self.cfg.gate_chi2 * trace_S
+        c, k = np.nonzero(~outside)
+        scores = np.full(outside.shape, np.inf)
+        if len(c):
+            y_ck, S = y[c, k], S0[c] + R[k]  # (N, 3), (N, 3, 3)
+            d2 = np.einsum("ni,ni->n", y_ck, np.linalg.solve(S, y_ck[..., None])[..., 0])
+            scores[c, k] = np.where(d2 <= self.cfg.gate_chi2, d2, np.inf)
+        return scores
 
     def _second_difference_predictions(self, chains: list[list[int]], f_p: int
                                        ) -> tuple[np.ndarray, np.ndarray]:
@@ -599,18 +629,14 @@ class ShuttleTracker:
         points, and the (C, 3, 3) covariances of the second difference without the new
         point's own. The drag flights are integrated together (one RK4 run per gap length)."""
         cfg, dt = self.cfg, self.dt
-        f_o = np.array([self._store[c[-2]][0] for c in chains], float)
-        f_q = np.array([self._store[c[-1]][0] for c in chains], float)
-        o = np.array([self._store[c[-2]][1] for c in chains])
-        q = np.array([self._store[c[-1]][1] for c in chains])
+        f_o, o, R_o = self._point_rows([c[-2] for c in chains])
+        f_q, q, R_q = self._point_rows([c[-1] for c in chains])
         dt1, dt2 = (f_q - f_o) * dt, (f_p - f_q) * dt
         v_mid = (q - o) / dt1[:, None]
         acc = flight.acceleration(v_mid, cfg.terminal_speed_mps)
         drag = np.linalg.norm(acc - flight.GRAVITY, axis=1)
         model_m = (cfg.accel_sigma_mps2 + 0.5 * drag) * dt2 * (dt1 + dt2) / 2
         r = dt2 / dt1
-        R_q = np.array([self._R[c[-1]] for c in chains])
-        R_o = np.array([self._R[c[-2]] for c in chains])
         S = ((1 + r) ** 2)[:, None, None] * R_q + (r**2)[:, None, None] * R_o \
             + (model_m**2)[:, None, None] * np.eye(3)
         start = np.hstack([q, v_mid + 0.5 * dt1[:, None] * acc])
@@ -627,10 +653,10 @@ class ShuttleTracker:
         f_p, m, from the quadratic through each chain's last three points plus the drag
         flight's jerk, and their (C, 3, 3) covariances without the new point's, m^2."""
         cfg, dt = self.cfg, self.dt
-        ids = [c[-3:] for c in chains]
-        t = np.array([[self._store[j][0] for j in c] for c in ids], float) * dt  # (C, 3) s
-        x = np.array([[self._store[j][1] for j in c] for c in ids])  # (C, 3, 3) m
-        R = np.array([[self._R[j] for j in c] for c in ids])  # (C, 3, 3, 3) m^2
+        f, x, R = self._point_rows([j for c in chains for j in c[-3:]])
+        t = f.reshape(-1, 3) * dt  # (C, 3) s, the chains' last three points
+        x = x.reshape(-1, 3, 3)  # (C, 3, 3) m
+        R = R.reshape(-1, 3, 3, 3)  # (C, 3, 3, 3) m^2
         tp = f_p * dt
         # Lagrange weights (C, 3) of the quadratic through the three points, at tp
         w = np.stack([(tp - t[:, m]) / (t[:, k] - t[:, m]) * ((tp - t[:, n]) / (t[:, k] - t[:, n]))
@@ -665,8 +691,7 @@ class ShuttleTracker:
     def _chain_scores(self, chains: list[list[int]], free: list[int], f_p: int) -> np.ndarray:
         """(len(chains), len(free)) extension scores, computed a chain length at a time."""
         out = np.empty((len(chains), len(free)))
-        p = np.array([self._store[i][1] for i in free])  # (K, 3)
-        R = np.array([self._R[i] for i in free])  # (K, 3, 3)
+        _, p, R = self._point_rows(free)  # (K, 3), (K, 3, 3)
         groups: dict[int, list[int]] = {}
         for k, c in enumerate(chains):
             groups.setdefault(min(len(c), 3), []).append(k)
@@ -832,6 +857,7 @@ class ShuttleTracker:
         for i in [i for i, p in self._store.items() if p[0] <= cut]:
             del self._store[i]
             self._R.pop(i, None)
+            self._rows.pop(i, None)
             self._taken.discard(i)
 
 
@@ -866,9 +892,9 @@ class TrackerFeed:
         pts = points.select(np.argsort(points.frame, kind="stable"))
         frames = np.asarray(pts.frame, int)
         span = np.arange(self.next_frame, int(last_frame) + 2)
-        starts = np.searchsorted(frames, span)
-        for k, f in enumerate(span[:-1]):
-            self.tracker.update(int(f), pts.select(np.arange(starts[k], starts[k + 1])))
+        starts = np.searchsorted(frames, span).tolist()
+        for k, f in enumerate(span[:-1].tolist()):  # each frame's rows: a slice (views)
+            self.tracker.update(f, pts.select(slice(starts[k], starts[k + 1])))
         self.next_frame = max(self.next_frame, int(last_frame) + 1)
 
     def finish(self, n_frames: int) -> TrackingResult:
@@ -894,6 +920,11 @@ def _rows_still(rows: list[_Row], store: dict, fps: float, cfg: TrackerConfig) -
     between them (robust to the depth noise that makes filtered speeds jitter)."""
     m = [r for r in rows if r.point >= 0]
     if len(m) < 6:
+        return False
+    # the median height is below still_height_m only if at least half of the points are
+    # (the lower middle one is): a flight's rows fail here before any array is formed
+    low = sum(store[r.point][1][2] < cfg.still_height_m for r in m)
+    if low < (len(m) + 1) // 2:
         return False
     xyz = np.array([store[r.point][1] for r in m])
     t = np.array([r.frame for r in m], float) / fps

@@ -319,6 +319,28 @@ def test_fit_flight_recovers_a_noise_free_flight_from_a_rough_start():
     assert np.allclose(state, truth, atol=1e-4) and chi2 < 1e-3
 
 
+def test_extension_scores_solve_only_what_the_trace_bound_leaves():
+    """The scores equal the full batched Mahalanobis computation, pair for pair (the bound
+    only skips pairs that are beyond the gate anyway)."""
+    cfg = tracking.TrackerConfig()
+    tracker = tracking.ShuttleTracker(FPS, cfg)
+    rng = np.random.default_rng(5)
+    n_chains, n_points = 40, 12
+    pred = rng.normal(0.0, 1.0, (n_chains, 3))
+    A = rng.normal(0.0, 0.05, (n_chains, 3, 3))
+    S0 = A @ np.swapaxes(A, 1, 2) + 1e-4 * np.eye(3)
+    p = np.vstack([pred[:6] + rng.normal(0.0, 0.03, (6, 3)),  # some close to a prediction
+                   rng.normal(0.0, 1.0, (n_points - 6, 3))])
+    R = tracking.measurement_cov(np.broadcast_to(np.eye(3) * 1e-4, (n_points, 3, 3)), cfg)
+    scores = tracker._extension_scores([[0, 1]] * n_chains, 0, p, R, (pred, S0))
+    y = p[None] - pred[:, None]
+    S = S0[:, None] + R[None]
+    d2 = np.einsum("cki,cki->ck", y, np.linalg.solve(S, y[..., None])[..., 0])
+    full = np.where(d2 <= cfg.gate_chi2, d2, np.inf)
+    assert np.isfinite(full).sum() >= 6 and np.isinf(full).sum() > n_chains * n_points / 2
+    assert np.array_equal(scores, full)
+
+
 def test_third_difference_predictions_of_chains_on_one_flight():
     cfg = tracking.TrackerConfig()
     tracker = tracking.ShuttleTracker(FPS, cfg)
@@ -326,8 +348,9 @@ def test_third_difference_predictions_of_chains_on_one_flight():
     frames = np.arange(0.0, 5.0)
     xyz = tracking._curve(truth, 0.0, frames, FPS, cfg)[0, :, :3]
     for i, f in enumerate(frames):
-        tracker._store[i] = (int(f), xyz[i], np.eye(3) * 1e-6, None, None)
-        tracker._R[i] = tracking.measurement_cov(np.eye(3) * 1e-6, cfg)
+        assert tracker._store_points(int(f), Points3D(
+            np.array([int(f)]), xyz[i:i + 1], np.eye(3)[None] * 1e-6, np.zeros((1, 2)),
+            np.zeros((1, 2)), np.zeros(1))) == [i]
     # two chains at once (one skips a frame), each predicted as it would be alone
     chains = [[0, 1, 2, 3], [0, 1, 3]]
     pred, S = tracker._third_difference_predictions(chains, 4)
