@@ -114,7 +114,10 @@ def grey_decode_rate(left: Path, right: Path, downscale: int, frames: int,
 
 
 def _run_child(match: Path, max_frames: int | None, downscale: int | None = None,
-               decoder: str = "opencv") -> dict:
+               decoder: str | None = None) -> dict:
+    """One pipeline run in a child process (``decoder``: None, the pipeline's default)."""
+    if decoder is None:
+        decoder = _default_decoder()
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     proc = ctx.Process(target=_process_child,
@@ -169,15 +172,16 @@ def run(quick: bool = False) -> None:
         print(f"decode only, the pipeline's reader with --decoder {decoder} (grey at the working"
               f" resolution, a process per file): {rates[decoder]:.1f} stereo pairs/s"
               f" ({time.perf_counter() - t0:.0f} s)")
-    decode_fps = rates["opencv"]
+    default = _default_decoder()
+    decode_fps = rates[default]
 
     half = _run_child(match_path, n_total // 2)
     full = _run_child(match_path, None)
     pairs_s = full["frames"] / full["wall_s"]
     print(f"pipeline: {full['frames']} pairs in {full['wall_s']:.1f} s = {pairs_s:.1f} pairs/s,"
           f" {pairs_s / FPS:.2f}x real time at {FPS:.0f} fps;"
-          f" {pairs_s / decode_fps:.2f} of the pipeline reader's decode-only rate,"
-          f" {pairs_s / bgr_fps:.2f} of OpenCV's")
+          f" {pairs_s / decode_fps:.2f} of the pipeline reader's decode-only rate"
+          f" (--decoder {default}), {pairs_s / bgr_fps:.2f} of OpenCV's BGR reading")
     _print_stages(full)
     print(f"peak memory (main process + the two camera workers): {_peak(half):.0f} MB for"
           f" {half['frames']} pairs, {_peak(full):.0f} MB for {full['frames']} pairs")
@@ -189,7 +193,8 @@ def run(quick: bool = False) -> None:
         print(lat.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
         print(f"  median {lat['latency_s'].median():.2f} s, max {lat['latency_s'].max():.2f} s")
     _print_tracker_memory(1.0 if quick else 10.0)
-    _compare_pyav(match_path, full, rates["pyav"])
+    other = next(d for d in DECODERS if d != default)
+    _compare_decoder(match_path, full, other, rates[other])
     _compare_full_resolution(match_path, full, decode_fps)
 
 
@@ -239,17 +244,23 @@ def _print_tracker_memory(minutes: float) -> None:
           f" went on ({time.perf_counter() - t0:.0f} s)")
 
 
-def _compare_pyav(match_path: Path, full: dict, decode_fps: float) -> None:
-    """The same match with ``--decoder pyav`` (the decoder's own luma plane): speed, calls."""
-    other = _run_child(match_path, None, decoder="pyav")
+def _default_decoder() -> str:
+    from hawkeye.pipeline import PipelineConfig
+
+    return PipelineConfig().decoder
+
+
+def _compare_decoder(match_path: Path, full: dict, decoder: str, decode_fps: float) -> None:
+    """The same match with the other ``--decoder`` (hawkeye.video.DECODERS): speed, calls."""
+    other = _run_child(match_path, None, decoder=decoder)
     pairs_s = other["frames"] / other["wall_s"]
-    print(f"with --decoder pyav: {pairs_s:.1f} pairs/s, {pairs_s / FPS:.2f}x real time,"
+    print(f"with --decoder {decoder}: {pairs_s:.1f} pairs/s, {pairs_s / FPS:.2f}x real time,"
           f" {pairs_s / decode_fps:.2f} of its decode-only rate; decode"
           f" {1000 * other['stages'].get('decode', 0.0) / max(other['frames'], 1):.2f} ms/pair"
           f" (workers); peak {_peak(other):.0f} MB; frames with a point"
           f" {int(other['trajectory']['measured'].sum())} vs"
           f" {int(full['trajectory']['measured'].sum())} by default")
-    _print_calls(full, other, "with --decoder pyav")
+    _print_calls(full, other, f"with --decoder {decoder}")
 
 
 WORKER_STAGES = ("decode", "detect")  # and "detect: <part>": timed in the camera workers
