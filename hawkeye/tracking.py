@@ -433,8 +433,8 @@ class ShuttleTracker:
             self._next_point += 1
             self._store[i] = (frame, points.xyz_m[k].copy(), points.cov_m2[k].copy(),
                               points.uv_left[k].copy(), points.uv_right[k].copy())
-            self._R[i] = R[k].copy()
             self._rows[i] = rows[k].copy()
+            self._R[i] = self._rows[i][4:].reshape(3, 3)  # a view: R is kept once
             ids.append(i)
         return ids
 
