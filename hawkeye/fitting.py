@@ -328,10 +328,13 @@ def _hermite(times: np.ndarray, pos: np.ndarray, vel: np.ndarray, t: np.ndarray
     s = ((t - times[i]) / h)[None, :, None]
     p0, p1, m0, m1 = pos[:, i], pos[:, i + 1], vel[:, i] * h, vel[:, i + 1] * h
     s2, s3 = s * s, s * s * s
-    p = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 \
-        + (s3 - s2) * m1
-    dp = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1
-          + (3 * s2 - 2 * s) * m1) / h
+    # a wild trial step of the fit can integrate to inf or NaN states (the compiled
+    # integrator gives them without a warning): left to the fit's own checks, unwarned
+    with np.errstate(invalid="ignore", over="ignore"):
+        p = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 \
+            + (s3 - s2) * m1
+        dp = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1
+              + (3 * s2 - 2 * s) * m1) / h
     return p, dp
 
 
