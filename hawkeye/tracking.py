@@ -255,17 +255,27 @@ _JACOBIAN_EPS.setflags(write=False)
 
 
 @numba.njit(cache=True)
-def _transition_kernel(x, dt_s, model, eps):
-    """x (6,) state -> (6,) state dt_s later and the (6, 6) Jacobian d x(t+dt) / d x(t),
-    by central differences with steps eps (6,): the state and its 12 perturbations are
-    propagated together, as (13, 6) rows [x, x + eps_j e_j ..., x - eps_j e_j ...]."""
-    s = np.empty((13, 6))
-    for r in range(13):
+def _perturbed_states(x, eps, central):
+    """The state x (6,) and its perturbations for numerical Jacobians: (7, 6) rows
+    [x, x + eps_j e_j for j < 6], or with ``central`` (13, 6) rows [..., x - eps_j e_j]."""
+    n = 13 if central else 7
+    s = np.empty((n, 6))
+    for r in range(n):
         for i in range(6):
             s[r, i] = x[i]
     for j in range(6):
         s[1 + j, j] = x[j] + eps[j]
-        s[7 + j, j] = x[j] + -eps[j]
+        if central:
+            s[7 + j, j] = x[j] + -eps[j]
+    return s
+
+
+@numba.njit(cache=True)
+def _transition_kernel(x, dt_s, model, eps):
+    """x (6,) state -> (6,) state dt_s later and the (6, 6) Jacobian d x(t+dt) / d x(t),
+    by central differences with steps eps (6,): the state and its 12 perturbations are
+    propagated together, as (13, 6) rows [x, x + eps_j e_j ..., x - eps_j e_j ...]."""
+    s = _perturbed_states(x, eps, True)
     if dt_s != 0:
         _propagate_rows(s, dt_s, model)
     F = np.empty((6, 6))
@@ -1186,12 +1196,7 @@ def _flight_residuals_and_jacobian(x, t_frames, xyz_m, t_ref, fps, model, eps):
     flight through the state x (6,) at frame t_ref, and the Jacobian J (K, 3, 6) of the
     flight's positions d p / d x (forward differences with steps eps (6,)). The state and
     its 6 perturbations are propagated together."""
-    states = np.empty((7, 6))
-    for r in range(7):
-        for i in range(6):
-            states[r, i] = x[i]
-    for j in range(6):
-        states[1 + j, j] = x[j] + eps[j]
+    states = _perturbed_states(x, eps, False)
     k_pts = t_frames.shape[0]
     out = np.empty((7, k_pts, 6))
     _curve_kernel(states, t_ref, t_frames, fps, model, out)
