@@ -328,12 +328,16 @@ def _truth_with_rest(truth: VideoTruth, n_frames: int):
 
 def _detect_video(match, cams):
     """Both detectors over the match videos: {name: {"left": Detections, "right": ...}},
-    per-frame detection milliseconds (both cameras), frame count, fps."""
+    per-frame detection milliseconds (both cameras), frame count, fps. Ours sees the grey
+    frames ``hawkeye process`` reads (the pipeline's default decoder); MOG2, OpenCV's BGR
+    frames, as a user of OpenCV would feed it."""
     from hawkeye import detection, video
+    from hawkeye.pipeline import PipelineConfig
 
     info = match.read_info()
-    reader = video.StereoReader(match.video_path("left"), match.video_path("right"),
-                                int(round(info.right_offset_frames)))
+    offset = int(round(info.right_offset_frames))
+    reader = video.StereoReader(match.video_path("left"), match.video_path("right"), offset)
+    greys = _paired_grey(match, reader.first_left, offset, PipelineConfig().decoder)
     out = {"hawkeye": {"left": [], "right": []}, "mog2": {"left": [], "right": []}}
     ms = {"hawkeye": 0.0, "mog2": 0.0}
     n = 0
@@ -342,15 +346,31 @@ def _detect_video(match, cams):
         ours = {k: detection.ShuttleDetector(cams[k], fps, detection.DetectorConfig())
                 for k in ("left", "right")}
         mog = {k: detection.mog2_detector(fps) for k in ("left", "right")}
-        for i, left, right in reader:
-            for name, dets in (("hawkeye", ours), ("mog2", mog)):
+        # (the streams may end a frame apart: the shorter ends the pairs, as in the reader)
+        for (i, left, right), (j, grey_left, grey_right) in zip(reader, greys, strict=False):
+            if i != j:
+                raise RuntimeError(f"grey frame {j} read beside BGR frame {i}")
+            for name, dets, a, b in (("hawkeye", ours, grey_left, grey_right),
+                                     ("mog2", mog, left, right)):
                 t0 = time.perf_counter()
-                out[name]["left"].append(dets["left"].detect(left, i))
-                out[name]["right"].append(dets["right"].detect(right, i))
+                out[name]["left"].append(dets["left"].detect(a, i))
+                out[name]["right"].append(dets["right"].detect(b, i))
                 ms[name] += 1000 * (time.perf_counter() - t0)
             n += 1
     dets = {name: {k: Detections.concat(v) for k, v in d.items()} for name, d in out.items()}
     return dets, {k: v / max(n, 1) for k, v in ms.items()}, n, fps
+
+
+def _paired_grey(match, first_left: int, offset: int, decoder: str):
+    """(left index, left grey, right grey) at full resolution from ``decoder``, paired as
+    ``video.StereoReader`` pairs the BGR frames (right frame = left frame + offset)."""
+    from hawkeye.video import open_video
+
+    left = open_video(match.video_path("left")).grey_frames(first_left, 1, decoder=decoder)
+    right = open_video(match.video_path("right")).grey_frames(first_left + offset, 1,
+                                                              decoder=decoder)
+    for (i, a), (_, b) in zip(left, right, strict=False):  # the shorter stream ends it
+        yield i, a, b
 
 
 def _cameras_for(match, rig_dir, echo) -> dict[str, CameraModel]:
