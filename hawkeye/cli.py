@@ -55,8 +55,8 @@ def process(
     start_frame: Annotated[int, typer.Option(help="first left-stream frame processed")] = 0,
     max_frames: Annotated[int, typer.Option(help="frames processed (0: to the end)")] = 0,
     decoder: Annotated[str, typer.Option(
-        help="grey frames from 'pyav' (the decoder's luma plane) or 'opencv' (BGR then"
-             " grey: slower, grey levels 1-2 apart)")] = "pyav",
+        help="grey frames from 'opencv' (BGR then grey) or 'pyav' (the decoder's luma"
+             " plane: faster, grey levels 1-2 apart)")] = "opencv",
 ) -> None:
     """Process a match: track the shuttle, call the landings, write the report.
 

@@ -32,10 +32,10 @@ try:
 except ImportError:  # grey frames then come from OpenCV's BGR frames
     av = None
 
-# "opencv": BGR frames made grey (the detector was first tuned on these); "pyav" (the
-# pipeline's default): the decoder's luma plane, stretched to full range (about 2 ms a
-# 1080p frame less; its grey differs from OpenCV's by 1-2 levels, which moves detections by
-# hundredths of a pixel and can flip a marginal track decision either way)
+# "opencv" (the pipeline's default): BGR frames made grey (what the detector was tuned on);
+# "pyav": the decoder's luma plane, stretched to full range (about 2 ms a 1080p frame less;
+# its grey differs from OpenCV's by 1-2 levels, which moves detections by hundredths of a
+# pixel and can flip a marginal track decision either way)
 DECODERS = ("opencv", "pyav")
 FPS_TOLERANCE = 1e-3  # relative: two streams of one match must agree on fps within 0.1 %
 QUEUE_FRAMES = 4  # frames buffered per decoding thread

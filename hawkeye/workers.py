@@ -55,7 +55,7 @@ class CameraJob:
     label_shift: int = 0
     max_frames: int | None = None
     decode_threads: int = 1
-    decoder: str = "pyav"  # hawkeye.video.DECODERS
+    decoder: str = "opencv"  # hawkeye.video.DECODERS
 
 
 @dataclass
