@@ -337,7 +337,10 @@ def _detect_video(match, cams):
     info = match.read_info()
     offset = int(round(info.right_offset_frames))
     reader = video.StereoReader(match.video_path("left"), match.video_path("right"), offset)
-    greys = _paired_grey(match, reader.first_left, offset, PipelineConfig().decoder)
+    decoder = PipelineConfig().decoder
+    # OpenCV's grey is the BGR frames made grey; another decoder's is read on its own
+    greys = None if decoder == "opencv" else _paired_grey(match, reader.first_left, offset,
+                                                          decoder)
     out = {"hawkeye": {"left": [], "right": []}, "mog2": {"left": [], "right": []}}
     ms = {"hawkeye": 0.0, "mog2": 0.0}
     n = 0
@@ -346,8 +349,13 @@ def _detect_video(match, cams):
         ours = {k: detection.ShuttleDetector(cams[k], fps, detection.DetectorConfig())
                 for k in ("left", "right")}
         mog = {k: detection.mog2_detector(fps) for k in ("left", "right")}
-        # (the streams may end a frame apart: the shorter ends the pairs, as in the reader)
-        for (i, left, right), (j, grey_left, grey_right) in zip(reader, greys, strict=False):
+        for i, left, right in reader:
+            if greys is None:
+                j, grey_left, grey_right = i, video.reduce_grey(left), video.reduce_grey(right)
+            else:  # the streams may end a frame apart: the shorter ends the pairs
+                j, grey_left, grey_right = next(greys, (None, None, None))
+                if j is None:
+                    break
             if i != j:
                 raise RuntimeError(f"grey frame {j} read beside BGR frame {i}")
             for name, dets, a, b in (("hawkeye", ours, grey_left, grey_right),
