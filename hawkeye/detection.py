@@ -246,10 +246,14 @@ def measure_components(fg: np.ndarray, labels: np.ndarray, stats: np.ndarray,
     ids = np.asarray(ids, np.int64).reshape(-1)
     if len(ids) == 0:
         return []
+    h, w_img = labels.shape
+    x, y, bw, bh = stats[ids, :4].astype(np.int64).T
+    # each component's box with its one-pixel rim, clipped to the image: (x0, y0, x1, y1)
+    boxes = np.column_stack([np.maximum(x - 1, 0), np.maximum(y - 1, 0),
+                             np.minimum(x + bw + 1, w_img), np.minimum(y + bh + 1, h)])
     sums = np.zeros((len(ids), 8))
     _moments_kernel(np.ascontiguousarray(fg), np.ascontiguousarray(labels, np.int32),
-                    np.ascontiguousarray(diff), np.ascontiguousarray(stats[ids, :4], np.int64),
-                    ids, float(floor), sums)
+                    np.ascontiguousarray(diff), boxes, ids, float(floor), sums)
     _, mx, my, cxx, cyy, cxy, count, diff_sum = sums.T
     brightness = diff_sum / np.maximum(count, 1.0)
     half_tr = 0.5 * (cxx + cyy)
@@ -257,10 +261,6 @@ def measure_components(fg: np.ndarray, labels: np.ndarray, stats: np.ndarray,
     l1 = half_tr + root + 1.0 / 12.0  # a pixel's own variance floors the minor axis
     l2 = np.maximum(half_tr - root, 0.0) + 1.0 / 12.0
     angle = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
-    h, w_img = labels.shape
-    x, y, bw, bh = stats[ids, :4].T
-    boxes = np.column_stack([np.maximum(x - 1, 0), np.maximum(y - 1, 0),
-                             np.minimum(x + bw + 1, w_img), np.minimum(y + bh + 1, h)])
     # one conversion to Python floats for all the components (not one per value)
     values = np.column_stack([mx, my, count, np.sqrt(l1 / l2), angle, brightness,
                               4.0 * np.sqrt(l2), 4.0 * np.sqrt(l1)]).tolist()
@@ -292,20 +292,17 @@ def _rim_label(fg, labels, y, x):
 
 @numba.njit(cache=True, error_model="numpy")  # 0 / 0 -> NaN, as in numpy
 def _moments_kernel(fg, labels, diff, boxes, ids, floor, out):
-    """Per component j (label ids[j], box (x, y, w, h) boxes[j]): out[j] = (sum of weights,
-    weighted mean x, mean y, weighted central second moments xx, yy, xy, foreground pixel
-    count, sum of diff over the foreground pixels). Weights max(diff - floor, 0), plus 1e-6
-    on foreground pixels. Pixels are summed foreground first, then rim, each in row-major
-    order (the order of a whole-image pass)."""
-    h, w = fg.shape
+    """Per component j (label ids[j], its box with the rim, clipped, (x0, y0, x1, y1)
+    boxes[j]): out[j] = (sum of weights, weighted mean x, mean y, weighted central second
+    moments xx, yy, xy, foreground pixel count, sum of diff over the foreground pixels).
+    Weights max(diff - floor, 0), plus 1e-6 on foreground pixels. Pixels are summed
+    foreground first, then rim, each in row-major order (the order of a whole-image pass)."""
     px_x = np.empty(0, np.int64)
     px_y = np.empty(0, np.int64)
     px_w = np.empty(0, np.float64)
     for j in range(ids.shape[0]):
         k = ids[j]
-        x0, y0 = max(boxes[j, 0] - 1, 0), max(boxes[j, 1] - 1, 0)
-        x1 = min(boxes[j, 0] + boxes[j, 2] + 1, w)
-        y1 = min(boxes[j, 1] + boxes[j, 3] + 1, h)
+        x0, y0, x1, y1 = boxes[j, 0], boxes[j, 1], boxes[j, 2], boxes[j, 3]
         if px_x.shape[0] < (x1 - x0) * (y1 - y0):
             size = (x1 - x0) * (y1 - y0)
             px_x, px_y, px_w = np.empty(size, np.int64), np.empty(size, np.int64), np.empty(size)
@@ -345,7 +342,6 @@ def _weight(d, floor):
     """max(d - floor, 0) as np.maximum gives it (NaN stays NaN)."""
     t = float(d) - floor
     return t if (t > 0.0 or t != t) else 0.0
-
 
 
 def connected_components(mask: np.ndarray, block_px: int = 8,
