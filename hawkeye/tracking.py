@@ -1124,6 +1124,10 @@ def _group_rallies(
             continue
         gap_s = (seg.rows[0].frame - prev.rows[-1].frame) / fps if prev else np.inf
         if prev is None or prev_still or gap_s > cfg.rally_gap_s:
+            if not _solid(seg, fps, cfg):
+                # a glimpse adjoins only what comes after it: a server's hand or racket
+                # before the serve, a player after the landing; a rally starts with a flight
+                continue
             rallies.append([_Flight(list(seg.rows), seg.end)])
         elif _continues(prev, seg, store, fps, cfg):
             rallies[-1][-1].rows.extend(r for r in seg.rows if r.frame > prev.rows[-1].frame)

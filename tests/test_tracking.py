@@ -285,6 +285,39 @@ def test_a_track_skimming_the_floor_is_not_a_flight():
     assert res_up.shots.rally.tolist() == [1, 2]
 
 
+def test_a_glimpse_does_not_start_a_rally():
+    """Before the serve the server's hand and racket move towards the hit point, and after the
+    landing a player moves about: a few points of either fit a drag flight and adjoin the
+    serve or the landing, but a rally starts with a flight that stands on its own."""
+    rng = np.random.default_rng(12)
+
+    def track(frames, xyz, sigma_m=0.01):
+        k = len(frames)
+        return Points3D(frames, xyz + rng.normal(0, sigma_m, (k, 3)),
+                        np.tile(np.eye(3) * sigma_m**2, (k, 1, 1)), np.zeros((k, 2)),
+                        np.zeros((k, 2)), np.zeros(k))
+
+    hit, p0, v0 = 30, np.array([0.5, -2.6, 1.0]), np.array([-0.5, 9.0, 7.0])
+    n_fly = int(flight.integrate_until_floor(p0, v0)[3] * FPS)
+    _, serve = _points_of_flight(p0, v0, np.arange(n_fly), rng)
+    serve = Points3D(serve.frame + hit, serve.xyz_m, serve.cov_m2, serve.uv_left,
+                     serve.uv_right, serve.reproj_px)
+    t = np.arange(6) / FPS  # a racket head coming down to the hit point at 3.5 m/s
+    racket = track(np.arange(hit - 12, hit - 6), p0 + [0.1, 0.0, 0.5]
+                   + np.outer(t, [-0.3, 0.0, -3.5]))
+    land = serve.xyz_m[-1] * [1, 1, 0] + [0, 0, 0.02]
+    end = hit + n_fly
+    lying = track(np.arange(end, end + 40), np.tile(land, (40, 1)), 0.005)
+    t = np.arange(3) / FPS  # a player's racket above the shuttle at rest, 12 m/s
+    player = track(np.arange(end + 50, end + 53), land + [0.8, -1.0, 1.5]
+                   + np.outer(t, [-12.0, 1.0, 0.5]))
+    points = Points3D.concat([racket, serve, lying, player])
+    res = tracking.track_points(points, FPS, end + 80)
+    assert res.shots.rally.tolist() == [1]
+    assert res.track.frame[res.track.measured].min() >= hit
+    assert res.track.frame.max() < end + 50
+
+
 def test_transition_is_the_propagation_and_its_central_difference_jacobian():
     cfg = tracking.TrackerConfig()
     x = np.array([0.3, -4.0, 2.1, 3.0, 35.0, -6.0])
