@@ -6,6 +6,7 @@ badminton"), Vt the terminal speed (about 6.3-7.0 m/s for a feather shuttle).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,8 @@ class ShuttleGeometry:
     skirt_length_m: float = 0.066  # from the cork centre to the rim of the skirt
     skirt_diameter_m: float = 0.064
     skirt_base_diameter_m: float = 0.020  # where the feathers leave the cork
+    skirt_base_m: float = 0.0065  # from the cork centre to where the feathers leave it
+    feather_opacity: float = 0.85  # feathers let a little of the background through
 
     @property
     def cork_radius_m(self) -> float:
@@ -125,10 +128,11 @@ def integrate_until_floor(
 
 
 def blob_offset_m(geometry: ShuttleGeometry = SHUTTLE) -> float:
-    """Distance (m) from the cork centre back to the centroid of the shuttle's silhouette.
+    """Distance (m) from the cork centre back to the centroid of the shuttle's silhouette
+    seen from the side (the typical case; see :func:`silhouette_offset_m` for any view).
 
     The silhouette is cork (disc) plus skirt (trapezoid in side view); its area-weighted
-    centroid lies behind the cork along the flight direction. Side view, the typical case.
+    centroid lies behind the cork along the flight direction.
     """
     r = geometry.cork_radius_m
     cork_area = np.pi * r * r
@@ -138,3 +142,44 @@ def blob_offset_m(geometry: ShuttleGeometry = SHUTTLE) -> float:
     # centroid of a trapezoid from the narrow side: L (a + 2b) / (3 (a + b))
     skirt_centroid = L * (a + 2 * b) / (3 * (a + b))
     return float(skirt_area * skirt_centroid / (cork_area + skirt_area))
+
+
+def silhouette_offset_m(sin_view: np.ndarray, geometry: ShuttleGeometry = SHUTTLE) -> np.ndarray:
+    """(N,) distance (m) along the shuttle's axis, back from the cork centre, of the point
+    whose image is the centroid of the shuttle's picture, seen at angle theta between the
+    axis and the line of sight; sin_view : (N,) sin(theta), 1 = side view.
+
+    The picture (orthographic) is the cork's disc in front of the skirt, the convex hull of
+    the two rings where the feathers leave the cork and at the rim, feathers weighted by their
+    opacity. Seen from the side the centroid is on the skirt's body; seen along the axis the
+    rim's disc dominates and the centroid moves back towards the rim (but its image offset,
+    d sin(theta), shrinks). Tabulated once on a 0.25 mm grid, interpolated in sin(theta).
+    """
+    s_tab, d_tab = _silhouette_table(geometry)
+    return np.interp(np.clip(np.asarray(sin_view, float), s_tab[0], 1.0), s_tab, d_tab)
+
+
+@functools.lru_cache(maxsize=4)
+def _silhouette_table(geometry: ShuttleGeometry, n: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    from scipy.spatial import ConvexHull
+
+    g = geometry
+    sins = np.linspace(0.05, 1.0, n)
+    ang = np.linspace(0.0, 2 * np.pi, 90, endpoint=False)
+    step = 2.5e-4
+    xs = np.arange(-g.cork_radius_m - step, g.skirt_length_m + g.skirt_diameter_m / 2, step)
+    ys = np.arange(-g.skirt_diameter_m / 2 - step, g.skirt_diameter_m / 2 + 2 * step, step)
+    X, Y = np.meshgrid(xs, ys)
+    grid = np.c_[X.ravel(), Y.ravel(), np.ones(X.size)]
+    cork = X.ravel() ** 2 + Y.ravel() ** 2 <= g.cork_radius_m**2
+    out = []
+    for s in sins:
+        c = np.sqrt(1.0 - s * s)  # a ring perpendicular to the axis is an ellipse c high
+        rings = [np.c_[d * s + 0.5 * w * c * np.cos(ang), 0.5 * w * np.sin(ang)]
+                 for d, w in ((g.skirt_base_m, g.skirt_base_diameter_m),
+                              (g.skirt_length_m, g.skirt_diameter_m))]
+        hull = ConvexHull(np.vstack(rings))
+        skirt = np.all(grid @ hull.equations.T <= 0.0, axis=1) & ~cork
+        w = cork + g.feather_opacity * skirt
+        out.append(-np.sum(w * X.ravel()) / np.sum(w) / s * -1.0)
+    return sins, np.array(out)

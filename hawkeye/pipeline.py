@@ -242,9 +242,8 @@ def process_match(
     progress: Callable[[int, int], None] | None = None,
 ) -> MatchResult:
     """Process one match folder and write its report folder; see the module docstring."""
-    from hawkeye import fitting, line_calls, tracking
+    from hawkeye import line_calls, stereo, tracking
     from hawkeye.calibration import read_uncertainty
-    from hawkeye.flight import blob_offset_m
 
     start = time.perf_counter()
     match = Match(path, report_dir=out)
@@ -277,7 +276,7 @@ def process_match(
                                    config.calls or line_calls.CallConfig(), spread)
     t0 = _stage(timings, "fit", t0)
     track = calls.track
-    cork = fitting.cork_from_centroid(track.xyz_m, track.vel_mps, blob_offset_m())
+    cork = stereo.cork_from_blob(cams, track.xyz_m, track.vel_mps)
     trajectory = trajectory_table(track, cork)
     frames_with_point = int(np.count_nonzero(track.measured))
 

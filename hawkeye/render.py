@@ -443,7 +443,7 @@ def shuttle_outline_m(
     sight = cork_m - eye_m
     sight /= np.linalg.norm(sight, axis=1, keepdims=True)
     cork = ring(cork_m, sight, g.cork_radius_m)
-    base = ring(cork_m + 0.5 * g.cork_radius_m * axis, axis, g.skirt_base_diameter_m / 2)
+    base = ring(cork_m + g.skirt_base_m * axis, axis, g.skirt_base_diameter_m / 2)
     rim = ring(cork_m + g.skirt_length_m * axis, axis, g.skirt_diameter_m / 2)
     return cork, np.concatenate([base, rim], axis=1)
 
@@ -451,7 +451,7 @@ def shuttle_outline_m(
 SHUTTLE_SUPERSAMPLE = 4
 CORK_BGR = np.array([236.0, 240.0, 242.0])
 SKIRT_BGR = np.array([214.0, 226.0, 232.0])
-SKIRT_ALPHA = 0.85  # feathers let a little of the background through
+SKIRT_ALPHA = SHUTTLE.feather_opacity  # feathers let a little of the background through
 
 
 def shuttle_coverage(

@@ -114,6 +114,46 @@ def triangulate_linear(
     return _dlt(Ps[0], Ps[1], xs[0], xs[1])
 
 
+def blob_points(cams: dict[str, CameraModel], cork_m: np.ndarray,
+                dir_unit: np.ndarray) -> np.ndarray:
+    """(N, 3) court frame, m: the point a perfect detector triangulates for a shuttle whose
+    cork is at cork_m (N, 3) flying along dir_unit (N, 3): each camera sees its picture's
+    centroid at the image of cork - d u, d = ``flight.silhouette_offset_m`` of its own view
+    angle (larger seen along the flight), and the two images are triangulated (DLT)."""
+    from hawkeye.flight import silhouette_offset_m
+
+    uv = {}
+    for name in ("left", "right"):
+        sight = cork_m - cams[name].centre_m
+        sight /= np.linalg.norm(sight, axis=1, keepdims=True)
+        sin_view = np.linalg.norm(np.cross(sight, dir_unit), axis=1)
+        uv[name] = cams[name].project(cork_m - silhouette_offset_m(sin_view)[:, None] * dir_unit)
+    return triangulate_linear(cams, uv["left"], uv["right"])
+
+
+def cork_from_blob(cams: dict[str, CameraModel], xyz_m: np.ndarray, vel_mps: np.ndarray,
+                   iterations: int = 3) -> np.ndarray:
+    """(N, 3) cork centres, court frame, m, from triangulated blob centroids xyz_m (N, 3) and
+    the flight's velocity vel_mps (N, 3), m/s: the cork is moved until :func:`blob_points`
+    of it is the measured point (fixed-point iteration from the side-view offset). Where the
+    speed is ~0 or a value is not finite the direction is unknown and no shift is made."""
+    from hawkeye.flight import blob_offset_m
+
+    xyz = np.asarray(xyz_m, float).reshape(-1, 3)
+    vel = np.asarray(vel_mps, float).reshape(-1, 3)
+    speed = np.linalg.norm(vel, axis=1)
+    ok = np.isfinite(speed) & (speed > 1e-6) & np.all(np.isfinite(xyz), axis=1)
+    out = xyz.copy()
+    if not ok.any():
+        return out
+    x, u = xyz[ok], vel[ok] / speed[ok, None]
+    cork = x + blob_offset_m() * u
+    for _ in range(iterations):
+        cork = cork + (x - blob_points(cams, cork, u))
+    out[ok] = cork
+    return out
+
+
 @functools.lru_cache(maxsize=8)
 def _jacobian_offsets(step_m: float) -> np.ndarray:
     """(7, 3) m: no offset, then +step_m and -step_m along x, y, z (read-only)."""

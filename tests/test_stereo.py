@@ -210,3 +210,46 @@ def test_rig_gate_keeps_true_pairs_under_centroid_and_calibration_error(layout, 
     # downscale d: centroids d times coarser
     assert stereo.epipolar_gate_px(true, config, downscale=2) == pytest.approx(2 * gate)
     assert stereo.epipolar_gate_px(true, stereo.StereoConfig(max_epipolar_px=7.0)) == 7.0
+
+
+def _picture_centroid_px(cam, cork_m, dir_unit):
+    """Centroid of the simulator's picture of a still shuttle (cork, and feathers weighted
+    by their opacity), raw pixels."""
+    from hawkeye import render
+    from hawkeye.flight import SHUTTLE
+
+    cork, skirt = render.shuttle_outline_m(cork_m[None], -dir_unit[None], cam.centre_m)
+    cover = render.shuttle_coverage(cam.project(cork[0])[None], cam.project(skirt[0])[None])
+    (x0, y0), c, s = cover
+    w = c + SHUTTLE.feather_opacity * s
+    yy, xx = np.mgrid[0 : w.shape[0], 0 : w.shape[1]]
+    return np.array([(w * xx).sum() / w.sum() + x0, (w * yy).sum() / w.sum() + y0])
+
+
+@pytest.mark.parametrize("layout", ["wide", "binocular"])
+def test_blob_points_are_the_pictures_centroids_and_cork_from_blob_inverts_them(layout):
+    """Each camera sees the centroid of the shuttle's picture where flight.silhouette_offset_m
+    of its view angle puts it (within the rasterisation's 0.15 px; the side-view offset is
+    off by up to a pixel when a camera looks along the flight); cork_from_blob recovers the
+    cork from the triangulated centroid."""
+    from hawkeye.flight import blob_offset_m, silhouette_offset_m
+
+    rng = np.random.default_rng(3)
+    cams = make_rig(layout, (1280, 720), rng)
+    cork = rng.uniform([-2.5, -5.5, 0.5], [2.5, 5.5, 4.0], (12, 3))
+    u = rng.normal(size=(12, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    worst_model, worst_side = 0.0, 0.0
+    for cam in cams.values():
+        for c, d in zip(cork, u, strict=True):
+            seen = _picture_centroid_px(cam, c, d)
+            sight = (c - cam.centre_m) / np.linalg.norm(c - cam.centre_m)
+            off = silhouette_offset_m(np.linalg.norm(np.cross(sight, d)))
+            worst_model = max(worst_model, np.linalg.norm(cam.project(c - off * d) - seen))
+            worst_side = max(worst_side,
+                             np.linalg.norm(cam.project(c - blob_offset_m() * d) - seen))
+    assert worst_model < 0.15 < worst_side
+    blob = stereo.blob_points(cams, cork, u)
+    np.testing.assert_allclose(stereo.cork_from_blob(cams, blob, 8.0 * u), cork, atol=1e-5)
+    # at rest (no direction) no shift is made
+    np.testing.assert_array_equal(stereo.cork_from_blob(cams, blob, 0.0 * u), blob)
