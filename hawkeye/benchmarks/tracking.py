@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from hawkeye import flight
 from hawkeye.camera import CameraModel
 from hawkeye.records import Detections
+from hawkeye.stereo import blob_points, cork_from_blob
 
 # --- synthetic matches ---------------------------------------------------------------------------
 
@@ -252,7 +253,8 @@ def score(truth_frame, truth_xyz, both_visible, hits, n_rallies, points, result,
 @dataclass(frozen=True)
 class VideoTruth:
     """Truth of a simulated match, per left frame in flight: the cork centre and the blob
-    centroid (cork shifted back by ``flight.blob_offset_m`` along the velocity).
+    centroid a perfect detector triangulates (``stereo.blob_points``: each camera's picture
+    centroid, behind the cork by ``flight.silhouette_offset_m`` of its view angle).
     both_visible: the cork projects inside both images and the shuttle is at least half
     unhidden in both (the simulator's truth/visible_*.csv, where present)."""
 
@@ -263,6 +265,7 @@ class VideoTruth:
     hits: list
     rallies: int
     landings: np.ndarray  # (R, 3) [frame, x, y]
+    side_centroid_m: np.ndarray  # cork - flight.blob_offset_m() along the flight (any view)
 
 
 def read_video_truth(match, cams: dict[str, CameraModel]) -> VideoTruth:
@@ -278,7 +281,9 @@ def read_video_truth(match, cams: dict[str, CameraModel]) -> VideoTruth:
         if len(idx) >= 2:
             vel[idx] = np.gradient(cork[idx], traj["frame"].to_numpy(float)[idx], axis=0)
     unit = vel / np.maximum(np.linalg.norm(vel, axis=1, keepdims=True), 1e-9)
-    centroid = cork - flight.blob_offset_m() * unit
+    # what a perfect detector triangulates: each camera's picture centroid sits further back
+    # along the flight the more the camera looks along it (flight.silhouette_offset_m)
+    centroid = blob_points(cams, cork, unit)
     vis = np.ones(len(cork), bool)
     for cam in cams.values():
         vis &= cam.in_image(cam.project(cork), 2.0)
@@ -286,7 +291,8 @@ def read_video_truth(match, cams: dict[str, CameraModel]) -> VideoTruth:
     hits = [(int(r.rally), int(r.shot), float(r.hit_frame), None) for r in shots.itertuples()]
     landings = land[["frame", "x_m", "y_m"]].to_numpy(float)
     return VideoTruth(traj["frame"].to_numpy(int), cork, centroid, vis, hits,
-                      int(land["rally"].nunique()), landings)
+                      int(land["rally"].nunique()), landings,
+                      cork - flight.blob_offset_m() * unit)
 
 
 VISIBLE_SHARE = 0.5  # a shuttle at least half unhidden counts as visible
@@ -445,13 +451,23 @@ def observable_hits(truth: VideoTruth, margin_frames: int = 3) -> list:
     return out
 
 
-def _rms_vs_cork(truth: VideoTruth, result, false_m: float = 0.10) -> float:
-    """RMS of the measured points used against the true cork centre (no blob correction)."""
-    cork = {int(f): x for f, x in zip(truth.frame, truth.cork_m, strict=True)}
+def _rms_vs_cork(truth: VideoTruth, result, cams: dict[str, CameraModel] | None = None,
+                 false_m: float = 0.10) -> float:
+    """RMS of the measured points used against the true cork centre: as measured (cams None)
+    or moved to the cork as ``hawkeye process`` does (``stereo.cork_from_blob`` with cams and
+    the track's velocity). Points farther than false_m from the cork before the move are out."""
+    where = {int(f): k for k, f in enumerate(truth.frame)}
     tr = result.track
-    e = np.array([np.linalg.norm(x - cork[int(f)]) for f, x, m in
-                  zip(tr.frame, tr.xyz_meas_m, tr.measured, strict=True) if m and int(f) in cork])
-    e = e[e <= false_m]
+    rows = np.array([i for i, (f, m) in enumerate(zip(tr.frame, tr.measured, strict=True))
+                     if m and int(f) in where], int)
+    if not len(rows):
+        return float("nan")
+    true_cork = truth.cork_m[[where[int(f)] for f in tr.frame[rows]]]
+    xyz = tr.xyz_meas_m[rows]
+    near = np.linalg.norm(xyz - true_cork, axis=1) <= false_m
+    if cams is not None:
+        xyz = cork_from_blob(cams, xyz, tr.vel_mps[rows])
+    e = np.linalg.norm(xyz - true_cork, axis=1)[near]
     return float(np.sqrt(np.mean(e**2))) if len(e) else float("nan")
 
 
@@ -513,8 +529,14 @@ def score_match(match, cams: dict[str, CameraModel], echo=print) -> None:
                  f"track recall {100 * s30.track_recall:.1f} %")
         echo(f"    not the shuttle (a camera's pixel > {NOT_SHUTTLE_PX:g} px from its true image):"
              f" {100 * not_shuttle_share(truth, true_cams, res, n):.2f} % of the track's points")
-        echo(f"    RMS of the points against the true cork centre (no blob offset): "
-             f"{1000 * _rms_vs_cork(truth, res):.1f} mm")
+        echo(f"    RMS of the points against the true cork centre: as measured "
+             f"{1000 * _rms_vs_cork(truth, res):.1f} mm; moved to the cork with the track's "
+             f"velocity (stereo.cork_from_blob, as hawkeye process moves its track) "
+             f"{1000 * _rms_vs_cork(truth, res, cams):.1f} mm")
+        side_rms = _score_video(replace(truth, centroid_m=truth.side_centroid_m), pts, res,
+                                n).rms_error_m
+        echo(f"    RMS against the side-view centroid (cork - {1000 * flight.blob_offset_m():.1f}"
+             f" mm along the flight, in any view): {1000 * side_rms:.1f} mm")
         seen = observable_hits(truth)
         found = np.asarray(res.shots.hit_frame, float)
         ok = [len(found) > 0 and np.min(np.abs(found - h[2])) <= 1.0 for h in seen]
