@@ -181,5 +181,5 @@ def _silhouette_table(geometry: ShuttleGeometry, n: int = 40) -> tuple[np.ndarra
         hull = ConvexHull(np.vstack(rings))
         skirt = np.all(grid @ hull.equations.T <= 0.0, axis=1) & ~cork
         w = cork + g.feather_opacity * skirt
-        out.append(-np.sum(w * X.ravel()) / np.sum(w) / s * -1.0)
+        out.append(np.sum(w * X.ravel()) / np.sum(w) / s)  # image offset / sin(theta)
     return sins, np.array(out)

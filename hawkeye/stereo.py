@@ -21,6 +21,7 @@ import numpy as np
 
 from hawkeye import court
 from hawkeye.camera import CameraModel, epipolar_distance_px, fundamental_matrix
+from hawkeye.flight import blob_offset_m, silhouette_offset_m
 from hawkeye.records import Detections, Points3D
 
 
@@ -120,8 +121,6 @@ def blob_points(cams: dict[str, CameraModel], cork_m: np.ndarray,
     cork is at cork_m (N, 3) flying along dir_unit (N, 3): each camera sees its picture's
     centroid at the image of cork - d u, d = ``flight.silhouette_offset_m`` of its own view
     angle (larger seen along the flight), and the two images are triangulated (DLT)."""
-    from hawkeye.flight import silhouette_offset_m
-
     uv = {}
     for name in ("left", "right"):
         sight = cork_m - cams[name].centre_m
@@ -137,8 +136,6 @@ def cork_from_blob(cams: dict[str, CameraModel], xyz_m: np.ndarray, vel_mps: np.
     the flight's velocity vel_mps (N, 3), m/s: the cork is moved until :func:`blob_points`
     of it is the measured point (fixed-point iteration from the side-view offset). Where the
     speed is ~0 or a value is not finite the direction is unknown and no shift is made."""
-    from hawkeye.flight import blob_offset_m
-
     xyz = np.asarray(xyz_m, float).reshape(-1, 3)
     vel = np.asarray(vel_mps, float).reshape(-1, 3)
     speed = np.linalg.norm(vel, axis=1)
