@@ -458,8 +458,7 @@ def _rms_vs_cork(truth: VideoTruth, result, cams: dict[str, CameraModel] | None 
     the track's velocity). Points farther than false_m from the cork before the move are out."""
     where = {int(f): k for k, f in enumerate(truth.frame)}
     tr = result.track
-    rows = np.array([i for i, (f, m) in enumerate(zip(tr.frame, tr.measured, strict=True))
-                     if m and int(f) in where], int)
+    rows = np.flatnonzero(tr.measured.astype(bool) & np.isin(tr.frame, truth.frame))
     if not len(rows):
         return float("nan")
     true_cork = truth.cork_m[[where[int(f)] for f in tr.frame[rows]]]
