@@ -370,8 +370,8 @@ def _fit_rally(track: records.Track, shots: records.Shots, rally: int, fps: floa
     out = []
     for i in rows:
         s = int(shots.shot[i])
-        sel = ((track.rally == rally) & (track.shot == s) & track.measured.astype(bool)
-               & np.all(np.isfinite(track.xyz_meas_m), axis=1))
+        sel = ((track.rally == rally) & (track.shot == s)
+               & np.all(np.isfinite(track.xyz_meas_m), axis=1))  # triangulated or sighted
         t = track.time_s[sel]
         t0 = time.perf_counter()
         fit = fit_flight(t, track.xyz_meas_m[sel], track.cov_meas_m2[sel], config.fit)
@@ -391,7 +391,7 @@ def _merged_last(track: records.Track, prev: _ShotFit, last: _ShotFit, config: C
     """A last shot too short for the physics may be the tail of the previous flight cut by
     a spurious hit: if both together fit one drag flight, use it for the landing."""
     sel = ((track.rally == last.rally) & np.isin(track.shot, [prev.shot, last.shot])
-           & track.measured.astype(bool) & np.all(np.isfinite(track.xyz_meas_m), axis=1))
+           & np.all(np.isfinite(track.xyz_meas_m), axis=1))
     t0 = time.perf_counter()
     fit = fit_flight(track.time_s[sel], track.xyz_meas_m[sel], track.cov_meas_m2[sel],
                      config.fit)

@@ -20,7 +20,7 @@ import pandas as pd
 import hawkeye
 from hawkeye.camera import CameraModel
 from hawkeye.errors import InputError
-from hawkeye.records import Points3D, Track
+from hawkeye.records import Points3D, Rays, Track
 from hawkeye.timing import add_time as _stage
 from hawkeye.workspace import Match, atomic_dir, write_csv
 
@@ -115,21 +115,23 @@ def rig_landmark_epipolar_px(cameras_path: Path) -> np.ndarray | None:
 
 
 def _match_batch(cams: dict[str, CameraModel], batch: tuple[list, list], st_cfg,
-                 parts: list[Points3D] | None) -> Points3D:
+                 parts: list[Points3D] | None) -> tuple[Points3D, Rays]:
     """Stereo-match the buffered frames' detections in one vectorised call (the same
-    points as frame by frame: pairs only form within a frame), then empty the buffer."""
+    points as frame by frame: pairs only form within a frame), then empty the buffer; the
+    points, and every detection as a single camera's ray."""
     from hawkeye import stereo
     from hawkeye.records import Detections
 
     if not batch[0]:
-        return Points3D.concat([])
-    pts = stereo.match_frames(cams, Detections.concat(batch[0]), Detections.concat(batch[1]),
-                              st_cfg)
+        return Points3D.empty(), Rays.empty()
+    left, right = Detections.concat(batch[0]), Detections.concat(batch[1])
+    pts = stereo.match_frames(cams, left, right, st_cfg)
+    rays = stereo.detection_rays(cams, left, right, st_cfg)
     if len(pts) and parts is not None:
         parts.append(pts)
     batch[0].clear()
     batch[1].clear()
-    return pts
+    return pts, rays
 
 
 def _camera_jobs(match: Match, cams: dict[str, CameraModel], det_cfg, fps: float,
@@ -151,7 +153,7 @@ def detect_and_triangulate(
     progress: Callable[[int, int], None] | None = None,
     timings: dict | None = None,
     used: dict | None = None,
-    on_points: Callable[[Points3D, int, float], None] | None = None,
+    on_points: Callable[[Points3D, int, float, Rays], None] | None = None,
     keep_points: bool = True,
 ) -> tuple[Points3D, int, float, int | None]:
     """Stream both videos; return all 3D candidates, frames read, fps, and where reading
@@ -160,8 +162,9 @@ def detect_and_triangulate(
     is decoded and searched in its own worker (``hawkeye.workers``, ``config.workers``).
     ``used`` (optional) receives the settings chosen from the rig: epipolar_gate_px,
     downscale, and the workers' own figures (``workers``: per camera, a WorkerEnd).
-    ``on_points(points, last_frame, fps)`` (optional) is called with each batch of 3D
-    candidates as soon as it is matched (frames up to ``last_frame`` are complete); with
+    ``on_points(points, last_frame, fps, rays)`` (optional) is called with each batch of 3D
+    candidates (and every detection as a single camera's ray, ``stereo.detection_rays``) as
+    soon as it is matched (frames up to ``last_frame`` are complete); with
     ``keep_points=False`` the candidates are only passed on, and the returned set is empty
     (memory then stays flat in the length of the match)."""
     from hawkeye import stereo, video
@@ -193,17 +196,17 @@ def detect_and_triangulate(
             batch[1].append(det_right)
             n += 1
             if len(batch[0]) >= STEREO_BATCH_FRAMES:
-                pts = _match_batch(cams, batch, st_cfg, parts)
+                pts, rays = _match_batch(cams, batch, st_cfg, parts)
                 t0 = _stage(timings, "stereo", t0)
                 if on_points is not None:
-                    on_points(pts, first_left + n - 1, fps)
+                    on_points(pts, first_left + n - 1, fps, rays)
                     t0 = time.perf_counter()
             if progress is not None and n % 30 == 0:
                 progress(n, total)
-        pts = _match_batch(cams, batch, st_cfg, parts)
+        pts, rays = _match_batch(cams, batch, st_cfg, parts)
         t0 = _stage(timings, "stereo", t0)
         if on_points is not None:
-            on_points(pts, first_left + n - 1, fps)
+            on_points(pts, first_left + n - 1, fps, rays)
     ends = workers.ends  # complete once the workers are closed
     for end in ends.values():
         for stage, seconds in end.timings.items():
@@ -255,11 +258,12 @@ def process_match(
     used: dict = {}
     feed: list[tracking.TrackerFeed] = []
 
-    def track_batch(points: Points3D, last_frame: int, fps: float) -> None:
+    def track_batch(points: Points3D, last_frame: int, fps: float,
+                    rays: Rays | None = None) -> None:
         t0 = time.perf_counter()
         if not feed:
             feed.append(tracking.TrackerFeed(fps, config.tracking or tracking.TrackerConfig()))
-        feed[0].add(points, last_frame)
+        feed[0].add(points, last_frame, rays)
         _stage(timings, "filter", t0)
 
     _, n_frames, fps, stopped = detect_and_triangulate(match, cams, config, progress, timings,

@@ -76,14 +76,47 @@ class Points3D(_Columnar):
 
 
 @dataclass(frozen=True)
+class Rays(_Columnar):
+    """Single-camera sightings: every candidate of one camera as a viewing ray, for the
+    frames where only one camera sees the shuttle (the other's view blocked by a player,
+    or its blob merged with one).
+
+    frame : (N,) int left-stream frame.   camera : (N,) int, 0 left, 1 right.
+    uv_px : (N, 2) raw pixels.   origin_m : (N, 3) the camera centre, court frame, metres.
+    dir_unit : (N, 3) unit viewing direction, court frame.
+    sigma_rad : (N,) 1-sigma angle of the centroid's error across the ray (radians).
+    min_depth_m, max_depth_m : (N,) depths along the ray at which the blob has a shuttle's
+    size (metres).
+    """
+
+    frame: np.ndarray
+    camera: np.ndarray
+    uv_px: np.ndarray
+    origin_m: np.ndarray
+    dir_unit: np.ndarray
+    sigma_rad: np.ndarray
+    min_depth_m: np.ndarray
+    max_depth_m: np.ndarray
+
+    @classmethod
+    def empty(cls) -> Rays:
+        z = np.zeros(0)
+        return cls(np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 3)),
+                   np.zeros((0, 3)), z, z, z)
+
+
+@dataclass(frozen=True)
 class Track(_Columnar):
     """The filtered shuttle trajectory, one row per tracked left-stream frame.
 
     frame : (N,) int.   time_s : (N,).   xyz_m : (N, 3) blob centroid after filtering.
-    vel_mps : (N, 3).   measured : (N,) bool, a 3D point was used in this frame.
-    uv_left, uv_right : (N, 2) raw pixels used (NaN where none).
-    xyz_meas_m : (N, 3) the triangulated point used (NaN where none).
-    cov_meas_m2 : (N, 3, 3) its covariance (NaN where none).
+    vel_mps : (N, 3).   measured : (N,) bool, a triangulated point was used in this frame.
+    uv_left, uv_right : (N, 2) raw pixels used (NaN where none: both NaN where the filter
+    coasted, one NaN where only one camera's sighting was used, see :class:`Rays`).
+    xyz_meas_m : (N, 3) the measurement used (NaN where none): the triangulated point, or
+    for a single camera's sighting the point of its ray nearest the filter's prediction.
+    cov_meas_m2 : (N, 3, 3) its covariance (NaN where none); a sighting's is long along its
+    ray (it says nothing about the depth).
     rally, shot : (N,) int, 1-based.
     """
 

@@ -22,7 +22,7 @@ import numpy as np
 from hawkeye import court
 from hawkeye.camera import CameraModel, epipolar_distance_px, fundamental_matrix
 from hawkeye.flight import blob_offset_m, silhouette_offset_m
-from hawkeye.records import Detections, Points3D
+from hawkeye.records import Detections, Points3D, Rays
 
 
 @dataclass(frozen=True)
@@ -400,6 +400,31 @@ def match_frames(
     order = np.argsort(frame[good], kind="stable")
     sel = np.flatnonzero(good)[order]
     return Points3D(frame[sel].astype(int), xyz[sel], cov[sel], uv_l[sel], uv_r[sel], reproj[sel])
+
+
+def detection_rays(cams: dict[str, CameraModel], det_left: Detections, det_right: Detections,
+                   config: StereoConfig = StereoConfig()) -> Rays:
+    """Every candidate of both cameras as a viewing ray (left-stream frame numbers, the right
+    ones already shifted), frame order: for the tracker to follow a flight that only one
+    camera sees. sigma_rad is ``pixel_sigma_px`` (the point covariance's figure) over f; the
+    depth range is where the blob's size matches ``blob_size_m`` (:func:`blob_size_m`;
+    blobs without an area are allowed any depth beyond ``min_depth_m``)."""
+    parts = []
+    for k, (cam, det) in enumerate(((cams["left"], det_left), (cams["right"], det_right))):
+        n = len(det)
+        if n == 0:
+            continue
+        diameter_px = np.sqrt(4.0 * np.asarray(det.area_px, float) / np.pi)
+        with np.errstate(divide="ignore"):
+            near = np.where(diameter_px > 0, config.blob_size_m[0] * cam.f_px / diameter_px, 0.0)
+            far = np.where(diameter_px > 0, config.blob_size_m[1] * cam.f_px / diameter_px,
+                           np.inf)
+        parts.append(Rays(np.asarray(det.frame, int), np.full(n, k), det.uv_px,
+                          np.broadcast_to(cam.centre_m, (n, 3)).copy(), cam.rays(det.uv_px),
+                          np.full(n, config.pixel_sigma_px / cam.f_px),
+                          np.maximum(near, config.min_depth_m), far))
+    rays = Rays.concat(parts)
+    return rays.select(np.argsort(rays.frame, kind="stable"))
 
 
 def match_frame(

@@ -44,10 +44,11 @@ from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
 from hawkeye import flight
-from hawkeye.records import Points3D, Shots, Track
+from hawkeye.records import Points3D, Rays, Shots, Track
 from hawkeye.stereo import in_play_volume
 
 CHI2_3DOF_999 = 16.27  # 99.9 % quantile of chi-square with 3 degrees of freedom
+CHI2_2DOF_999 = 13.82  # ... with 2 (a single camera's sighting: across its ray only)
 # A chain extension is tried (solved) unless |y|^2 > margin * gate * trace(S), a bound by
 # which its Mahalanobis distance is beyond the gate with room to spare for rounding.
 _GATE_BOUND_MARGIN = 1.0 + 1e-6
@@ -89,6 +90,13 @@ class TrackerConfig:
     rally_gap_s : tracks further apart in time than this belong to different rallies.
     (a new track whose first init_frames points the previous track's filter accepts within
         gate_chi2 continues the same shot: the track was lost, not hit.)
+    mono_min_points, mono_max_s, mono_gate_chi2, mono_along_sigma_m : a track with at least
+        mono_min_points triangulated points that finds none in a frame may take one
+        camera's sighting (a ray, :class:`~hawkeye.records.Rays`) instead, for up to
+        mono_max_s after its last triangulated point: the ray's point nearest the
+        prediction, inside mono_gate_chi2 (2 dof: across the ray), with a covariance of
+        mono_along_sigma_m along the ray (the depth is the filter's). Near the floor one
+        camera's view is often blocked by a player, or the shuttle's blob merges with one.
     hit_window_frames : frames on each side of a hit whose points fit the two flights.
     hit_search_frames : how far the split between the flights may move from the track break.
     substep_s : RK4 step of the motion model.
@@ -119,6 +127,10 @@ class TrackerConfig:
     slow_flight_speed_mps: float = 5.0
     min_slow_flight_s: float = 0.15
     rally_gap_s: float = 4.0
+    mono_min_points: int = 10
+    mono_max_s: float = 0.3
+    mono_gate_chi2: float = CHI2_2DOF_999
+    mono_along_sigma_m: float = 10.0
     hit_window_frames: int = 10
     hit_search_frames: int = 2
     substep_s: float = 0.01
@@ -241,6 +253,16 @@ def measurement_cov(cov_m2: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
     """(..., 3, 3) covariance the filter gives a measured point: its triangulation
     covariance ``cov_m2`` (..., 3, 3), m^2, inflated, plus a floor."""
     return cfg.meas_inflation * cov_m2 + cfg.meas_floor_m**2 * np.eye(3)
+
+
+def sighting_cov(dir_unit: np.ndarray, across_sigma_m: np.ndarray, along_sigma_m: float
+                 ) -> np.ndarray:
+    """(N, 3, 3) covariance, m^2, of the point a ray places at a given depth: across_sigma_m
+    (N,) in the two directions across the ray (dir_unit (N, 3)), along_sigma_m along it."""
+    d = np.asarray(dir_unit, float).reshape(-1, 3)
+    dd = d[:, :, None] * d[:, None, :]
+    across = np.asarray(across_sigma_m, float).reshape(-1, 1, 1) ** 2
+    return across * (np.eye(3) - dd) + along_sigma_m**2 * dd
 
 
 @functools.lru_cache(maxsize=64)
@@ -367,6 +389,8 @@ class _Segment:
     end: str = "open"
     still_rows: int = 0
     n_measured: int = 0
+    n_triangulated: int = 0
+    last_triangulated_frame: int = -1
 
     @property
     def last_measured_frame(self) -> int:
@@ -416,8 +440,10 @@ class ShuttleTracker:
 
     # -- per frame ---------------------------------------------------------------------------
 
-    def update(self, frame: int, points: Points3D) -> FrameState | None:
-        """Process one frame; frames skipped since the last call count as empty."""
+    def update(self, frame: int, points: Points3D, rays: Rays | None = None
+               ) -> FrameState | None:
+        """Process one frame; frames skipped since the last call count as empty. rays:
+        this frame's single-camera sightings (optional; see ``TrackerConfig.mono_*``)."""
         frame = int(frame)
         if self._last_frame is not None:
             if frame <= self._last_frame:
@@ -426,7 +452,7 @@ class ShuttleTracker:
                 self._step(f, [])
         self._last_frame = frame
         ids = self._store_points(frame, points)
-        state = self._step(frame, ids)
+        state = self._step(frame, ids, rays)
         self._forget_untaken(frame, ids)
         self._commit_closed_rallies(frame)
         return state
@@ -482,8 +508,8 @@ class ShuttleTracker:
             return None
         return max(self.tracks, key=lambda s: (s.rows[-1].point >= 0, s.n_measured))
 
-    def _step(self, frame: int, ids: list[int]) -> FrameState | None:
-        used = self._advance_tracks(frame, ids)
+    def _step(self, frame: int, ids: list[int], rays: Rays | None = None) -> FrameState | None:
+        used = self._advance_tracks(frame, ids, rays)
         free = [i for i in ids if i not in used and not self._near_still_spot(i, frame)]
         self._grow_chains(frame, free)
         self._free_by_frame[frame] = free
@@ -511,9 +537,11 @@ class ShuttleTracker:
         inflated, plus a floor (computed once, when the point is stored)."""
         return self._store[i][1], self._R[i]
 
-    def _advance_tracks(self, frame: int, ids: list[int]) -> set[int]:
+    def _advance_tracks(self, frame: int, ids: list[int], rays: Rays | None = None
+                        ) -> set[int]:
         """Predict every live track, give each at most one candidate (greedy on the
-        Mahalanobis distance inside the gate, each candidate to one track), update."""
+        Mahalanobis distance inside the gate, each candidate to one track), update; a track
+        left without one may take a single camera's sighting (:meth:`_sighting`)."""
         for seg in self.tracks:
             seg.kf.predict_dt(self.dt)
         pairs = []
@@ -537,6 +565,11 @@ class ShuttleTracker:
         for t, seg in enumerate(tracks):
             i = choice.get(t, -1)
             if i >= 0:
+                seg.n_triangulated += 1
+                seg.last_triangulated_frame = frame
+            elif rays is not None and len(rays):
+                i = self._sighting(seg, frame, rays)
+            if i >= 0:
                 z, R = self._measurement(i)
                 seg.kf.update(z.reshape(3, 1), _h_jacobian, _hx, R=R)
                 seg.n_measured += 1
@@ -547,10 +580,52 @@ class ShuttleTracker:
                 self._check_end(seg, frame, bool(seg_inside))
         return used
 
+    def _sighting(self, seg: _Segment, frame: int, rays: Rays) -> int:
+        """The single-camera sighting this frame that continues seg (stored as a point,
+        its id returned), or -1: seg is established and lost its triangulated points less
+        than mono_max_s ago, and a ray passes its prediction inside mono_gate_chi2 at a depth
+        where the blob has a shuttle's size."""
+        cfg = self.cfg
+        if (seg.n_triangulated < cfg.mono_min_points
+                or frame - seg.last_triangulated_frame > cfg.mono_max_s * self.fps):
+            return -1
+        p, P = seg.kf.x[:3, 0], seg.kf.P[:3, :3]
+        depth = np.einsum("ij,ij->i", p - rays.origin_m, rays.dir_unit)
+        ok = (depth >= rays.min_depth_m) & (depth <= rays.max_depth_m)
+        if not ok.any():
+            return -1
+        k_ok = np.flatnonzero(ok)
+        d, r = rays.dir_unit[k_ok], depth[k_ok]
+        z = rays.origin_m[k_ok] + r[:, None] * d
+        cov = sighting_cov(d, rays.sigma_rad[k_ok] * r, cfg.mono_along_sigma_m)
+        d2 = _mahalanobis2(z - p, P[None] + measurement_cov(cov, cfg))
+        best = int(np.argmin(d2))
+        if not d2[best] <= cfg.mono_gate_chi2:
+            return -1
+        k = int(k_ok[best])
+        uv = [np.full(2, np.nan), np.full(2, np.nan)]
+        uv[int(rays.camera[k])] = np.asarray(rays.uv_px[k], float)
+        return self._store_one(frame, z[best], cov[best], uv[0], uv[1])
+
+    def _store_one(self, frame: int, xyz: np.ndarray, cov: np.ndarray, uv_l: np.ndarray,
+                   uv_r: np.ndarray) -> int:
+        """Store one taken measurement (a sighting) like a frame's points; its id."""
+        i = self._next_point
+        self._next_point += 1
+        R = measurement_cov(cov[None], self.cfg)[0]
+        self._store[i] = (frame, xyz.copy(), cov.copy(), uv_l, uv_r)
+        self._rows[i] = np.hstack([[float(frame)], xyz, R.reshape(9)])
+        self._R[i] = self._rows[i][4:].reshape(3, 3)
+        self._taken.add(i)
+        self._recent.append((frame, [i]))
+        return i
+
     def _end_coasting_near(self, xyz: np.ndarray) -> None:
-        """A new track starting where a coasting one is: the old flight was hit (or lost)."""
+        """A new track starting where a coasting one is (or one that only single sightings
+        carry on): the old flight was hit (or lost)."""
         for seg in list(self.tracks):
-            if seg.rows[-1].point < 0 and np.linalg.norm(seg.rows[-1].x[:3] - xyz) < 1.5:
+            coasting = seg.rows[-1].point < 0 or seg.last_triangulated_frame < seg.rows[-1].frame
+            if coasting and np.linalg.norm(seg.rows[-1].x[:3] - xyz) < 1.5:
                 self._end(seg, "lost")
 
     def _check_end(self, seg: _Segment, frame: int, inside: bool) -> None:
@@ -762,6 +837,8 @@ class ShuttleTracker:
             seg.rows.append(_Row(frame, kf.x[:, 0].copy(), i, kf.P.copy()))
         self._extend_backwards(seg)
         seg.n_measured = sum(r.point >= 0 for r in seg.rows)
+        seg.n_triangulated = seg.n_measured
+        seg.last_triangulated_frame = seg.rows[-1].frame
         self.tracks.append(seg)
 
     def _extend_backwards(self, seg: _Segment) -> None:
@@ -875,36 +952,43 @@ class ShuttleTracker:
 
 
 def track_points(
-    points: Points3D, fps: float, n_frames: int, config: TrackerConfig = TrackerConfig()
+    points: Points3D, fps: float, n_frames: int, config: TrackerConfig = TrackerConfig(),
+    rays: Rays | None = None,
 ) -> TrackingResult:
     """Track the shuttle through a whole match.
 
     points : every 3D candidate (several per frame allowed), left-stream frames.
     fps : left-stream frame rate.   n_frames : frames in the stream (0 .. n_frames - 1).
+    rays : the single-camera sightings (optional, ``stereo.detection_rays``).
     Drives :class:`ShuttleTracker` frame by frame and segments the tracks into shots.
     """
     feed = TrackerFeed(fps, config)
-    feed.add(points, max(int(n_frames), int(points.frame.max()) + 1 if len(points) else 0) - 1)
+    feed.add(points, max(int(n_frames), int(points.frame.max()) + 1 if len(points) else 0) - 1,
+             rays)
     return feed.finish(n_frames)
 
 
 class TrackerFeed:
     """Feeds a :class:`ShuttleTracker` with the 3D candidates batch by batch, as the
     pipeline matches them, so tracking runs while the next frames are being detected.
-    ``add(points, last_frame)``: every frame up to last_frame is complete (frames with no
-    candidate count as empty). The result equals :func:`track_points` on all the points."""
+    ``add(points, last_frame, rays)``: every frame up to last_frame is complete (frames with
+    no candidate count as empty). The result equals :func:`track_points` on all of them."""
 
     def __init__(self, fps: float, config: TrackerConfig = TrackerConfig()) -> None:
         self.tracker = ShuttleTracker(fps, config)
         self.next_frame = 0
 
-    def add(self, points: Points3D, last_frame: int) -> None:
+    def add(self, points: Points3D, last_frame: int, rays: Rays | None = None) -> None:
         pts = points.select(np.argsort(points.frame, kind="stable"))
-        frames = np.asarray(pts.frame, int)
         span = np.arange(self.next_frame, int(last_frame) + 2)
-        starts = np.searchsorted(frames, span).tolist()
+        starts = np.searchsorted(np.asarray(pts.frame, int), span).tolist()
+        if rays is not None:
+            rays = rays.select(np.argsort(rays.frame, kind="stable"))
+            ray_starts = np.searchsorted(np.asarray(rays.frame, int), span).tolist()
         for k, f in enumerate(span[:-1].tolist()):  # each frame's rows: a slice (views)
-            self.tracker.update(f, pts.select(slice(starts[k], starts[k + 1])))
+            frame_rays = (None if rays is None
+                          else rays.select(slice(ray_starts[k], ray_starts[k + 1])))
+            self.tracker.update(f, pts.select(slice(starts[k], starts[k + 1])), frame_rays)
         self.next_frame = max(self.next_frame, int(last_frame) + 1)
 
     def finish(self, n_frames: int) -> TrackingResult:
@@ -1357,8 +1441,8 @@ def _track_rows(rallies: list[list[_Flight]], store: dict, fps: float,
                 frames.append(row.frame)
                 xs.append(row.x)
                 m = row.point >= 0
-                meas.append(m)
                 _, xyz, cov, ul, ur = store[row.point] if m else (0, nan3, nan33, nan2, nan2)
+                meas.append(m and bool(np.isfinite(ul).all() and np.isfinite(ur).all()))
                 uvl.append(ul)
                 uvr.append(ur)
                 xyzm.append(xyz)
