@@ -85,8 +85,8 @@ class Rays(_Columnar):
     uv_px : (N, 2) raw pixels.   origin_m : (N, 3) the camera centre, court frame, metres.
     dir_unit : (N, 3) unit viewing direction, court frame.
     sigma_rad : (N,) 1-sigma angle of the centroid's error across the ray (radians).
-    min_depth_m, max_depth_m : (N,) depths along the ray at which the blob has a shuttle's
-    size (metres).
+    min_depth_m, max_depth_m : (N,) the depths (metres) at which the blob has a shuttle's
+    size, on the pinhole's depth / f scale (``stereo.blob_size_m``); a loose bound.
     """
 
     frame: np.ndarray

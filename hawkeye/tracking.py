@@ -90,13 +90,16 @@ class TrackerConfig:
     rally_gap_s : tracks further apart in time than this belong to different rallies.
     (a new track whose first init_frames points the previous track's filter accepts within
         gate_chi2 continues the same shot: the track was lost, not hit.)
-    mono_min_points, mono_max_s, mono_gate_chi2, mono_along_sigma_m : a track with at least
-        mono_min_points triangulated points that finds none in a frame may take one
-        camera's sighting (a ray, :class:`~hawkeye.records.Rays`) instead, for up to
-        mono_max_s after its last triangulated point: the ray's point nearest the
-        prediction, inside mono_gate_chi2 (2 dof: across the ray), with a covariance of
-        mono_along_sigma_m along the ray (the depth is the filter's). Near the floor one
-        camera's view is often blocked by a player, or the shuttle's blob merges with one.
+    mono_min_points, mono_max_s, mono_max_gap_frames, mono_gate_chi2, mono_along_sigma_m :
+        a track with at least mono_min_points triangulated points that is lost (no point
+        for max_coast_s, no new track started near it) is carried on with one camera's
+        sightings (rays, :class:`~hawkeye.records.Rays`) for up to mono_max_s after its last
+        triangulated point, bridging at most mono_max_gap_frames without one: in each frame
+        the ray's point nearest the filter's prediction, inside mono_gate_chi2 (2 dof:
+        across the ray), with mono_along_sigma_m along the ray (the depth is the filter's).
+        Near the floor one camera's view is often blocked by a player, or the shuttle's blob
+        merges with one. Sightings carry a flight on; they never decide that a track is a
+        flight, and stop where the next flight starts.
     hit_window_frames : frames on each side of a hit whose points fit the two flights.
     hit_search_frames : how far the split between the flights may move from the track break.
     substep_s : RK4 step of the motion model.
@@ -128,7 +131,8 @@ class TrackerConfig:
     min_slow_flight_s: float = 0.15
     rally_gap_s: float = 4.0
     mono_min_points: int = 10
-    mono_max_s: float = 0.3
+    mono_max_s: float = 0.25
+    mono_max_gap_frames: int = 3
     mono_gate_chi2: float = CHI2_2DOF_999
     mono_along_sigma_m: float = 10.0
     hit_window_frames: int = 10
@@ -377,6 +381,7 @@ class _Row:
     x: np.ndarray  # (6,) filtered state
     point: int  # index into the tracker's point store, -1 when coasted
     P: np.ndarray | None = None  # (6, 6) its covariance
+    sighting: bool = False  # the point is one camera's sighting, not a triangulated point
 
 
 @dataclass
@@ -389,8 +394,6 @@ class _Segment:
     end: str = "open"
     still_rows: int = 0
     n_measured: int = 0
-    n_triangulated: int = 0
-    last_triangulated_frame: int = -1
 
     @property
     def last_measured_frame(self) -> int:
@@ -437,6 +440,11 @@ class ShuttleTracker:
         self._rests: list[int] = []  # last frames of ended still tracks not yet tried
         self._rests_tried_until = -1
         self._quiet_frames = int(np.ceil(max(config.max_coast_s, _REST_AFTER_S) * self.fps)) + 1
+        # the last frames' single-camera sightings, for a lost track's continuation (it is
+        # lost max_coast_s after its last point, and carried on from there)
+        self._rays: deque[tuple[int, Rays]] = deque()
+        self._rays_kept_frames = int(np.ceil(max(config.max_coast_s, config.mono_max_s)
+                                             * self.fps)) + 2
 
     # -- per frame ---------------------------------------------------------------------------
 
@@ -449,13 +457,20 @@ class ShuttleTracker:
             if frame <= self._last_frame:
                 raise ValueError(f"frames must increase: {frame} after {self._last_frame}")
             for f in range(self._last_frame + 1, frame):
+                self._keep_rays(f, None)
                 self._step(f, [])
         self._last_frame = frame
+        self._keep_rays(frame, rays)
         ids = self._store_points(frame, points)
-        state = self._step(frame, ids, rays)
+        state = self._step(frame, ids)
         self._forget_untaken(frame, ids)
         self._commit_closed_rallies(frame)
         return state
+
+    def _keep_rays(self, frame: int, rays: Rays | None) -> None:
+        self._rays.append((frame, rays if rays is not None else Rays.empty()))
+        while self._rays[0][0] < frame - self._rays_kept_frames:
+            self._rays.popleft()
 
     def _store_points(self, frame: int, points: Points3D) -> list[int]:
         """Keep frame's points (their ids returned, in order): the point itself
@@ -508,8 +523,8 @@ class ShuttleTracker:
             return None
         return max(self.tracks, key=lambda s: (s.rows[-1].point >= 0, s.n_measured))
 
-    def _step(self, frame: int, ids: list[int], rays: Rays | None = None) -> FrameState | None:
-        used = self._advance_tracks(frame, ids, rays)
+    def _step(self, frame: int, ids: list[int]) -> FrameState | None:
+        used = self._advance_tracks(frame, ids)
         free = [i for i in ids if i not in used and not self._near_still_spot(i, frame)]
         self._grow_chains(frame, free)
         self._free_by_frame[frame] = free
@@ -537,11 +552,9 @@ class ShuttleTracker:
         inflated, plus a floor (computed once, when the point is stored)."""
         return self._store[i][1], self._R[i]
 
-    def _advance_tracks(self, frame: int, ids: list[int], rays: Rays | None = None
-                        ) -> set[int]:
+    def _advance_tracks(self, frame: int, ids: list[int]) -> set[int]:
         """Predict every live track, give each at most one candidate (greedy on the
-        Mahalanobis distance inside the gate, each candidate to one track), update; a track
-        left without one may take a single camera's sighting (:meth:`_sighting`)."""
+        Mahalanobis distance inside the gate, each candidate to one track), update."""
         for seg in self.tracks:
             seg.kf.predict_dt(self.dt)
         pairs = []
@@ -565,11 +578,6 @@ class ShuttleTracker:
         for t, seg in enumerate(tracks):
             i = choice.get(t, -1)
             if i >= 0:
-                seg.n_triangulated += 1
-                seg.last_triangulated_frame = frame
-            elif rays is not None and len(rays):
-                i = self._sighting(seg, frame, rays)
-            if i >= 0:
                 z, R = self._measurement(i)
                 seg.kf.update(z.reshape(3, 1), _h_jacobian, _hx, R=R)
                 seg.n_measured += 1
@@ -580,16 +588,48 @@ class ShuttleTracker:
                 self._check_end(seg, frame, bool(seg_inside))
         return used
 
-    def _sighting(self, seg: _Segment, frame: int, rays: Rays) -> int:
-        """The single-camera sighting this frame that continues seg (stored as a point,
-        its id returned), or -1: seg is established and lost its triangulated points less
-        than mono_max_s ago, and a ray passes its prediction inside mono_gate_chi2 at a depth
-        where the blob has a shuttle's size."""
+    def _carry_on_with_sightings(self, seg: _Segment) -> None:
+        """Append to a lost track (its trailing coasting rows already removed) the rows of
+        its flight run on through the buffered single-camera sightings (see
+        ``TrackerConfig.mono_*``); trailing rows without a sighting are not kept."""
         cfg = self.cfg
-        if (seg.n_triangulated < cfg.mono_min_points
-                or frame - seg.last_triangulated_frame > cfg.mono_max_s * self.fps):
+        if seg.n_measured < cfg.mono_min_points or not seg.rows:
+            return
+        last = seg.rows[-1]
+        kf = _DragEKF(cfg)
+        kf.x, kf.P = last.x.reshape(6, 1).copy(), last.P.copy()
+        rays_at = {f: r for f, r in self._rays if f > last.frame}
+        rows: list[_Row] = []
+        misses = 0
+        for frame in range(last.frame + 1, last.frame + int(cfg.mono_max_s * self.fps) + 1):
+            if frame not in rays_at:
+                break
+            kf.predict_dt(self.dt)
+            x = kf.x[:, 0]
+            if not (np.all(np.isfinite(x)) and in_play_volume(x[None, :3])[0]):
+                break
+            i = self._sighting(kf, frame, rays_at[frame])
+            if i >= 0:
+                z, R = self._measurement(i)
+                kf.update(z.reshape(3, 1), _h_jacobian, _hx, R=R)
+                misses = 0
+            else:
+                misses += 1
+                if misses > cfg.mono_max_gap_frames:
+                    break
+            rows.append(_Row(frame, kf.x[:, 0].copy(), i, kf.P.copy(), sighting=i >= 0))
+        while rows and rows[-1].point < 0:
+            rows.pop()
+        seg.rows += rows
+
+    def _sighting(self, kf: _DragEKF, frame: int, rays: Rays) -> int:
+        """The single-camera sighting of this frame that the filter's prediction accepts
+        (stored as a point, its id returned), or -1: the ray passing nearest the prediction
+        within mono_gate_chi2, at a depth where its blob has a shuttle's size."""
+        cfg = self.cfg
+        if not len(rays):
             return -1
-        p, P = seg.kf.x[:3, 0], seg.kf.P[:3, :3]
+        p, P = kf.x[:3, 0], kf.P[:3, :3]
         depth = np.einsum("ij,ij->i", p - rays.origin_m, rays.dir_unit)
         ok = (depth >= rays.min_depth_m) & (depth <= rays.max_depth_m)
         if not ok.any():
@@ -609,23 +649,17 @@ class ShuttleTracker:
 
     def _store_one(self, frame: int, xyz: np.ndarray, cov: np.ndarray, uv_l: np.ndarray,
                    uv_r: np.ndarray) -> int:
-        """Store one taken measurement (a sighting) like a frame's points; its id."""
+        """Store a taken sighting as a point of its frame (released with its rally); its id."""
         i = self._next_point
         self._next_point += 1
-        R = measurement_cov(cov[None], self.cfg)[0]
         self._store[i] = (frame, xyz.copy(), cov.copy(), uv_l, uv_r)
-        self._rows[i] = np.hstack([[float(frame)], xyz, R.reshape(9)])
-        self._R[i] = self._rows[i][4:].reshape(3, 3)
-        self._taken.add(i)
-        self._recent.append((frame, [i]))
+        self._R[i] = measurement_cov(cov, self.cfg)
         return i
 
     def _end_coasting_near(self, xyz: np.ndarray) -> None:
-        """A new track starting where a coasting one is (or one that only single sightings
-        carry on): the old flight was hit (or lost)."""
+        """A new track starting where a coasting one is: the old flight was hit (or lost)."""
         for seg in list(self.tracks):
-            coasting = seg.rows[-1].point < 0 or seg.last_triangulated_frame < seg.rows[-1].frame
-            if coasting and np.linalg.norm(seg.rows[-1].x[:3] - xyz) < 1.5:
+            if seg.rows[-1].point < 0 and np.linalg.norm(seg.rows[-1].x[:3] - xyz) < 1.5:
                 self._end(seg, "lost")
 
     def _check_end(self, seg: _Segment, frame: int, inside: bool) -> None:
@@ -633,20 +667,24 @@ class ShuttleTracker:
         has coasted too long, or lies still."""
         cfg = self.cfg
         x = seg.rows[-1].x
-        if not inside:
-            self._end(seg, "lost")
+        if not inside:  # coasted into the floor, or out of the hall
+            self._end(seg, "lost", carry_on=True)
             return
         if frame - seg.last_measured_frame > cfg.max_coast_s * self.fps:
-            self._end(seg, "lost")
+            self._end(seg, "lost", carry_on=True)
             return
         span = int(np.ceil(cfg.still_s * self.fps))
         if len(seg.rows) >= span and _rows_still(seg.rows[-span:], self._store, self.fps, cfg):
             self._still_spots.append([x[:3].copy(), frame])
             self._end(seg, "still")
 
-    def _end(self, seg: _Segment, reason: str) -> None:
+    def _end(self, seg: _Segment, reason: str, carry_on: bool = False) -> None:
+        """End a live track; ``carry_on``: it was lost (no new track near it), so one
+        camera's sightings may carry it on (:meth:`_carry_on_with_sightings`)."""
         while seg.rows and seg.rows[-1].point < 0:  # trailing coasting is not tracking
             seg.rows.pop()
+        if carry_on:
+            self._carry_on_with_sightings(seg)
         seg.end = reason
         seg.kf = None  # the rows keep what later steps need
         if seg.rows:
@@ -837,8 +875,6 @@ class ShuttleTracker:
             seg.rows.append(_Row(frame, kf.x[:, 0].copy(), i, kf.P.copy()))
         self._extend_backwards(seg)
         seg.n_measured = sum(r.point >= 0 for r in seg.rows)
-        seg.n_triangulated = seg.n_measured
-        seg.last_triangulated_frame = seg.rows[-1].frame
         self.tracks.append(seg)
 
     def _extend_backwards(self, seg: _Segment) -> None:
@@ -873,7 +909,7 @@ class ShuttleTracker:
     def finish(self) -> TrackingResult:
         """Close the open track and segment everything into rallies and shots."""
         for seg in list(self.tracks):
-            self._end(seg, "lost")
+            self._end(seg, "lost", carry_on=True)
         self.segments.sort(key=lambda s: s.rows[0].frame)
         rallies = _group_rallies(self.segments, self._store, self.fps, self.cfg)
         last = _rallies_result(rallies, self._store, self.fps, self.cfg,
@@ -1090,7 +1126,9 @@ def _is_flight(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bo
     The first point or two may belong to the flight before a hit: then they are dropped."""
     if _max_speed(seg) < cfg.min_flight_speed_mps:
         return False
-    t, xyz, cov = _measured(seg.rows, store)
+    # a single camera's sightings carry a flight on, they do not make one: only the
+    # triangulated points decide which tracks are flights (also in _solid, _drop_lone_glimpses)
+    t, xyz, cov = _measured(seg.rows, store, sightings=False)
     if np.all(xyz[:, 2] < cfg.skim_height_m) and t[-1] - t[0] > cfg.max_skim_s * fps:
         return False
     states = {r.frame: r.x for r in seg.rows}
@@ -1107,7 +1145,21 @@ def _is_flight(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bo
 
 
 def _measured_frames(seg: _Segment) -> set[int]:
-    return {r.frame for r in seg.rows if r.point >= 0}
+    """Frames of the segment's triangulated points."""
+    return {r.frame for r in seg.rows if r.point >= 0 and not r.sighting}
+
+
+def _stop_sightings_at_next_flight(flights: list[_Segment]) -> None:
+    """Sightings do not carry a flight past the start of the next one (a hit whose new
+    track started too far from the old one's prediction to end it at once)."""
+    starts = sorted(s.rows[0].frame for s in flights)
+    for seg in flights:
+        cut = next((f for f in starts if f > seg.rows[0].frame), None)
+        if cut is None or not any(r.sighting and r.frame >= cut for r in seg.rows):
+            continue
+        seg.rows = [r for r in seg.rows if not (r.sighting and r.frame >= cut)]
+        while seg.rows and seg.rows[-1].point < 0:
+            seg.rows.pop()
 
 
 def _select_flights(segments: list[_Segment], store: dict, fps: float,
@@ -1133,12 +1185,13 @@ def _select_flights(segments: list[_Segment], store: dict, fps: float,
             kept.append(seg)
             taken |= _measured_frames(seg)
     kept.sort(key=lambda s: s.rows[0].frame)
+    _stop_sightings_at_next_flight(kept)
     return _drop_lone_glimpses(kept, fps, cfg), stills
 
 
 def _solid(seg: _Segment, fps: float, cfg: TrackerConfig) -> bool:
     """Long enough to count as a flight on its own (see _drop_lone_glimpses)."""
-    n = sum(r.point >= 0 for r in seg.rows)
+    n = sum(r.point >= 0 and not r.sighting for r in seg.rows)
     slow = _max_speed(seg) < cfg.slow_flight_speed_mps
     return n >= (cfg.min_slow_flight_s if slow else cfg.min_flight_s) * fps
 
@@ -1164,8 +1217,8 @@ def _drop_lone_glimpses(flights: list[_Segment], fps: float,
         return bool(np.linalg.norm(start.x[:3] - end.x[:3]) <= reach_m)
 
     def adjoins(seg: _Segment) -> bool:
-        return any(meets(o.rows[-1], seg.rows[0]) or meets(seg.rows[-1], o.rows[0])
-                   for o in strong)
+        return any(meets(_last_triangulated(o), seg.rows[0])
+                   or meets(_last_triangulated(seg), o.rows[0]) for o in strong)
 
     def bridged(seg: _Segment) -> bool:
         # the strong flights before and after it meet each other: one hit explains the
@@ -1176,9 +1229,15 @@ def _drop_lone_glimpses(flights: list[_Segment], fps: float,
             return False
         a = max(before, key=lambda o: o.rows[-1].frame)
         b = min(after, key=lambda o: o.rows[0].frame)
-        return meets(a.rows[-1], b.rows[0])
+        return meets(_last_triangulated(a), b.rows[0])
 
     return [s for s in flights if s in strong or (adjoins(s) and not bridged(s))]
+
+
+def _last_triangulated(seg: _Segment) -> _Row:
+    """The segment's last row with a triangulated point (its last row if it has none)."""
+    return next((r for r in reversed(seg.rows) if r.point >= 0 and not r.sighting),
+                seg.rows[-1])
 
 
 def _rest_after(seg: _Segment, stills: list[_Segment], fps: float, cfg: TrackerConfig):
@@ -1230,8 +1289,11 @@ def _group_rallies(
     return rallies
 
 
-def _measured(rows: list[_Row], store: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    m = [r for r in rows if r.point >= 0]
+def _measured(rows: list[_Row], store: dict, sightings: bool = True
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frames (K,), points (K, 3) and covariances (K, 3, 3) of the measured rows (without
+    single-camera sightings if ``sightings`` is False)."""
+    m = [r for r in rows if r.point >= 0 and (sightings or not r.sighting)]
     t = np.array([r.frame for r in m], float)
     xyz = np.array([store[r.point][1] for r in m]).reshape(-1, 3)
     cov = np.array([store[r.point][2] for r in m]).reshape(-1, 3, 3)

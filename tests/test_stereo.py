@@ -253,3 +253,37 @@ def test_blob_points_are_the_pictures_centroids_and_cork_from_blob_inverts_them(
     np.testing.assert_allclose(stereo.cork_from_blob(cams, blob, 8.0 * u), cork, atol=1e-5)
     # at rest (no direction) no shift is made
     np.testing.assert_array_equal(stereo.cork_from_blob(cams, blob, 0.0 * u), blob)
+
+
+def test_detection_rays_pass_through_the_points_seen_and_bound_their_depth():
+    rng = np.random.default_rng(13)
+    cams = make_rig("wide", (1280, 720), rng)
+    xyz = _visible(cams, _points(rng, 40))
+    n = len(xyz)
+    frames = np.arange(n)[::-1]  # given out of order: the rays come in frame order
+    dets = {}
+    for name, cam in cams.items():
+        area = np.pi / 4 * (0.08 * cam.f_px / cam.depth_m(xyz)) ** 2  # an 8 cm blob
+        dets[name] = _det(frames, cam.project(xyz), area)
+    rays = stereo.detection_rays(cams, dets["left"], dets["right"])
+    assert len(rays) == 2 * n and np.all(np.diff(rays.frame) >= 0)
+    point = xyz[n - 1 - rays.frame]  # frames were given reversed
+    along = np.einsum("ij,ij->i", point - rays.origin_m, rays.dir_unit)
+    off = np.linalg.norm(rays.origin_m + along[:, None] * rays.dir_unit - point, axis=1)
+    assert off.max() < 1e-6  # through the point, through the lens distortion
+    assert np.all((rays.min_depth_m < along) & (along < rays.max_depth_m))
+    for k, name in enumerate(("left", "right")):
+        mine = rays.camera == k
+        assert np.allclose(rays.origin_m[mine], cams[name].centre_m)
+        assert np.allclose(rays.sigma_rad[mine], stereo.StereoConfig().pixel_sigma_px
+                           / cams[name].f_px)
+    # the depth range is where the blob has a shuttle's size (3-25 cm)
+    lo, hi = stereo.StereoConfig().blob_size_m
+    size_near = stereo.blob_size_m(cams["left"], xyz[:1], dets["left"].area_px[-1:])
+    depth = cams["left"].depth_m(xyz[:1])[0]
+    assert rays.min_depth_m[rays.camera == 0][0] == pytest.approx(
+        max(lo / size_near[0] * depth, 0.5), rel=1e-9)
+    assert rays.max_depth_m[rays.camera == 0][0] == pytest.approx(hi / size_near[0] * depth,
+                                                                  rel=1e-9)
+    assert len(stereo.detection_rays(cams, _det([], np.zeros((0, 2))),
+                                     _det([], np.zeros((0, 2))))) == 0

@@ -7,7 +7,7 @@ import pytest
 
 from hawkeye import flight, stereo, tracking
 from hawkeye.benchmarks.tracking import score, synthetic_detections, synthetic_match
-from hawkeye.records import Points3D
+from hawkeye.records import Detections, Points3D
 from hawkeye.simulate import make_rig
 
 FPS = 60.0
@@ -392,3 +392,71 @@ def test_third_difference_predictions_of_chains_on_one_flight():
         assert np.allclose(p, alone_p[0], rtol=1e-14) and np.allclose(s, alone_s[0], rtol=1e-14)
         assert np.linalg.norm(p - xyz[4]) < 0.01  # within a centimetre of the flight
         assert np.all(np.linalg.eigvalsh(s) > 0)
+
+
+def _one_camera_at_the_end(seed, hide_s=0.2, clutter=6):
+    """A flight onto the far court at 120 fps through a wide rig: both cameras see it but
+    for its last hide_s, which only the right camera sees; shuttle-sized clutter in both."""
+    rng = np.random.default_rng(seed)
+    cams = make_rig("wide", (1280, 720), rng)
+    fps, noise_px = 120.0, 0.3
+    p0 = np.array([rng.uniform(-1, 1), -4.0, 2.2])
+    v0 = np.array([rng.uniform(-2, 2), rng.uniform(15, 19), rng.uniform(4, 8)])
+    _, _, _, t_land = flight.integrate_until_floor(p0, v0)
+    frames = np.arange(int(t_land * fps))
+    truth, _ = flight.integrate(p0, v0, frames / fps)
+    hidden = frames >= frames[-1] - hide_s * fps
+    dets = {}
+    for name, cam in cams.items():
+        seen = ~hidden if name == "left" else np.ones(len(frames), bool)
+        uv = cam.project(truth) + rng.normal(0, noise_px, (len(frames), 2))
+        area = np.pi / 4 * (0.08 * cam.f_px / cam.depth_m(truth)) ** 2
+        k = clutter * len(frames)
+        f = np.r_[frames[seen], rng.integers(0, len(frames), k)]
+        w, h = cam.image_size
+        uv = np.vstack([uv[seen], rng.uniform([0, 0], [w - 1, h - 1], (k, 2))])
+        area = np.r_[area[seen], rng.uniform(4, 60, k)]
+        order = np.argsort(f, kind="stable")
+        dets[name] = Detections(f[order], uv[order], area[order], np.ones(len(f)),
+                                np.zeros(len(f)), np.full(len(f), 30.0))
+    pts = stereo.match_frames(cams, dets["left"], dets["right"])
+    rays = stereo.detection_rays(cams, dets["left"], dets["right"])
+    return cams, fps, frames, truth, hidden, pts, rays, noise_px
+
+
+@pytest.mark.parametrize("seed", [40, 41, 42])
+def test_one_camera_carries_a_flight_to_the_floor(seed):
+    cams, fps, frames, truth, hidden, pts, rays, noise_px = _one_camera_at_the_end(seed)
+    n = len(frames) + 10
+    with_rays = tracking.track_points(pts, fps, n, rays=rays).track
+    without = tracking.track_points(pts, fps, n).track
+    last_both = frames[~hidden][-1]
+    assert without.frame[without.measured].max() <= last_both  # stereo alone stops there
+    sighted = np.isin(with_rays.frame, frames[hidden]) & np.isfinite(with_rays.xyz_meas_m[:, 0])
+    assert sighted.sum() >= 0.9 * hidden.sum()  # one camera carries it almost to the floor
+    rows = np.flatnonzero(sighted)
+    assert not with_rays.measured[rows].any()  # not triangulated points
+    assert np.isnan(with_rays.uv_left[rows]).all()
+    true_uv = cams["right"].project(truth[with_rays.frame[rows]])
+    # the shuttle's own detections, not clutter: within 5 sigma of the centroid noise
+    assert np.abs(with_rays.uv_right[rows] - true_uv).max() < 5 * noise_px
+    # across its ray a sighting is as good as the right camera's pixel; the filter's depth
+    # comes from the flight, which stays within a centimetre or two over 0.2 s
+    err = np.linalg.norm(with_rays.xyz_m[rows] - truth[with_rays.frame[rows]], axis=1)
+    assert np.sqrt(np.mean(err**2)) < 0.02
+    # a sighting's covariance is long along its ray only
+    cov = with_rays.cov_meas_m2[rows[-1]]
+    sigmas = np.sqrt(np.linalg.eigvalsh(cov))
+    assert sigmas[-1] == pytest.approx(tracking.TrackerConfig().mono_along_sigma_m)
+    r = np.linalg.norm(with_rays.xyz_meas_m[rows[-1]] - cams["right"].centre_m)
+    across = stereo.StereoConfig().pixel_sigma_px / cams["right"].f_px * r
+    assert sigmas[:2] == pytest.approx([across, across], rel=1e-6)
+
+
+def test_sightings_do_not_start_or_feed_a_short_track():
+    cams, fps, frames, truth, hidden, pts, rays, _ = _one_camera_at_the_end(43)
+    few = pts.select(pts.frame >= frames[~hidden][-1] - 5)  # 6 triangulated points only
+    track = tracking.track_points(few, fps, len(frames) + 10, rays=rays).track
+    assert np.all(track.measured | ~np.isfinite(track.xyz_meas_m[:, 0]))
+    alone = tracking.track_points(Points3D.empty(), fps, len(frames), rays=rays).track
+    assert len(alone) == 0

@@ -438,6 +438,26 @@ def not_shuttle_share(truth: VideoTruth, true_cams: dict[str, CameraModel], resu
     return float(np.mean(far))
 
 
+def sightings_off_shuttle(truth: VideoTruth, true_cams: dict[str, CameraModel], result,
+                          n_frames: int, tol_px: float = NOT_SHUTTLE_PX) -> tuple[int, float]:
+    """The track's single-camera sightings (rows with one camera's pixel and no triangulated
+    point): how many, and the share whose pixel is more than tol_px from the shuttle's true
+    image in that camera (or that come when there is no shuttle)."""
+    frames, xyz = _truth_with_rest(truth, n_frames)
+    where = {int(f): k for k, f in enumerate(frames)}
+    tr = result.track
+    rows = np.flatnonzero(~tr.measured.astype(bool) & np.isfinite(tr.xyz_meas_m[:, 0]))
+    if not len(rows):
+        return 0, float("nan")
+    k = np.array([where.get(int(f), -1) for f in tr.frame[rows]])
+    far = k < 0
+    for cam, uv in ((true_cams["left"], tr.uv_left[rows]), (true_cams["right"], tr.uv_right[rows])):
+        used = np.isfinite(uv[:, 0])
+        d = np.linalg.norm(cam.project(xyz[np.maximum(k, 0)]) - uv, axis=1)
+        far |= used & (d > tol_px)
+    return len(rows), float(np.mean(far))
+
+
 def observable_hits(truth: VideoTruth, margin_frames: int = 3) -> list:
     """Truth hits with the shuttle in both images for margin_frames after the hit (and, but
     for serves, before it): the others happen out of sight and no tracker can time them."""
@@ -516,8 +536,9 @@ def score_match(match, cams: dict[str, CameraModel], echo=print) -> None:
     for name in ("hawkeye", "mog2"):
         t1 = time.perf_counter()
         pts = stereo.match_frames(cams, dets[name]["left"], dets[name]["right"])
+        rays = stereo.detection_rays(cams, dets[name]["left"], dets[name]["right"])
         t2 = time.perf_counter()
-        res = tracking.track_points(pts, fps, n)
+        res = tracking.track_points(pts, fps, n, rays=rays)
         t3 = time.perf_counter()
         s = _score_video(truth, pts, res, n)
         _print_scores(f"{name} detector", s, echo)
@@ -528,6 +549,9 @@ def score_match(match, cams: dict[str, CameraModel], echo=print) -> None:
                  f"track recall {100 * s30.track_recall:.1f} %")
         echo(f"    not the shuttle (a camera's pixel > {NOT_SHUTTLE_PX:g} px from its true image):"
              f" {100 * not_shuttle_share(truth, true_cams, res, n):.2f} % of the track's points")
+        n_sight, off = sightings_off_shuttle(truth, true_cams, res, n)
+        echo(f"    single-camera sightings in the track: {n_sight} rows, "
+             f"{100 * off:.1f} % not the shuttle (> {NOT_SHUTTLE_PX:g} px from its true image)")
         echo(f"    RMS of the points against the true cork centre: as measured "
              f"{1000 * _rms_vs_cork(truth, res):.1f} mm; moved to the cork with the track's "
              f"velocity (stereo.cork_from_blob, as hawkeye process moves its track) "
@@ -561,7 +585,8 @@ def bench_synthetic(quick: bool, echo=print) -> None:
             truth = synthetic_match(rng, 120.0, rallies=3)
             dets, both = synthetic_detections(cams, truth, rng, noise_px=0.3)
             pts = stereo.match_frames(cams, dets["left"], dets["right"])
-            res = tracking.track_points(pts, truth.fps, truth.n_frames)
+            rays = stereo.detection_rays(cams, dets["left"], dets["right"])
+            res = tracking.track_points(pts, truth.fps, truth.n_frames, rays=rays)
             rows.append(score(truth.frame, truth.xyz_m, both & ~truth.still, truth.hits, 3,
                               pts, res))
             loose.append(score(truth.frame, truth.xyz_m, both & ~truth.still, truth.hits, 3,
