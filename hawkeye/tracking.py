@@ -99,7 +99,7 @@ class TrackerConfig:
         across the ray), with mono_along_sigma_m along the ray (the depth is the filter's).
         Near the floor one camera's view is often blocked by a player, or the shuttle's blob
         merges with one. Sightings carry a flight on; they never decide that a track is a
-        flight, and stop where the next flight starts.
+        flight, and a hit's new flight takes the frames from its start (``_resplit``).
     hit_window_frames : frames on each side of a hit whose points fit the two flights.
     hit_search_frames : how far the split between the flights may move from the track break.
     substep_s : RK4 step of the motion model.
@@ -1149,18 +1149,6 @@ def _measured_frames(seg: _Segment) -> set[int]:
     return {r.frame for r in seg.rows if r.point >= 0 and not r.sighting}
 
 
-def _stop_sightings_at_next_flight(flights: list[_Segment]) -> None:
-    """Sightings do not carry a flight past the start of the next one (a hit whose new
-    track started too far from the old one's prediction to end it at once)."""
-    starts = sorted(s.rows[0].frame for s in flights)
-    for seg in flights:
-        cut = next((f for f in starts if f > seg.rows[0].frame), None)
-        if cut is None or not any(r.sighting and r.frame >= cut for r in seg.rows):
-            continue
-        seg.rows = [r for r in seg.rows if not (r.sighting and r.frame >= cut)]
-        while seg.rows and seg.rows[-1].point < 0:
-            seg.rows.pop()
-
 
 def _select_flights(segments: list[_Segment], store: dict, fps: float,
                     cfg: TrackerConfig) -> tuple[list[_Segment], list[_Segment]]:
@@ -1185,7 +1173,6 @@ def _select_flights(segments: list[_Segment], store: dict, fps: float,
             kept.append(seg)
             taken |= _measured_frames(seg)
     kept.sort(key=lambda s: s.rows[0].frame)
-    _stop_sightings_at_next_flight(kept)
     return _drop_lone_glimpses(kept, fps, cfg), stills
 
 
@@ -1470,12 +1457,18 @@ def _hit_between(
     # the search starts a frame before the old flight's last point: a point or two just
     # after the hit, while the shuttle leaves the racket slowly, often still fit the old
     # flight (then the curves meet before that point, not at it)
-    hit, xyz_hit = _closest_approach(s1, t[0], s2, t2, t1 - 1.5, t2 + 0.5, fps, cfg)
+    # "closest" in the metric of the points' own errors there: a short baseline's depth error
+    # (decimetres) must not outweigh what the cameras see across their rays (millimetres)
+    near = slice(max(split - 3, 0), split + 3)
+    metric = np.linalg.inv(np.mean(measurement_cov(cov[near], cfg), axis=0))
+    hit, xyz_hit = _closest_approach(s1, t[0], s2, t2, t1 - 1.5, t2 + 0.5, fps, cfg, metric)
     return hit, xyz_hit, int(t2)
 
 
-def _closest_approach(s1, t_ref1, s2, t_ref2, lo, hi, fps, cfg):
-    """Frame in [lo, hi] where two flights come closest (coarse grid, then 0.02 frame)."""
+def _closest_approach(s1, t_ref1, s2, t_ref2, lo, hi, fps, cfg, metric=None):
+    """Frame in [lo, hi] where two flights come closest (coarse grid, then 0.02 frame), in
+    the norm of ``metric`` (3, 3) (Euclidean if None)."""
+    metric = np.eye(3) if metric is None else metric
     best_t = lo
     for step in (1.0, 0.02):
         a, b = (lo, hi) if step == 1.0 else (max(lo, best_t - 1), min(hi, best_t + 1))
@@ -1483,7 +1476,8 @@ def _closest_approach(s1, t_ref1, s2, t_ref2, lo, hi, fps, cfg):
         with np.errstate(all="ignore"):
             p1 = _curve(s1, t_ref1, grid, fps, cfg)[0, :, :3]
             p2 = _curve(s2, t_ref2, grid, fps, cfg)[0, :, :3]
-            d = np.linalg.norm(p1 - p2, axis=1)
+            diff = p1 - p2
+            d = np.einsum("ki,ij,kj->k", diff, metric, diff)
         if not np.isfinite(d).any():
             return float(lo + 0.5), p1[0]
         k = int(np.nanargmin(np.where(np.isfinite(d), d, np.nan)))

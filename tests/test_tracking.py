@@ -139,6 +139,31 @@ def test_hits_are_found_within_one_frame(seed):
         np.array([0.2, -4.0, 1.0]), v_in, [t_hit])[0][0]) < 0.1
 
 
+def test_hits_are_timed_in_the_metric_of_the_points_errors():
+    """A short baseline's points: 12 cm depth error along the line of sight, 3 mm across it.
+    The hit is where the two fitted flights meet as the cameras see it (across the rays),
+    so the depth noise does not move it by frames."""
+    rng = np.random.default_rng(7)
+    sight = np.array([0.0, 0.9, -0.3]) / np.linalg.norm([0.0, 0.9, -0.3])  # from behind
+    cov = 0.003**2 * np.eye(3) + (0.12**2 - 0.003**2) * np.outer(sight, sight)
+    errors = []
+    for _ in range(12):
+        t_hit = rng.uniform(0.55, 0.75)
+        v_in = np.array([rng.uniform(-1, 1), rng.uniform(12, 20), rng.uniform(4, 9)])
+        v_out = np.array([rng.uniform(-3, 3), -rng.uniform(15, 40), rng.uniform(-5, 8)])
+        frames, pos, hit_frame = _hit_match(rng, t_hit, v_in, v_out)
+        n = len(frames)
+        noise = rng.multivariate_normal(np.zeros(3), cov, n)
+        pts = Points3D(frames, pos + noise, np.tile(cov, (n, 1, 1)), np.zeros((n, 2)),
+                       np.zeros((n, 2)), np.zeros(n))
+        res = tracking.track_points(pts, FPS, int(frames[-1]) + 5)
+        found = np.asarray(res.shots.hit_frame, float)[1:]
+        errors.append(np.min(np.abs(found - hit_frame)) if len(found) else np.inf)
+    # across the rays 3 mm at 0.25-0.7 m a frame is ~0.01 frame; the depth noise alone would
+    # put it 0.1-0.3 frame off (Euclidean closest approach: median 0.15, max 0.34 here)
+    assert max(errors) <= 0.1, errors
+
+
 @pytest.mark.parametrize("seed,layout", [(10, "wide"), (11, "wide"), (12, "binocular")])
 def test_round_trip_synthetic_match(seed, layout):
     rng = np.random.default_rng(seed)
@@ -460,3 +485,40 @@ def test_sightings_do_not_start_or_feed_a_short_track():
     assert np.all(track.measured | ~np.isfinite(track.xyz_meas_m[:, 0]))
     alone = tracking.track_points(Points3D.empty(), fps, len(frames), rays=rays).track
     assert len(alone) == 0
+
+
+def test_sightings_stop_where_the_next_flight_starts():
+    """A hit whose new flight is first seen 2 m away (the hitter hid its start): the old
+    flight's lost track is carried on by an object on its predicted path in one camera (a
+    racket, the worst case), but not into the frames of the new flight."""
+    rng = np.random.default_rng(44)
+    cams = make_rig("wide", (1280, 720), rng)
+    fps, noise_px = 120.0, 0.3
+    a0, va = np.array([0.5, 4.0, 3.0]), np.array([0.0, -14.0, -2.0])
+    hit = 40
+    frames_a = np.arange(hit)
+    pos_a, vel_a = flight.integrate(a0, va, frames_a / fps)
+    frames_b = np.arange(hit + 8, hit + 60)  # the new flight, unseen for its first 8 frames
+    pos_b, _ = flight.integrate(pos_a[-1], np.array([3.0, 18.0, 14.0]),
+                                (frames_b - hit + 1) / fps)
+    after = np.arange(hit, hit + 30)  # the old flight's path run on: the racket's pixels
+    ghost, _ = flight.integrate(pos_a[-1], vel_a[-1], (after - hit + 1) / fps)
+    dets = {}
+    for name, cam in cams.items():
+        f = np.r_[frames_a, frames_b] if name == "right" else np.r_[frames_a, frames_b, after]
+        xyz = np.vstack([pos_a, pos_b] if name == "right" else [pos_a, pos_b, ghost])
+        uv = cam.project(xyz) + rng.normal(0, noise_px, (len(f), 2))
+        area = np.pi / 4 * (0.08 * cam.f_px / cam.depth_m(xyz)) ** 2
+        o = np.argsort(f, kind="stable")
+        dets[name] = Detections(f[o], uv[o], area[o], np.ones(len(f)), np.zeros(len(f)),
+                                np.full(len(f), 30.0))
+    pts = stereo.match_frames(cams, dets["left"], dets["right"])
+    rays = stereo.detection_rays(cams, dets["left"], dets["right"])
+    res = tracking.track_points(pts, fps, hit + 70, rays=rays)
+    tr = res.track
+    sighted = ~tr.measured & np.isfinite(tr.xyz_meas_m[:, 0])
+    assert sighted.any()  # the old flight was carried on ...
+    assert tr.frame[sighted].max() < frames_b[0]  # ... but not into the new flight
+    new_shot = tr.shot[tr.frame == frames_b[10]][0]
+    mine = tr.shot == new_shot
+    assert set(frames_b[4:].tolist()) <= set(tr.frame[mine & tr.measured].tolist())
