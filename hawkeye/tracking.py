@@ -1149,7 +1149,6 @@ def _measured_frames(seg: _Segment) -> set[int]:
     return {r.frame for r in seg.rows if r.point >= 0 and not r.sighting}
 
 
-
 def _select_flights(segments: list[_Segment], store: dict, fps: float,
                     cfg: TrackerConfig) -> tuple[list[_Segment], list[_Segment]]:
     """Shuttle flights (overlaps resolved in favour of the longer track) and still segments."""

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
-from hawkeye import flight, stereo, tracking
+from hawkeye import flight, line_calls, stereo, tracking
 from hawkeye.benchmarks.tracking import score, synthetic_detections, synthetic_match
 from hawkeye.records import Detections, Points3D
 from hawkeye.simulate import make_rig
@@ -429,7 +431,9 @@ def _one_camera_at_the_end(seed, hide_s=0.2, clutter=6):
     v0 = np.array([rng.uniform(-2, 2), rng.uniform(15, 19), rng.uniform(4, 8)])
     _, _, _, t_land = flight.integrate_until_floor(p0, v0)
     frames = np.arange(int(t_land * fps))
-    truth, _ = flight.integrate(p0, v0, frames / fps)
+    cork, vel = flight.integrate(p0, v0, frames / fps)
+    # what the cameras see: the blob centroid, behind the cork along the flight
+    truth = cork - flight.blob_offset_m() * vel / np.linalg.norm(vel, axis=1, keepdims=True)
     hidden = frames >= frames[-1] - hide_s * fps
     dets = {}
     for name, cam in cams.items():
@@ -446,12 +450,16 @@ def _one_camera_at_the_end(seed, hide_s=0.2, clutter=6):
                                 np.zeros(len(f)), np.full(len(f), 30.0))
     pts = stereo.match_frames(cams, dets["left"], dets["right"])
     rays = stereo.detection_rays(cams, dets["left"], dets["right"])
-    return cams, fps, frames, truth, hidden, pts, rays, noise_px
+    contact_xy = flight.integrate(p0, v0, [t_land])[0][0, :2]
+    return SimpleNamespace(cams=cams, fps=fps, frames=frames, truth=truth, hidden=hidden,
+                           pts=pts, rays=rays, noise_px=noise_px, contact_xy=contact_xy)
 
 
 @pytest.mark.parametrize("seed", [40, 41, 42])
 def test_one_camera_carries_a_flight_to_the_floor(seed):
-    cams, fps, frames, truth, hidden, pts, rays, noise_px = _one_camera_at_the_end(seed)
+    m = _one_camera_at_the_end(seed)
+    cams, fps, frames, truth, hidden, pts, rays = (m.cams, m.fps, m.frames, m.truth, m.hidden,
+                                                   m.pts, m.rays)
     n = len(frames) + 10
     with_rays = tracking.track_points(pts, fps, n, rays=rays).track
     without = tracking.track_points(pts, fps, n).track
@@ -464,7 +472,7 @@ def test_one_camera_carries_a_flight_to_the_floor(seed):
     assert np.isnan(with_rays.uv_left[rows]).all()
     true_uv = cams["right"].project(truth[with_rays.frame[rows]])
     # the shuttle's own detections, not clutter: within 5 sigma of the centroid noise
-    assert np.abs(with_rays.uv_right[rows] - true_uv).max() < 5 * noise_px
+    assert np.abs(with_rays.uv_right[rows] - true_uv).max() < 5 * m.noise_px
     # across its ray a sighting is as good as the right camera's pixel; the filter's depth
     # comes from the flight, which stays within a centimetre or two over 0.2 s
     err = np.linalg.norm(with_rays.xyz_m[rows] - truth[with_rays.frame[rows]], axis=1)
@@ -478,12 +486,28 @@ def test_one_camera_carries_a_flight_to_the_floor(seed):
     assert sigmas[:2] == pytest.approx([across, across], rel=1e-6)
 
 
+def test_a_landing_seen_by_one_camera_is_called_from_the_sightings():
+    for seed in (45, 46):
+        m = _one_camera_at_the_end(seed)
+        assert m.truth[m.hidden][0, 2] > 0.9  # stereo alone ends ~1 m up, 0.2 s to the floor
+        rows = {}
+        for name, rays in (("rays", m.rays), ("stereo only", None)):
+            res = tracking.track_points(m.pts, m.fps, len(m.frames) + 10, rays=rays)
+            calls = line_calls.judge_match(res.track, res.shots, "singles", m.fps)
+            rows[name] = calls.landings.iloc[-1]
+        assert rows["stereo only"].status == "lost"  # too far to extrapolate
+        got = rows["rays"]
+        assert got.status == "landed" and got.extrapolated_s < 0.02
+        err = np.hypot(*(np.array([got.x_m, got.y_m]) - m.contact_xy))
+        assert err < 3 * got.sigma_m + 0.003, (err, got.sigma_m)
+
+
 def test_sightings_do_not_start_or_feed_a_short_track():
-    cams, fps, frames, truth, hidden, pts, rays, _ = _one_camera_at_the_end(43)
-    few = pts.select(pts.frame >= frames[~hidden][-1] - 5)  # 6 triangulated points only
-    track = tracking.track_points(few, fps, len(frames) + 10, rays=rays).track
+    m = _one_camera_at_the_end(43)
+    few = m.pts.select(m.pts.frame >= m.frames[~m.hidden][-1] - 5)  # 6 triangulated points
+    track = tracking.track_points(few, m.fps, len(m.frames) + 10, rays=m.rays).track
     assert np.all(track.measured | ~np.isfinite(track.xyz_meas_m[:, 0]))
-    alone = tracking.track_points(Points3D.empty(), fps, len(frames), rays=rays).track
+    alone = tracking.track_points(Points3D.empty(), m.fps, len(m.frames), rays=m.rays).track
     assert len(alone) == 0
 
 
