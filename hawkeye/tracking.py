@@ -82,6 +82,10 @@ class TrackerConfig:
         than max_skim_s is not a flight (a foot, a shuttle pushed along the floor): a
         shuttle falls through the last 15 cm in ~0.06 s even on a flat drive.
     flight_check_s : a track's first points over this long must fit one drag flight.
+    min_image_motion_px : a flight's triangulated points move at least this far (raw
+        pixels, the diagonal of their bounding box) in one camera's image: a track that
+        stays put in both images is a fixed thing (the net tape, a logo) whose depth wanders
+        along the line of sight, metres on a short baseline, and so seems to fly.
     min_flight_s, slow_flight_speed_mps, min_slow_flight_s : a track that no other flight
         adjoins (within max_coast_s) needs measured points over at least min_flight_s
         (min_slow_flight_s if never faster than slow_flight_speed_mps) to count as a flight;
@@ -125,6 +129,7 @@ class TrackerConfig:
     skim_height_m: float = 0.15
     max_skim_s: float = 0.08
     flight_check_s: float = 0.25
+    min_image_motion_px: float = 10.0
     min_flight_s: float = 0.06
     meet_slack_m: float = 0.3
     slow_flight_speed_mps: float = 5.0
@@ -1126,6 +1131,8 @@ def _is_flight(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bo
     The first point or two may belong to the flight before a hit: then they are dropped."""
     if _max_speed(seg) < cfg.min_flight_speed_mps:
         return False
+    if _image_motion_px(seg.rows, store) < cfg.min_image_motion_px:
+        return False
     # a single camera's sightings carry a flight on, they do not make one: only the
     # triangulated points decide which tracks are flights (also in _solid, _drop_lone_glimpses)
     t, xyz, cov = _measured(seg.rows, store, sightings=False)
@@ -1142,6 +1149,18 @@ def _is_flight(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bo
             seg.rows = [r for r in seg.rows if r.frame >= t[k0]]
             return True
     return False
+
+
+def _image_motion_px(rows: list[_Row], store: dict) -> float:
+    """How far a track's triangulated points move in the images: the larger camera's
+    diagonal of their pixels' bounding box (inf where neither camera's pixels are known)."""
+    ids = [r.point for r in rows if r.point >= 0 and not r.sighting]
+    moved = []
+    for column in (3, 4):  # the store's uv_left, uv_right
+        uv = np.array([store[i][column] for i in ids], float).reshape(-1, 2)
+        if len(uv) and np.isfinite(uv).all():
+            moved.append(float(np.hypot(*np.ptp(uv, axis=0))))
+    return max(moved) if moved else float("inf")
 
 
 def _measured_frames(seg: _Segment) -> set[int]:
@@ -1497,7 +1516,7 @@ def _track_rows(rallies: list[list[_Flight]], store: dict, fps: float,
                 xs.append(row.x)
                 m = row.point >= 0
                 _, xyz, cov, ul, ur = store[row.point] if m else (0, nan3, nan33, nan2, nan2)
-                meas.append(m and bool(np.isfinite(ul).all() and np.isfinite(ur).all()))
+                meas.append(m and not row.sighting)
                 uvl.append(ul)
                 uvr.append(ur)
                 xyzm.append(xyz)

@@ -20,8 +20,8 @@ def _points_of_flight(p0, v0, frames, rng, sigma_m=0.005):
     n = len(frames)
     cov = np.tile(np.eye(3) * sigma_m**2, (n, 1, 1))
     meas = pos + rng.normal(0, sigma_m, (n, 3))
-    return pos, Points3D(frames.astype(int), meas, cov, np.zeros((n, 2)), np.zeros((n, 2)),
-                         np.zeros(n))
+    unknown = np.full((n, 2), np.nan)  # pixels not simulated
+    return pos, Points3D(frames.astype(int), meas, cov, unknown, unknown.copy(), np.zeros(n))
 
 
 def test_propagate_matches_the_flight_integrator():
@@ -129,8 +129,8 @@ def test_hits_are_found_within_one_frame(seed):
     n = len(frames)
     sigma = 0.006
     pts = Points3D(frames, pos + rng.normal(0, sigma, (n, 3)),
-                   np.tile(np.eye(3) * sigma**2, (n, 1, 1)), np.zeros((n, 2)),
-                   np.zeros((n, 2)), np.zeros(n))
+                   np.tile(np.eye(3) * sigma**2, (n, 1, 1)), np.full((n, 2), np.nan),
+                   np.full((n, 2), np.nan), np.zeros(n))
     res = tracking.track_points(pts, FPS, int(frames[-1]) + 5)
     assert len(res.shots) == 2, res.shots
     assert abs(res.shots.hit_frame[1] - hit_frame) <= 1.0
@@ -156,8 +156,8 @@ def test_hits_are_timed_in_the_metric_of_the_points_errors():
         frames, pos, hit_frame = _hit_match(rng, t_hit, v_in, v_out)
         n = len(frames)
         noise = rng.multivariate_normal(np.zeros(3), cov, n)
-        pts = Points3D(frames, pos + noise, np.tile(cov, (n, 1, 1)), np.zeros((n, 2)),
-                       np.zeros((n, 2)), np.zeros(n))
+        pts = Points3D(frames, pos + noise, np.tile(cov, (n, 1, 1)), np.full((n, 2), np.nan),
+                       np.full((n, 2), np.nan), np.zeros(n))
         res = tracking.track_points(pts, FPS, int(frames[-1]) + 5)
         found = np.asarray(res.shots.hit_frame, float)[1:]
         errors.append(np.min(np.abs(found - hit_frame)) if len(found) else np.inf)
@@ -205,8 +205,8 @@ def test_rallies_split_where_the_shuttle_lies_still():
         still_frames = np.arange(start + n_fly, start + n_fly + 60)
         k = len(still_frames)
         still = Points3D(still_frames, rest + rng.normal(0, 0.005, (k, 3)),
-                         np.tile(np.eye(3) * 0.005**2, (k, 1, 1)), np.zeros((k, 2)),
-                         np.zeros((k, 2)), np.zeros(k))
+                         np.tile(np.eye(3) * 0.005**2, (k, 1, 1)), np.full((k, 2), np.nan),
+                         np.full((k, 2), np.nan), np.zeros(k))
         parts += [pts, still]
         start += 150
     res = tracking.track_points(Points3D.concat(parts), FPS, start)
@@ -293,8 +293,8 @@ def test_a_track_skimming_the_floor_is_not_a_flight():
     def track(frames, xyz, sigma_m):
         k = len(frames)
         return Points3D(frames, xyz + rng.normal(0, sigma_m, (k, 3)),
-                        np.tile(np.eye(3) * sigma_m**2, (k, 1, 1)), np.zeros((k, 2)),
-                        np.zeros((k, 2)), np.zeros(k))
+                        np.tile(np.eye(3) * sigma_m**2, (k, 1, 1)), np.full((k, 2), np.nan),
+                        np.full((k, 2), np.nan), np.zeros(k))
 
     lying = track(np.arange(n_fly, n_fly + 60), np.tile(rest, (60, 1)), 0.005)
     start, n = n_fly + 120, 10
@@ -321,8 +321,8 @@ def test_a_glimpse_does_not_start_a_rally():
     def track(frames, xyz, sigma_m=0.01):
         k = len(frames)
         return Points3D(frames, xyz + rng.normal(0, sigma_m, (k, 3)),
-                        np.tile(np.eye(3) * sigma_m**2, (k, 1, 1)), np.zeros((k, 2)),
-                        np.zeros((k, 2)), np.zeros(k))
+                        np.tile(np.eye(3) * sigma_m**2, (k, 1, 1)), np.full((k, 2), np.nan),
+                        np.full((k, 2), np.nan), np.zeros(k))
 
     hit, p0, v0 = 30, np.array([0.5, -2.6, 1.0]), np.array([-0.5, 9.0, 7.0])
     n_fly = int(flight.integrate_until_floor(p0, v0)[3] * FPS)
@@ -546,3 +546,31 @@ def test_sightings_stop_where_the_next_flight_starts():
     new_shot = tr.shot[tr.frame == frames_b[10]][0]
     mine = tr.shot == new_shot
     assert set(frames_b[4:].tolist()) <= set(tr.frame[mine & tr.measured].tolist())
+
+
+def test_a_fixed_thing_whose_depth_wanders_is_not_a_flight():
+    """The net tape seen by a binocular rig: its pixels stay put in the left image and
+    drift 6 px in the right one (a changing disparity, as a flickering edge gives), so
+    its triangulated point slides metres along the line of sight, fast enough to pass
+    for a flight. It does not move in either image: no flight."""
+    rng = np.random.default_rng(8)
+    cams = make_rig("binocular", (1280, 720), rng)
+    fps, n = 120.0, 14
+    tape = np.array([[1.8, 0.0, 1.53]])
+    frames = np.arange(20, 20 + n)
+    uv_l = cams["left"].project(tape) + rng.normal(0, 0.3, (n, 2))
+    uv_r = cams["right"].project(tape) + rng.normal(0, 0.3, (n, 2))
+    uv_r[:, 0] += np.linspace(-3.0, 3.0, n)
+    area = np.full(n, 30.0)
+    ones = np.ones(n)
+    left = Detections(frames, uv_l, area, ones, 0 * ones, 30 * ones)
+    right = Detections(frames, uv_r, area, ones, 0 * ones, 30 * ones)
+    pts = stereo.match_frames(cams, left, right)
+    assert len(pts) >= n - 1
+    slide = np.linalg.norm(pts.xyz_m[-1] - pts.xyz_m[0])
+    assert slide > 1.0  # metres along the line of sight in 0.11 s: "fast"
+    res = tracking.track_points(pts, fps, 60)
+    assert len(res.track) == 0 and len(res.shots) == 0
+    # without the image-motion test its physics alone let it pass as a flight
+    blind = tracking.TrackerConfig(min_image_motion_px=0.0)
+    assert len(tracking.track_points(pts, fps, 60, blind).shots) == 1

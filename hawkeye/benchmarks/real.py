@@ -268,14 +268,15 @@ def gate_rows(cams: dict, det: dict[str, Detections], labels: dict, fps: float,
               n_frames: int, offset: int) -> dict:
     """The cached candidates matched (right renumbered by ``offset``) and tracked under the
     constant OTHER_GATES: frames with a 3D point and the tracker's pixels vs the labels."""
-    from hawkeye.stereo import StereoConfig, match_frames, shift_right_frames
+    from hawkeye.stereo import StereoConfig, detection_rays, match_frames, shift_right_frames
     from hawkeye.tracking import track_points
 
     row = {}
     right = shift_right_frames(det["right"], offset)
     for name, gate in OTHER_GATES.items():
         pts = match_frames(cams, det["left"], right, StereoConfig(**gate))
-        track = track_points(pts, fps, n_frames).track
+        rays = detection_rays(cams, det["left"], right, StereoConfig(**gate))
+        track = track_points(pts, fps, n_frames, rays=rays).track
         traj = pd.DataFrame({"frame": track.frame.astype(int),
                              "u_left": track.uv_left[:, 0], "v_left": track.uv_left[:, 1],
                              "u_right": track.uv_right[:, 0], "v_right": track.uv_right[:, 1]})
