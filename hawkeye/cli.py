@@ -54,9 +54,10 @@ def process(
     replay: Annotated[bool, typer.Option(help="also write the replay video")] = True,
     start_frame: Annotated[int, typer.Option(help="first left-stream frame processed")] = 0,
     max_frames: Annotated[int, typer.Option(help="frames processed (0: to the end)")] = 0,
-    decoder: Annotated[str, typer.Option(
+    decoder: Annotated[str | None, typer.Option(
         help="grey frames from 'opencv' (BGR then grey) or 'pyav' (the decoder's luma"
-             " plane: faster, grey levels 1-2 apart)")] = "opencv",
+             " plane: faster, grey levels 1-2 apart) [default: the pipeline's,"
+             " PipelineConfig.decoder]")] = None,
 ) -> None:
     """Process a match: track the shuttle, call the landings, write the report.
 
@@ -64,10 +65,11 @@ def process(
     from hawkeye.pipeline import PipelineConfig, print_summary, process_match_with_progress
     from hawkeye.video import DECODERS
 
-    if decoder not in DECODERS:
+    if decoder is not None and decoder not in DECODERS:
         raise typer.BadParameter(f"one of {', '.join(DECODERS)}", param_hint="--decoder")
     config = PipelineConfig(replay_video=replay, start_frame=start_frame,
-                            max_frames=max_frames or None, decoder=decoder)
+                            max_frames=max_frames or None,
+                            decoder=decoder or PipelineConfig.decoder)
     result = process_match_with_progress(match, out, config)
     print_summary(result)
 
