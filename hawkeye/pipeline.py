@@ -47,10 +47,11 @@ class PipelineConfig:
     # each camera's decoding and detection runs in a worker: "processes" (both cores) or
     # "threads" (no start-up cost; they share Python's lock)
     workers: str = "processes"
-    # how frames become grey: "opencv" (BGR then grey) or "pyav" (the decoder's own luma
-    # plane, no colour conversion: 1.4x the pipeline's speed at 1080p, grey levels 1-2 apart,
-    # which flips marginal track decisions: see README; hawkeye.video.DECODERS)
-    decoder: str = "opencv"
+    # how frames become grey: "pyav" (the decoder's own luma plane stretched to full range,
+    # no colour conversion: 1.4x the pipeline's speed at 1080p) or "opencv" (OpenCV's BGR
+    # frames made grey: the same luma but for rounding, grey levels 1-2 apart, which flips
+    # marginal track decisions either way: see README; hawkeye.video.DECODERS)
+    decoder: str = "pyav"
 
 
 @dataclass(frozen=True)
