@@ -116,10 +116,10 @@ def rig_landmark_epipolar_px(cameras_path: Path) -> np.ndarray | None:
 
 
 def _match_batch(cams: dict[str, CameraModel], batch: tuple[list, list], st_cfg,
-                 parts: list[Points3D] | None) -> tuple[Points3D, Rays]:
+                 parts: list[Points3D] | None, rays: bool = True) -> tuple[Points3D, Rays]:
     """Stereo-match the buffered frames' detections in one vectorised call (the same
     points as frame by frame: pairs only form within a frame), then empty the buffer; the
-    points, and every detection as a single camera's ray."""
+    points, and (``rays``) every detection as a single camera's ray."""
     from hawkeye import stereo
     from hawkeye.records import Detections
 
@@ -127,12 +127,12 @@ def _match_batch(cams: dict[str, CameraModel], batch: tuple[list, list], st_cfg,
         return Points3D.empty(), Rays.empty()
     left, right = Detections.concat(batch[0]), Detections.concat(batch[1])
     pts = stereo.match_frames(cams, left, right, st_cfg)
-    rays = stereo.detection_rays(cams, left, right, st_cfg)
+    sightings = stereo.detection_rays(cams, left, right, st_cfg) if rays else Rays.empty()
     if len(pts) and parts is not None:
         parts.append(pts)
     batch[0].clear()
     batch[1].clear()
-    return pts, rays
+    return pts, sightings
 
 
 def _camera_jobs(match: Match, cams: dict[str, CameraModel], det_cfg, fps: float,
@@ -197,14 +197,14 @@ def detect_and_triangulate(
             batch[1].append(det_right)
             n += 1
             if len(batch[0]) >= STEREO_BATCH_FRAMES:
-                pts, rays = _match_batch(cams, batch, st_cfg, parts)
+                pts, rays = _match_batch(cams, batch, st_cfg, parts, on_points is not None)
                 t0 = _stage(timings, "stereo", t0)
                 if on_points is not None:
                     on_points(pts, first_left + n - 1, fps, rays)
                     t0 = time.perf_counter()
             if progress is not None and n % 30 == 0:
                 progress(n, total)
-        pts, rays = _match_batch(cams, batch, st_cfg, parts)
+        pts, rays = _match_batch(cams, batch, st_cfg, parts, on_points is not None)
         t0 = _stage(timings, "stereo", t0)
         if on_points is not None:
             on_points(pts, first_left + n - 1, fps, rays)
