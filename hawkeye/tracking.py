@@ -598,7 +598,7 @@ class ShuttleTracker:
         its flight run on through the buffered single-camera sightings (see
         ``TrackerConfig.mono_*``); trailing rows without a sighting are not kept."""
         cfg = self.cfg
-        if seg.n_measured < cfg.mono_min_points or not seg.rows:
+        if seg.n_measured < cfg.mono_min_points or not seg.rows or self._hit_after(seg):
             return
         last = seg.rows[-1]
         kf = _DragEKF(cfg)
@@ -626,6 +626,25 @@ class ShuttleTracker:
         while rows and rows[-1].point < 0:
             rows.pop()
         seg.rows += rows
+
+    def _hit_after(self, seg: _Segment) -> bool:
+        """Another track starts within mono_max_s after seg's last point, away from where
+        seg's flight would be then (outside gate_chi2): the shuttle was hit, and sightings in
+        between could belong to either flight."""
+        cfg, last = self.cfg, seg.rows[-1]
+        horizon = last.frame + cfg.mono_max_s * self.fps
+        for other in self.tracks + self.segments:
+            first = other.rows[0]
+            if other is seg or not last.frame < first.frame <= horizon or first.point < 0:
+                continue
+            x, F = _transition(last.x, (first.frame - last.frame) * self.dt, cfg)
+            P = F @ last.P @ F.T + _process_noise(last.x, (first.frame - last.frame) * self.dt,
+                                                   cfg)
+            z, R = self._measurement(first.point)
+            y = z - x[:3]
+            if float(y @ np.linalg.solve(P[:3, :3] + R, y)) > cfg.gate_chi2:
+                return True
+        return False
 
     def _sighting(self, kf: _DragEKF, frame: int, rays: Rays) -> int:
         """The single-camera sighting of this frame that the filter's prediction accepts

@@ -511,10 +511,11 @@ def test_sightings_do_not_start_or_feed_a_short_track():
     assert len(alone) == 0
 
 
-def test_sightings_stop_where_the_next_flight_starts():
+def test_sightings_do_not_carry_on_a_flight_that_was_hit():
     """A hit whose new flight is first seen 2 m away (the hitter hid its start): the old
-    flight's lost track is carried on by an object on its predicted path in one camera (a
-    racket, the worst case), but not into the frames of the new flight."""
+    flight's lost track could be carried on by an object on its predicted path in one
+    camera (a racket, the worst case); the new flight starting nearby says it was hit, so
+    no sighting carries it, and the new flight keeps its points."""
     rng = np.random.default_rng(44)
     cams = make_rig("wide", (1280, 720), rng)
     fps, noise_px = 120.0, 0.3
@@ -541,8 +542,11 @@ def test_sightings_stop_where_the_next_flight_starts():
     res = tracking.track_points(pts, fps, hit + 70, rays=rays)
     tr = res.track
     sighted = ~tr.measured & np.isfinite(tr.xyz_meas_m[:, 0])
-    assert sighted.any()  # the old flight was carried on ...
-    assert tr.frame[sighted].max() < frames_b[0]  # ... but not into the new flight
+    assert not sighted.any()
+    assert abs(res.shots.hit_frame[1] - (hit - 1)) <= 1.0  # B leaves from frame hit - 1
+    # without the new flight the same object does carry the old one on (the worst case)
+    alone = tracking.track_points(pts.select(pts.frame < hit), fps, hit + 70, rays=rays)
+    assert (~alone.track.measured & np.isfinite(alone.track.xyz_meas_m[:, 0])).any()
     new_shot = tr.shot[tr.frame == frames_b[10]][0]
     mine = tr.shot == new_shot
     assert set(frames_b[4:].tolist()) <= set(tr.frame[mine & tr.measured].tolist())
