@@ -96,7 +96,8 @@ class TrackerConfig:
         gate_chi2 continues the same shot: the track was lost, not hit.)
     mono_min_points, mono_max_s, mono_max_gap_frames, mono_gate_chi2, mono_along_sigma_m :
         a track with at least mono_min_points triangulated points that is lost (no point
-        for max_coast_s, no new track started near it) is carried on with one camera's
+        for max_coast_s, no new track started near it, none within mono_max_s away from
+        its path: a hit) is carried on with one camera's
         sightings (rays, :class:`~hawkeye.records.Rays`) for up to mono_max_s after its last
         triangulated point, bridging at most mono_max_gap_frames without one: in each frame
         the ray's point nearest the filter's prediction, inside mono_gate_chi2 (2 dof:
