@@ -323,6 +323,14 @@ def _transition(x: np.ndarray, dt_s: float, cfg: TrackerConfig) -> tuple[np.ndar
                               _JACOBIAN_EPS)
 
 
+def _predicted(x: np.ndarray, P: np.ndarray, dt_s: float, cfg: TrackerConfig
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """State (6,) and covariance (6, 6) of the flight from (x, P) dt_s later (or earlier:
+    dt_s < 0), with the process noise of |dt_s|."""
+    x_next, F = _transition(x, dt_s, cfg)
+    return x_next, F @ P @ F.T + _process_noise(x, abs(dt_s), cfg)
+
+
 @functools.lru_cache(maxsize=16)
 def _unit_process_noise(dt_s: float) -> np.ndarray:
     """(6, 6) white-noise-acceleration Q of dt_s seconds for a unit sigma (1 m/s^2):
@@ -448,7 +456,7 @@ class ShuttleTracker:
         self._quiet_frames = int(np.ceil(max(config.max_coast_s, _REST_AFTER_S) * self.fps)) + 1
         # the last frames' single-camera sightings, for a lost track's continuation (it is
         # lost max_coast_s after its last point, and carried on from there)
-        self._rays: deque[tuple[int, Rays]] = deque()
+        self._rays: deque[tuple[int, Rays | None]] = deque()
         self._rays_kept_frames = int(np.ceil(max(config.max_coast_s, config.mono_max_s)
                                              * self.fps)) + 2
 
@@ -474,7 +482,7 @@ class ShuttleTracker:
         return state
 
     def _keep_rays(self, frame: int, rays: Rays | None) -> None:
-        self._rays.append((frame, rays if rays is not None else Rays.empty()))
+        self._rays.append((frame, rays))  # None: no sightings in that frame
         while self._rays[0][0] < frame - self._rays_kept_frames:
             self._rays.popleft()
 
@@ -638,21 +646,19 @@ class ShuttleTracker:
             first = other.rows[0]
             if other is seg or not last.frame < first.frame <= horizon or first.point < 0:
                 continue
-            x, F = _transition(last.x, (first.frame - last.frame) * self.dt, cfg)
-            P = F @ last.P @ F.T + _process_noise(last.x, (first.frame - last.frame) * self.dt,
-                                                   cfg)
+            x, P = _predicted(last.x, last.P, (first.frame - last.frame) * self.dt, cfg)
             z, R = self._measurement(first.point)
             y = z - x[:3]
             if float(y @ np.linalg.solve(P[:3, :3] + R, y)) > cfg.gate_chi2:
                 return True
         return False
 
-    def _sighting(self, kf: _DragEKF, frame: int, rays: Rays) -> int:
+    def _sighting(self, kf: _DragEKF, frame: int, rays: Rays | None) -> int:
         """The single-camera sighting of this frame that the filter's prediction accepts
         (stored as a point, its id returned), or -1: the ray passing nearest the prediction
         within mono_gate_chi2, at a depth where its blob has a shuttle's size."""
         cfg = self.cfg
-        if not len(rays):
+        if rays is None or not len(rays):
             return -1
         p, P = kf.x[:3, 0], kf.P[:3, :3]
         depth = np.einsum("ij,ij->i", p - rays.origin_m, rays.dir_unit)
@@ -663,22 +669,24 @@ class ShuttleTracker:
         d, r = rays.dir_unit[k_ok], depth[k_ok]
         z = rays.origin_m[k_ok] + r[:, None] * d
         cov = sighting_cov(d, rays.sigma_rad[k_ok] * r, cfg.mono_along_sigma_m)
-        d2 = _mahalanobis2(z - p, P[None] + measurement_cov(cov, cfg))
+        R = measurement_cov(cov, cfg)
+        d2 = _mahalanobis2(z - p, P[None] + R)
         best = int(np.argmin(d2))
         if not d2[best] <= cfg.mono_gate_chi2:
             return -1
         k = int(k_ok[best])
         uv = [np.full(2, np.nan), np.full(2, np.nan)]
         uv[int(rays.camera[k])] = np.asarray(rays.uv_px[k], float)
-        return self._store_one(frame, z[best], cov[best], uv[0], uv[1])
+        return self._store_one(frame, z[best], cov[best], R[best], uv[0], uv[1])
 
-    def _store_one(self, frame: int, xyz: np.ndarray, cov: np.ndarray, uv_l: np.ndarray,
-                   uv_r: np.ndarray) -> int:
-        """Store a taken sighting as a point of its frame (released with its rally); its id."""
+    def _store_one(self, frame: int, xyz: np.ndarray, cov: np.ndarray, R: np.ndarray,
+                   uv_l: np.ndarray, uv_r: np.ndarray) -> int:
+        """Store a taken sighting (cov, and R its measurement covariance) as a point of its
+        frame (released with its rally); its id."""
         i = self._next_point
         self._next_point += 1
         self._store[i] = (frame, xyz.copy(), cov.copy(), uv_l, uv_r)
-        self._R[i] = measurement_cov(cov, self.cfg)
+        self._R[i] = R.copy()
         return i
 
     def _end_coasting_near(self, xyz: np.ndarray) -> None:
@@ -910,10 +918,9 @@ class ShuttleTracker:
         for back in range(1, self.cfg.init_gap_frames + 2):
             frame = first.frame - back
             ids = self._free_by_frame.get(frame, [])
-            x_b, F = _transition(x, -self.dt * back, self.cfg)
+            x_b, P_b = _predicted(x, P, -self.dt * back, self.cfg)
             if not np.all(np.isfinite(x_b)):
                 return
-            P_b = F @ P @ F.T + _process_noise(x, self.dt * back, self.cfg)
             best, best_d2 = -1, self.cfg.gate_chi2
             for i in ids:
                 z, R = self._measurement(i)

@@ -424,18 +424,24 @@ def not_shuttle_share(truth: VideoTruth, true_cams: dict[str, CameraModel], resu
     some camera the pixel used is more than tol_px from the true blob centroid's image (or
     there is no shuttle then). Unlike a 3D distance this does not count a right pairing whose
     depth is imprecise (a short baseline) as false."""
-    frames, xyz = _truth_with_rest(truth, n_frames)
-    where = {int(f): k for k, f in enumerate(frames)}
-    tr = result.track
-    m = np.flatnonzero(tr.measured)
+    m = np.flatnonzero(result.track.measured)
     if not len(m):
         return float("nan")
-    k = np.array([where.get(int(f), -1) for f in tr.frame[m]])
+    return float(np.mean(_off_shuttle(truth, true_cams, result.track, m, n_frames, tol_px)))
+
+
+def _off_shuttle(truth: VideoTruth, true_cams: dict[str, CameraModel], tr, rows: np.ndarray,
+                 n_frames: int, tol_px: float) -> np.ndarray:
+    """(len(rows),) bool: in some camera the track row's pixel (where it has one) is more
+    than tol_px from the true blob centroid's image, or there is no shuttle then."""
+    frames, xyz = _truth_with_rest(truth, n_frames)
+    where = {int(f): k for k, f in enumerate(frames)}
+    k = np.array([where.get(int(f), -1) for f in tr.frame[rows]])
     far = k < 0
-    for cam, uv in ((true_cams["left"], tr.uv_left[m]), (true_cams["right"], tr.uv_right[m])):
+    for cam, uv in ((true_cams["left"], tr.uv_left[rows]), (true_cams["right"], tr.uv_right[rows])):
         d = np.linalg.norm(cam.project(xyz[np.maximum(k, 0)]) - uv, axis=1)
-        far |= d > tol_px
-    return float(np.mean(far))
+        far |= np.isfinite(uv[:, 0]) & (d > tol_px)
+    return far
 
 
 def sightings_off_shuttle(truth: VideoTruth, true_cams: dict[str, CameraModel], result,
@@ -443,19 +449,11 @@ def sightings_off_shuttle(truth: VideoTruth, true_cams: dict[str, CameraModel], 
     """The track's single-camera sightings (rows with one camera's pixel and no triangulated
     point): how many, and the share whose pixel is more than tol_px from the shuttle's true
     image in that camera (or that come when there is no shuttle)."""
-    frames, xyz = _truth_with_rest(truth, n_frames)
-    where = {int(f): k for k, f in enumerate(frames)}
     tr = result.track
     rows = np.flatnonzero(~tr.measured.astype(bool) & np.isfinite(tr.xyz_meas_m[:, 0]))
     if not len(rows):
         return 0, float("nan")
-    k = np.array([where.get(int(f), -1) for f in tr.frame[rows]])
-    far = k < 0
-    for cam, uv in ((true_cams["left"], tr.uv_left[rows]), (true_cams["right"], tr.uv_right[rows])):
-        used = np.isfinite(uv[:, 0])
-        d = np.linalg.norm(cam.project(xyz[np.maximum(k, 0)]) - uv, axis=1)
-        far |= used & (d > tol_px)
-    return len(rows), float(np.mean(far))
+    return len(rows), float(np.mean(_off_shuttle(truth, true_cams, tr, rows, n_frames, tol_px)))
 
 
 def observable_hits(truth: VideoTruth, margin_frames: int = 3) -> list:
