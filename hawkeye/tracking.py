@@ -41,6 +41,7 @@ from dataclasses import dataclass, field, replace
 import numba
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
+from scipy.optimize import brentq
 from scipy.stats import chi2
 
 from hawkeye import flight
@@ -105,6 +106,8 @@ class TrackerConfig:
         Near the floor one camera's view is often blocked by a player, or the shuttle's blob
         merges with one. Sightings carry a flight on; they never decide that a track is a
         flight, and a hit's new flight takes the frames from its start (``_resplit``).
+    backward_points : a new track takes up to this many earlier free points that its
+        flight, run backwards, predicts.
     hit_window_frames : frames on each side of a hit whose points fit the two flights.
     hit_search_frames : how far the split between the flights may move from the track break.
     substep_s : RK4 step of the motion model.
@@ -141,6 +144,7 @@ class TrackerConfig:
     mono_max_gap_frames: int = 3
     mono_gate_chi2: float = CHI2_2DOF_999
     mono_along_sigma_m: float = 10.0
+    backward_points: int = 3
     hit_window_frames: int = 10
     hit_search_frames: int = 2
     substep_s: float = 0.01
@@ -912,29 +916,44 @@ class ShuttleTracker:
 
     def _extend_backwards(self, seg: _Segment) -> None:
         """Prepend earlier free points that the new track's flight, run backwards, predicts
-        (the first frames of a flight are often missed while the chain is being built)."""
+        (the first frames of a flight are often missed while the chain is being built), up
+        to backward_points of them, each gap at most init_gap_frames."""
         first = seg.rows[0]
         x, P = first.x.copy(), first.P.copy()
+        for _ in range(self.cfg.backward_points):
+            found = self._point_before(first.frame, x, P)
+            if found is None:
+                return
+            frame, best, x_b, P_b = found
+            z, R = self._measurement(best)
+            gain = P_b[:, :3] @ np.linalg.inv(P_b[:3, :3] + R)
+            x = x_b + gain @ (z - x_b[:3])
+            P = P_b - gain @ P_b[:3, :]
+            gap = [_Row(f, x_b, -1, P_b) for f in range(frame + 1, first.frame)]
+            seg.rows[:0] = [_Row(frame, x.copy(), best, P.copy())] + gap
+            self._taken.add(best)
+            first = seg.rows[0]
+
+    def _point_before(self, frame0: int, x: np.ndarray, P: np.ndarray):
+        """The free point nearest (Mahalanobis, inside the gate) to the state (x, P) at
+        frame0 run backwards, in the first of the init_gap_frames + 1 frames before it that
+        has one: (frame, point id, predicted x, predicted P), or None."""
         for back in range(1, self.cfg.init_gap_frames + 2):
-            frame = first.frame - back
-            ids = self._free_by_frame.get(frame, [])
             x_b, P_b = _predicted(x, P, -self.dt * back, self.cfg)
             if not np.all(np.isfinite(x_b)):
-                return
+                return None
             best, best_d2 = -1, self.cfg.gate_chi2
-            for i in ids:
+            for i in self._free_by_frame.get(frame0 - back, []):
+                if i in self._taken:
+                    continue
                 z, R = self._measurement(i)
                 y = z - x_b[:3]
                 d2 = float(y @ np.linalg.solve(P_b[:3, :3] + R, y))
                 if d2 <= best_d2:
                     best, best_d2 = i, d2
-            if best < 0:
-                continue
-            gap = [_Row(f, x_b, -1, P_b) for f in range(frame + 1, first.frame)]
-            seg.rows[:0] = [_Row(frame, x_b, best, P_b)] + gap
-            self._taken.add(best)
-            first, x, P = seg.rows[0], x_b, P_b
-            return
+            if best >= 0:
+                return frame0 - back, best, x_b, P_b
+        return None
 
     # -- end --------------------------------------------------------------------------------
 
@@ -999,7 +1018,8 @@ class ShuttleTracker:
                 continue
             if s in self.tracks or _is_still(s, self._store, fps, cfg):
                 return False
-            if ((spans or first <= cut + cfg.max_coast_s * fps + 1) and _solid(s, fps, cfg)
+            near = spans or first <= cut + cfg.max_coast_s * fps + 1
+            if (near and _solid(s, self._store, fps, cfg)
                     and _is_flight(replace(s, rows=list(s.rows)), self._store, fps, cfg)):
                 return False
         return True
@@ -1132,6 +1152,25 @@ def _continues(a: _Segment, b: _Segment, store: dict, fps: float, cfg: TrackerCo
     return checked > 0
 
 
+def _one_flight_across(a: _Segment, b: _Segment, store: dict, fps: float,
+                       cfg: TrackerConfig) -> bool:
+    """b is a's flight seen again after a gap longer than max_coast_s (out of the picture
+    above the cameras, behind a player): a's last and b's first flight_check_s of
+    triangulated points lie on one drag flight (:func:`_one_flight`)."""
+    ta, xa, ca = _measured(a.rows, store, sightings=False)
+    tb, xb, cb = _measured(b.rows, store, sightings=False)
+    if not len(ta) or not len(tb) or tb[0] - ta[-1] <= cfg.max_coast_s * fps:
+        return False
+    span = cfg.flight_check_s * fps
+    near_a, near_b = ta >= ta[-1] - span, tb <= tb[0] + span
+    if near_a.sum() < cfg.init_frames or near_b.sum() < cfg.init_frames:
+        return False
+    t = np.concatenate([ta[near_a], tb[near_b]])
+    state0 = next(r.x for r in a.rows if r.frame == int(t[0]))
+    return _one_flight(t, np.concatenate([xa[near_a], xb[near_b]]),
+                       np.concatenate([ca[near_a], cb[near_b]]), state0, fps, cfg)
+
+
 @functools.lru_cache(maxsize=256)
 def _chi2_999(dof: int) -> float:
     """99.9 % quantile of chi-square with dof degrees of freedom."""
@@ -1218,24 +1257,66 @@ def _select_flights(segments: list[_Segment], store: dict, fps: float,
             kept.append(seg)
             taken |= _measured_frames(seg)
     kept.sort(key=lambda s: s.rows[0].frame)
-    return _drop_lone_glimpses(kept, fps, cfg), stills
+    return _drop_lone_glimpses(kept, store, fps, cfg), stills
 
 
-def _solid(seg: _Segment, fps: float, cfg: TrackerConfig) -> bool:
-    """Long enough to count as a flight on its own (see _drop_lone_glimpses)."""
+def _solid(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bool:
+    """Long enough to count as a flight on its own (see _drop_lone_glimpses). Slow tracks
+    must be longer: slow by the filter's speed, or because motion no faster than
+    slow_flight_speed_mps explains the points (on a short baseline the depth noise makes a
+    racket raised for the serve seem to fly at several m/s)."""
     n = sum(r.point >= 0 and not r.sighting for r in seg.rows)
-    slow = _max_speed(seg) < cfg.slow_flight_speed_mps
-    return n >= (cfg.min_slow_flight_s if slow else cfg.min_flight_s) * fps
+    if n >= cfg.min_slow_flight_s * fps:
+        return True
+    if n < cfg.min_flight_s * fps:
+        return False
+    if _max_speed(seg) < cfg.slow_flight_speed_mps:
+        return False
+    t, xyz, cov = _measured(seg.rows, store, sightings=False)
+    return not _slow_motion_fits(t / fps, xyz, measurement_cov(cov, cfg),
+                                 cfg.slow_flight_speed_mps)
 
 
-def _drop_lone_glimpses(flights: list[_Segment], fps: float,
+def _slow_motion_fits(t_s: np.ndarray, xyz_m: np.ndarray, cov_m2: np.ndarray,
+                      max_speed_mps: float) -> bool:
+    """Points (K, 3) at times t_s (K,) with covariances (K, 3, 3) lie on a straight line
+    travelled at no more than max_speed_mps: the weighted least-squares chi-square with the
+    speed so bounded is within the 99.9 % quantile of its 3K - 6 degrees of freedom.
+
+    The line x = p + v (t - mean t) is linear in (p, v); profiling out p leaves
+    chi2(v) = chi2_min + (v - v_hat)' F (v - v_hat), minimised over |v| <= max_speed_mps
+    by the trust-region secular equation (Nocedal & Wright 4.3)."""
+    if len(t_s) < 3:
+        return True
+    W = np.linalg.inv(cov_m2)
+    tau = t_s - t_s.mean()
+    n_pp, n_pv, n_vv = W.sum(0), np.einsum("k,kij->ij", tau, W), np.einsum("k,kij->ij", tau**2, W)
+    b_p, b_v = np.einsum("kij,kj->i", W, xyz_m), np.einsum("k,kij,kj->i", tau, W, xyz_m)
+    theta = np.linalg.solve(np.block([[n_pp, n_pv], [n_pv, n_vv]]), np.r_[b_p, b_v])
+    res = xyz_m - theta[:3] - tau[:, None] * theta[3:]
+    chi2_min = float(np.einsum("ki,kij,kj->", res, W, res))
+    fisher = n_vv - n_pv @ np.linalg.solve(n_pp, n_pv)
+    lam, q = np.linalg.eigh(fisher)
+    u = q.T @ theta[3:]
+    if np.linalg.norm(u) > max_speed_mps:
+        def excess(mu: float) -> float:
+            return float(np.linalg.norm(lam * u / (lam + mu))) - max_speed_mps
+        hi = 1.0
+        while excess(hi) > 0:
+            hi *= 10.0
+        mu = brentq(excess, 0.0, hi)
+        chi2_min += float(np.sum(lam * (u - lam * u / (lam + mu)) ** 2))
+    return chi2_min <= _chi2_999(3 * len(t_s) - 6)
+
+
+def _drop_lone_glimpses(flights: list[_Segment], store: dict, fps: float,
                         cfg: TrackerConfig) -> list[_Segment]:
     """Drop short tracks that no longer flight adjoins (ends within max_coast_s of it, where
     the shuttle could have got to in the gap), or that sit between two flights which meet
     each other: a few points of a hand, a head or a racket fit a drag flight as well as a
     shuttle's. Slow tracks must be longer (min_slow_flight_s),
     long enough for gravity to bend them visibly."""
-    strong = [s for s in flights if _solid(s, fps, cfg)]
+    strong = [s for s in flights if _solid(s, store, fps, cfg)]
     reach = cfg.max_coast_s * fps
 
     def meets(end: _Row, start: _Row) -> bool:
@@ -1261,7 +1342,8 @@ def _drop_lone_glimpses(flights: list[_Segment], fps: float,
             return False
         a = max(before, key=lambda o: o.rows[-1].frame)
         b = min(after, key=lambda o: o.rows[0].frame)
-        return meets(_last_triangulated(a), b.rows[0])
+        return meets(_last_triangulated(a), b.rows[0]) or _one_flight_across(a, b, store,
+                                                                              fps, cfg)
 
     return [s for s in flights if s in strong or (adjoins(s) and not bridged(s))]
 
@@ -1299,12 +1381,13 @@ def _group_rallies(
             continue
         gap_s = (seg.rows[0].frame - prev.rows[-1].frame) / fps if prev else np.inf
         if prev is None or prev_still or gap_s > cfg.rally_gap_s:
-            if not _solid(seg, fps, cfg):
+            if not _solid(seg, store, fps, cfg):
                 # a glimpse adjoins only what comes after it: a server's hand or racket
                 # before the serve, a player after the landing; a rally starts with a flight
                 continue
             rallies.append([_Flight(list(seg.rows), seg.end)])
-        elif _continues(prev, seg, store, fps, cfg):
+        elif (_continues(prev, seg, store, fps, cfg)
+              or _one_flight_across(prev, seg, store, fps, cfg)):
             rallies[-1][-1].rows.extend(r for r in seg.rows if r.frame > prev.rows[-1].frame)
             rallies[-1][-1].end = seg.end
         else:

@@ -575,6 +575,79 @@ def test_a_fixed_thing_whose_depth_wanders_is_not_a_flight():
     assert slide > 1.0  # metres along the line of sight in 0.11 s: "fast"
     res = tracking.track_points(pts, fps, 60)
     assert len(res.track) == 0 and len(res.shots) == 0
-    # without the image-motion test its physics alone let it pass as a flight
-    blind = tracking.TrackerConfig(min_image_motion_px=0.0)
+    # without the image-motion test, and with a track this long needing no test of being
+    # too fast for a slow straight line (the other rule that catches it), it passes
+    blind = tracking.TrackerConfig(min_image_motion_px=0.0, min_slow_flight_s=0.06)
     assert len(tracking.track_points(pts, fps, 60, blind).shots) == 1
+
+
+def _line_of_sight_points(frames, xyz, rng, camera_m, along_m, across_m=0.003):
+    """Points seen by a short-baseline rig at camera_m: along_m depth error along the line
+    of sight, across_m across it (what stereo.triangulate's covariance says)."""
+    k = len(frames)
+    los = xyz - camera_m
+    los /= np.linalg.norm(los, axis=1, keepdims=True)
+    cov = across_m**2 * np.eye(3) + (along_m**2 - across_m**2) * np.einsum("ki,kj->kij", los, los)
+    noise = np.einsum("kij,kj->ki", np.linalg.cholesky(cov), rng.normal(size=(k, 3)))
+    unknown = np.full((k, 2), np.nan)
+    return Points3D(frames, xyz + noise, cov, unknown, unknown.copy(), np.zeros(k))
+
+
+def test_slow_straight_motion_is_told_apart_from_a_flight_despite_depth_noise():
+    """On a 0.7 m baseline 14 m away the depth error is 20 cm: a racket raised at 1 m/s
+    seems, frame to frame, to move at tens of m/s. A straight line at 5 m/s or less explains
+    its points; it does not explain a shuttle's at 12 m/s, nor one at rest at 6 m/s off."""
+    rng = np.random.default_rng(3)
+    camera = np.array([0.0, 16.0, 1.5])
+    t = np.arange(10) / 120.0
+    for speed, slow in ((1.0, True), (4.0, True), (12.0, False)):
+        fits = []
+        for _ in range(20):
+            xyz = np.array([0.2, 2.2, 1.4]) + np.outer(t, [0.0, 0.0, speed])
+            pts = _line_of_sight_points(np.arange(10), xyz, rng, camera, along_m=0.2)
+            fits.append(tracking._slow_motion_fits(t, pts.xyz_m, pts.cov_m2, 5.0))
+        assert np.mean(fits) >= 0.9 if slow else np.mean(fits) <= 0.1, (speed, fits)
+
+
+def test_a_racket_raised_before_the_serve_does_not_start_the_rally():
+    """Short baseline: the server's racket, raised slowly 20 frames before the serve, is
+    tracked for 10 frames that fit a drag flight and adjoin the serve; it must not become the
+    rally's first shot, and the serve is timed from its own first points."""
+    rng = np.random.default_rng(5)
+    fps, camera = 120.0, np.array([0.0, 16.0, 1.5])
+    hit_frame, p0, v0 = 60, np.array([0.2, 2.3, 1.0]), np.array([-0.5, -25.0, 12.0])
+    t_fly = np.arange(0, 60) / fps
+    serve_xyz, _ = flight.integrate(p0, v0, t_fly + 0.5 / fps)
+    serve = _line_of_sight_points(hit_frame + np.arange(60), serve_xyz, rng, camera, 0.05)
+    t = np.arange(10) / fps
+    racket_xyz = p0 + [0.0, 0.0, 0.5] + np.outer(t, [0.0, 0.3, 1.0])
+    racket = _line_of_sight_points(np.arange(30, 40), racket_xyz, rng, camera, 0.2)
+    res = tracking.track_points(Points3D.concat([racket, serve]), fps, 200)
+    assert res.shots.rally.tolist() == [1]
+    assert res.track.frame.min() >= hit_frame
+    assert abs(res.shots.hit_frame[0] - (hit_frame - 0.5)) <= 1.0
+
+
+def test_a_flight_out_of_the_picture_and_back_is_one_shot():
+    """Short baseline: a clear climbs out of the top of the picture for 0.75 s and comes
+    back down. One shot, no hit in the gap (the filter, coasting that long, no longer
+    gates the returning points; a drag flight through both sides does), and a player's hand
+    glimpsed just before the shuttle comes back, close enough to it to seem a hit, is not
+    the shuttle."""
+    rng = np.random.default_rng(9)
+    fps, camera = 120.0, np.array([0.0, -16.0, 1.5])
+    p0, v0 = np.array([0.5, -5.5, 1.2]), np.array([0.2, 14.0, 16.0])
+    frames = np.arange(int(flight.integrate_until_floor(p0, v0)[3] * fps))
+    pos, _ = flight.integrate(p0, v0, frames / fps)
+    seen = pos[:, 2] < 4.0
+    assert (~seen).sum() > 0.7 * fps  # long out of view: far beyond any coasting
+    clear = _line_of_sight_points(frames[seen], pos[seen], rng, camera, along_m=0.1)
+    back = frames[seen][frames[seen] > frames[~seen][0]][0]
+    hand_frames = np.arange(back - 25, back - 20)  # 5 frames: a glimpse
+    hand_xyz = pos[back] * [1, 1, 0] + [-0.6, 0.3, 1.0] + np.outer(
+        np.arange(5) / fps, [1.0, -3.0, 8.0])
+    hand = _line_of_sight_points(hand_frames, hand_xyz, rng, camera, along_m=0.1)
+    res = tracking.track_points(Points3D.concat([clear, hand]), fps, len(frames) + 60)
+    assert len(res.shots) == 1, res.shots
+    assert not np.isin(res.track.frame[res.track.measured], hand_frames).any()
+    assert res.track.frame.max() >= frames[seen][-1] - 1
