@@ -89,7 +89,8 @@ class TrackerConfig:
         along the line of sight, metres on a short baseline, and so seems to fly.
     min_flight_s, slow_flight_speed_mps, min_slow_flight_s : a track that no other flight
         adjoins (within max_coast_s) needs measured points over at least min_flight_s
-        (min_slow_flight_s if never faster than slow_flight_speed_mps) to count as a flight;
+        (min_slow_flight_s if never faster than slow_flight_speed_mps), and must not lie on
+        a straight line travelled at slow_flight_speed_mps or less, to count as a flight;
         adjoining also means the shuttle could have got from one track's end to the other's
         start: within both speeds times the gap plus meet_slack_m.
     rally_gap_s : tracks further apart in time than this belong to different rallies.
@@ -1257,20 +1258,63 @@ def _select_flights(segments: list[_Segment], store: dict, fps: float,
             kept.append(seg)
             taken |= _measured_frames(seg)
     kept.sort(key=lambda s: s.rows[0].frame)
-    return _drop_lone_glimpses(kept, store, fps, cfg), stills
+    return _drop_lone_glimpses(_absorb_flight_starts(kept, store, fps, cfg), store, fps,
+                               cfg), stills
+
+
+def _absorb_flight_starts(flights: list[_Segment], store: dict, fps: float,
+                          cfg: TrackerConfig) -> list[_Segment]:
+    """A glimpse (too short to stand alone) that ends within max_coast_s before a solid
+    flight starts, and that one drag flight fits together with that flight's first
+    flight_check_s (its first point or two may be something else), is that flight's start:
+    just after a hit the tracker often takes a point of the racket or the hitter's body,
+    loses the shuttle and finds it again a few frames later."""
+    out = []
+    for seg in flights:
+        if _solid(seg, store, fps, cfg):
+            out.append(seg)
+            continue
+        end = _last_triangulated(seg).frame
+        later = [o for o in flights if o is not seg and _solid(o, store, fps, cfg)
+                 and 0 < o.rows[0].frame - end <= cfg.max_coast_s * fps]
+        nxt = min(later, key=lambda o: o.rows[0].frame, default=None)
+        first = None if nxt is None else _start_of(seg, nxt, store, fps, cfg)
+        if first is None:
+            out.append(seg)
+            continue
+        nxt.rows[:0] = [r for r in seg.rows if first <= r.frame < nxt.rows[0].frame]
+        nxt.n_measured = sum(r.point >= 0 for r in nxt.rows)
+    return out
+
+
+def _start_of(glimpse: _Segment, flight_seg: _Segment, store: dict, fps: float,
+              cfg: TrackerConfig) -> int | None:
+    """The frame from which the glimpse's triangulated points and the flight's first
+    flight_check_s lie on one drag flight (the glimpse's first point or two may be left
+    out, as in _is_flight), or None."""
+    tg, xg, cg = _measured(glimpse.rows, store, sightings=False)
+    tf, xf, cf = _measured(flight_seg.rows, store, sightings=False)
+    near = tf <= tf[0] + cfg.flight_check_s * fps
+    states = {r.frame: r.x for r in glimpse.rows}
+    for k0 in range(min(3, len(tg) - 2)):
+        t = np.concatenate([tg[k0:], tf[near]])
+        if _one_flight(t, np.concatenate([xg[k0:], xf[near]]),
+                       np.concatenate([cg[k0:], cf[near]]), states[int(tg[k0])], fps, cfg):
+            return int(tg[k0])
+    return None
 
 
 def _solid(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bool:
-    """Long enough to count as a flight on its own (see _drop_lone_glimpses). Slow tracks
-    must be longer: slow by the filter's speed, or because motion no faster than
-    slow_flight_speed_mps explains the points (on a short baseline the depth noise makes a
-    racket raised for the serve seem to fly at several m/s)."""
+    """Long enough to count as a flight on its own (see _drop_lone_glimpses), and not a
+    slow straight motion: tracks the filter finds slow must be longer (min_slow_flight_s),
+    and no track that a straight line at slow_flight_speed_mps or less explains counts
+    (:func:`_slow_motion_fits`): a hand or a racket moving about, which on a short
+    baseline's depth noise seems to fly at several m/s; a slow flight long enough to stand
+    alone bends under gravity."""
     n = sum(r.point >= 0 and not r.sighting for r in seg.rows)
-    if n >= cfg.min_slow_flight_s * fps:
-        return True
     if n < cfg.min_flight_s * fps:
         return False
-    if _max_speed(seg) < cfg.slow_flight_speed_mps:
+    if n < cfg.min_slow_flight_s * fps and _max_speed(seg) < cfg.slow_flight_speed_mps:
         return False
     t, xyz, cov = _measured(seg.rows, store, sightings=False)
     return not _slow_motion_fits(t / fps, xyz, measurement_cov(cov, cfg),

@@ -552,7 +552,7 @@ def test_sightings_do_not_carry_on_a_flight_that_was_hit():
     assert set(frames_b[4:].tolist()) <= set(tr.frame[mine & tr.measured].tolist())
 
 
-def test_a_fixed_thing_whose_depth_wanders_is_not_a_flight():
+def test_a_fixed_thing_whose_depth_wanders_is_not_a_flight(monkeypatch):
     """The net tape seen by a binocular rig: its pixels stay put in the left image and
     drift 6 px in the right one (a changing disparity, as a flickering edge gives), so
     its triangulated point slides metres along the line of sight, fast enough to pass
@@ -575,9 +575,9 @@ def test_a_fixed_thing_whose_depth_wanders_is_not_a_flight():
     assert slide > 1.0  # metres along the line of sight in 0.11 s: "fast"
     res = tracking.track_points(pts, fps, 60)
     assert len(res.track) == 0 and len(res.shots) == 0
-    # without the image-motion test, and with a track this long needing no test of being
-    # too fast for a slow straight line (the other rule that catches it), it passes
-    blind = tracking.TrackerConfig(min_image_motion_px=0.0, min_slow_flight_s=0.06)
+    # the straight-line rule (_solid) catches it too; without both, its physics let it pass
+    monkeypatch.setattr(tracking, "_slow_motion_fits", lambda *args: False)
+    blind = tracking.TrackerConfig(min_image_motion_px=0.0)
     assert len(tracking.track_points(pts, fps, 60, blind).shots) == 1
 
 
@@ -651,3 +651,60 @@ def test_a_flight_out_of_the_picture_and_back_is_one_shot():
     assert len(res.shots) == 1, res.shots
     assert not np.isin(res.track.frame[res.track.measured], hand_frames).any()
     assert res.track.frame.max() >= frames[seen][-1] - 1
+
+
+def _segment_of(frames, xyz, v, store, sigma):
+    """A finished tracker segment through points xyz (K, 3) at frames, velocity v (K, 3),
+    its points added to store."""
+    seg = tracking._Segment(len(store), None, end="lost")
+    for f, x, vel in zip(frames, xyz, v, strict=True):
+        i = len(store)
+        store[i] = (int(f), x, np.eye(3) * sigma**2, np.full(2, np.nan), np.full(2, np.nan))
+        seg.rows.append(tracking._Row(int(f), np.r_[x, vel], i, np.eye(6) * sigma**2))
+    seg.n_measured = len(frames)
+    return seg
+
+
+def test_a_lost_start_of_the_new_flight_after_a_hit_is_kept():
+    """Just after a hit the tracker took a point of the racket, lost the shuttle after 5
+    frames and found it again 6 frames later: the glimpse between the old flight and the
+    new one, which meet, is the new flight's start, not a racket: one drag flight fits it
+    with what follows (its first, wrong, point left out)."""
+    rng = np.random.default_rng(4)
+    fps, sigma = 120.0, 0.006
+    frames, pos, hit_frame = _hit_match_at(fps, np.array([0.3, -4.0, 1.2]),
+                                           np.array([0.0, 12.0, 6.0]),
+                                           np.array([2.0, -14.0, 5.0]), 0.5, 80)
+    vel = np.gradient(pos, axis=0) * fps
+    xyz = pos + rng.normal(0, sigma, pos.shape)
+    first_after = int(frames[frames > hit_frame][0])
+    xyz[frames == first_after] += [0.0, 0.12, 0.0]  # the racket's point, not the shuttle's
+    store: dict = {}
+    before = frames < first_after
+    glimpse = (frames >= first_after) & (frames < first_after + 5)
+    found = frames >= first_after + 11
+    segs = [_segment_of(frames[m], xyz[m], vel[m], store, sigma)
+            for m in (before, glimpse, found)]
+    cfg = tracking.TrackerConfig()
+    flights, _ = tracking._select_flights(segs, store, fps, cfg)
+    assert len(flights) == 2
+    kept = [r.frame for r in flights[1].rows]
+    assert kept[0] == first_after + 1  # from the glimpse's second point on
+    # a glimpse that no drag flight fits with what follows (a racket moving across) goes
+    wrong = xyz.copy()
+    wrong[glimpse] += np.outer(np.arange(5), [0.0, 0.0, 0.04])
+    store = {}
+    parts = (before, glimpse, found)
+    segs = [_segment_of(frames[m], wrong[m], vel[m], store, sigma) for m in parts]
+    flights, _ = tracking._select_flights(segs, store, fps, cfg)
+    assert [f.rows[0].frame for f in flights] == [frames[0], first_after + 11]
+
+
+def _hit_match_at(fps, p0, v_in, v_out, t_hit_s, n_after):
+    """One flight hit back at t_hit_s (frames at fps): frames, positions and the hit frame."""
+    f1 = np.arange(1, int(np.floor(t_hit_s * fps)) + 1)
+    pos1, _ = flight.integrate(p0, v_in, f1 / fps)
+    p_hit, _ = flight.integrate(p0, v_in, [t_hit_s])
+    f2 = np.arange(f1[-1] + 1, f1[-1] + n_after)
+    pos2, _ = flight.integrate(p_hit[0], v_out, f2 / fps - t_hit_s)
+    return np.concatenate([f1, f2]), np.vstack([pos1, pos2]), t_hit_s * fps
