@@ -53,6 +53,7 @@ CHI2_2DOF_999 = 13.82  # ... with 2 (a single camera's sighting: across its ray 
 # A chain extension is tried (solved) unless |y|^2 > margin * gate * trace(S), a bound by
 # which its Mahalanobis distance is beyond the gate with room to spare for rounding.
 _GATE_BOUND_MARGIN = 1.0 + 1e-6
+_SETTLE_ITERATIONS = 20  # fit steps when a track's first, rough, state starts the fit
 _REST_AFTER_S = 1.0  # a flight's rest (the still track where it came to rest) starts within this
 
 
@@ -1178,15 +1179,18 @@ def _chi2_999(dof: int) -> float:
     return float(chi2.ppf(0.999, dof))
 
 
-def _one_flight(t_frames, xyz_m, cov_m2, state0, fps: float, cfg: TrackerConfig) -> bool:
+def _one_flight(t_frames, xyz_m, cov_m2, state0, fps: float, cfg: TrackerConfig,
+                iterations: int = 5) -> bool:
     """Measured points lie on one drag flight: the least-squares chi-square, for the nominal
-    or an extreme terminal speed, within the 99.9 % quantile of its degrees of freedom."""
+    or an extreme terminal speed, within the 99.9 % quantile of its degrees of freedom
+    (at most ``iterations`` Levenberg-Marquardt steps from state0 each)."""
     limit = _chi2_999(3 * len(t_frames) - 6)
     W = np.linalg.inv(measurement_cov(cov_m2, cfg))  # the same for every terminal speed
     lo, hi = flight.TERMINAL_SPEED_BOUNDS_MPS
     for vt in (cfg.terminal_speed_mps, lo, hi):
         model = _model_with_terminal_speed(cfg, vt)
-        c = _fit_flight_weighted(t_frames, xyz_m, W, t_frames[0], state0, fps, model)[1]
+        c = _fit_flight_weighted(t_frames, xyz_m, W, t_frames[0], state0, fps, model,
+                                 iterations)[1]
         if c <= limit:
             return True
     return False
@@ -1212,7 +1216,10 @@ def _is_flight(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bo
             window = t >= t[k0]
         if window.sum() < 3:
             return False
-        if _one_flight(t[window], xyz[window], cov[window], states[int(t[k0])], fps, cfg):
+        # a track's first state has the velocity of its first two points, metres per second
+        # off on a short baseline: the fit gets the steps to walk that back
+        if _one_flight(t[window], xyz[window], cov[window], states[int(t[k0])], fps, cfg,
+                       iterations=_SETTLE_ITERATIONS):
             seg.rows = [r for r in seg.rows if r.frame >= t[k0]]
             return True
     return False
@@ -1424,14 +1431,18 @@ def _group_rallies(
         if seg.rows[0].frame <= rest_until:  # jitter of the shuttle at rest, not a flight
             continue
         gap_s = (seg.rows[0].frame - prev.rows[-1].frame) / fps if prev else np.inf
-        if prev is None or prev_still or gap_s > cfg.rally_gap_s:
+        new_rally = prev is None or prev_still or gap_s > cfg.rally_gap_s
+        same_flight = not new_rally and (_continues(prev, seg, store, fps, cfg)
+                                         or _one_flight_across(prev, seg, store, fps, cfg))
+        if not new_rally and not same_flight:
+            new_rally = _landed_before(rallies[-1][-1], seg, store, fps, cfg)
+        if new_rally:
             if not _solid(seg, store, fps, cfg):
                 # a glimpse adjoins only what comes after it: a server's hand or racket
                 # before the serve, a player after the landing; a rally starts with a flight
                 continue
             rallies.append([_Flight(list(seg.rows), seg.end)])
-        elif (_continues(prev, seg, store, fps, cfg)
-              or _one_flight_across(prev, seg, store, fps, cfg)):
+        elif same_flight:
             rallies[-1][-1].rows.extend(r for r in seg.rows if r.frame > prev.rows[-1].frame)
             rallies[-1][-1].end = seg.end
         else:
@@ -1446,6 +1457,23 @@ def _group_rallies(
             prev, prev_still = rest, True
             rest_until = rest.rows[-1].frame
     return rallies
+
+
+def _landed_before(a: _Flight, b: _Segment, store: dict, fps: float, cfg: TrackerConfig
+                   ) -> bool:
+    """a's shuttle was on the floor before anything could have hit it on to b: the two
+    fitted flights come closest (:func:`_hit_between`) more than a frame after a's path, run
+    on from its last row, has taken the blob centroid below the floor (the rally ended
+    unseen: the shuttle landed out of sight or lying still too briefly to be seen still)."""
+    last, first_b = a.rows[-1], b.rows[0].frame
+    grid = np.arange(last.frame, first_b + 1, dtype=float)
+    with np.errstate(all="ignore"):
+        z = _curve(last.x, float(last.frame), grid, fps, cfg)[0, :, 2]
+    below = np.flatnonzero(z <= 0.0)
+    if not len(below):
+        return False
+    hit_frame = _hit_between(a, _Flight(list(b.rows), b.end), store, fps, cfg)[0]
+    return bool(hit_frame > grid[below[0]] + 1.0)
 
 
 def _measured(rows: list[_Row], store: dict, sightings: bool = True

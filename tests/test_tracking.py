@@ -708,3 +708,27 @@ def _hit_match_at(fps, p0, v_in, v_out, t_hit_s, n_after):
     f2 = np.arange(f1[-1] + 1, f1[-1] + n_after)
     pos2, _ = flight.integrate(p_hit[0], v_out, f2 / fps - t_hit_s)
     return np.concatenate([f1, f2]), np.vstack([pos1, pos2]), t_hit_s * fps
+
+
+def test_a_landing_not_seen_at_rest_still_ends_the_rally():
+    """The shuttle lands and is never seen lying still (a player stands over it); 1.5 s
+    later the next serve. Gone less than rally_gap_s, but it was on the floor before
+    anything could have hit it on: two rallies, not a hit."""
+    rng = np.random.default_rng(2)
+    fps, sigma = 120.0, 0.006
+    p0, v0 = np.array([0.4, -2.5, 1.1]), np.array([-0.3, 9.0, 5.0])
+    t_end = flight.integrate_until_floor(p0, v0)[3]
+    f1 = np.arange(10, 10 + int(t_end * fps))
+    first, _ = flight.integrate(p0, v0, (f1 - 10) / fps)
+    start2 = int(f1[-1] + 1.5 * fps)
+    p1, v1 = np.array([-0.4, 2.5, 1.1]), np.array([0.3, -9.0, 5.0])
+    f2 = np.arange(start2, start2 + 60)
+    second, _ = flight.integrate(p1, v1, (f2 - start2) / fps)
+    frames, xyz = np.concatenate([f1, f2]), np.vstack([first, second])
+    k = len(frames)
+    pts = Points3D(frames, xyz + rng.normal(0, sigma, (k, 3)),
+                   np.tile(np.eye(3) * sigma**2, (k, 1, 1)), np.full((k, 2), np.nan),
+                   np.full((k, 2), np.nan), np.zeros(k))
+    res = tracking.track_points(pts, fps, int(f2[-1]) + 10)
+    assert res.shots.rally.tolist() == [1, 2], res.shots
+    assert abs(res.shots.hit_frame[1] - (start2 - 0.5)) <= 1.0
