@@ -444,6 +444,21 @@ def _off_shuttle(truth: VideoTruth, true_cams: dict[str, CameraModel], tr, rows:
     return far
 
 
+def on_shuttle_recall(truth: VideoTruth, true_cams: dict[str, CameraModel], result,
+                      n_frames: int, tol_px: float = NOT_SHUTTLE_PX) -> float:
+    """Share of the both-visible frames whose track row has a triangulated point that is the
+    shuttle in both images (each camera's pixel within tol_px of its true image): the recall
+    that, like :func:`not_shuttle_share`, does not count a right pairing whose depth is
+    imprecise (a short baseline) as a miss."""
+    tr = result.track
+    m = np.flatnonzero(tr.measured)
+    vis = set(truth.frame[truth.both_visible].tolist())
+    if not vis:
+        return float("nan")
+    on = ~_off_shuttle(truth, true_cams, tr, m, n_frames, tol_px)
+    return len(vis & set(tr.frame[m[on]].tolist())) / len(vis)
+
+
 def sightings_off_shuttle(truth: VideoTruth, true_cams: dict[str, CameraModel], result,
                           n_frames: int, tol_px: float = NOT_SHUTTLE_PX) -> tuple[int, float]:
     """The track's single-camera sightings (rows with one camera's pixel and no triangulated
@@ -546,7 +561,9 @@ def score_match(match, cams: dict[str, CameraModel], echo=print) -> None:
                  f"{100 * s30.false_point_share:.2f} %, "
                  f"track recall {100 * s30.track_recall:.1f} %")
         echo(f"    not the shuttle (a camera's pixel > {NOT_SHUTTLE_PX:g} px from its true image):"
-             f" {100 * not_shuttle_share(truth, true_cams, res, n):.2f} % of the track's points")
+             f" {100 * not_shuttle_share(truth, true_cams, res, n):.2f} % of the track's points;"
+             f" track recall by the same test (the shuttle in both images): "
+             f"{100 * on_shuttle_recall(truth, true_cams, res, n):.1f} %")
         n_sight, off = sightings_off_shuttle(truth, true_cams, res, n)
         echo(f"    single-camera sightings in the track: {n_sight} rows, "
              f"{100 * off:.1f} % not the shuttle (> {NOT_SHUTTLE_PX:g} px from its true image)")
