@@ -1217,12 +1217,31 @@ def _is_flight(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bo
         if window.sum() < 3:
             return False
         # a track's first state has the velocity of its first two points, metres per second
-        # off on a short baseline: the fit gets the steps to walk that back
-        if _one_flight(t[window], xyz[window], cov[window], states[int(t[k0])], fps, cfg,
-                       iterations=_SETTLE_ITERATIONS):
-            seg.rows = [r for r in seg.rows if r.frame >= t[k0]]
-            return True
+        # (on a short baseline tens of them) off: the fit gets the steps to walk that back,
+        # and starts again from a ballistic line through the first points if that fails
+        tw, xw, cw = t[window], xyz[window], cov[window]
+        for state0 in (states[int(t[k0])], _ballistic_start(tw, xw, cw, fps, cfg)):
+            if _one_flight(tw, xw, cw, state0, fps, cfg, iterations=_SETTLE_ITERATIONS):
+                seg.rows = [r for r in seg.rows if r.frame >= t[k0]]
+                return True
     return False
+
+
+def _ballistic_start(t_frames, xyz_m, cov_m2, fps: float, cfg: TrackerConfig,
+                     max_points: int = 12) -> np.ndarray:
+    """(6,) position and velocity at t_frames[0] of the weighted least-squares parabola under
+    gravity alone, x = p + v tau + g tau^2 / 2, through the first max_points points: a start
+    for the drag fit that no single point's depth error throws far off."""
+    k = min(len(t_frames), max_points)
+    tau = (np.asarray(t_frames[:k], float) - t_frames[0]) / fps
+    W = np.linalg.inv(measurement_cov(cov_m2[:k], cfg))
+    y = xyz_m[:k] - 0.5 * np.outer(tau**2, flight.GRAVITY)
+    n_pp, n_pv, n_vv = W.sum(0), np.einsum("k,kij->ij", tau, W), np.einsum("k,kij->ij", tau**2, W)
+    b = np.r_[np.einsum("kij,kj->i", W, y), np.einsum("k,kij,kj->i", tau, W, y)]
+    try:
+        return np.linalg.solve(np.block([[n_pp, n_pv], [n_pv, n_vv]]), b)
+    except np.linalg.LinAlgError:
+        return np.r_[xyz_m[0], 0.0, 0.0, 0.0]
 
 
 def _image_motion_px(rows: list[_Row], store: dict) -> float:

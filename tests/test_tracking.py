@@ -732,3 +732,26 @@ def test_a_landing_not_seen_at_rest_still_ends_the_rally():
     res = tracking.track_points(pts, fps, int(f2[-1]) + 10)
     assert res.shots.rally.tolist() == [1, 2], res.shots
     assert abs(res.shots.hit_frame[1] - (start2 - 0.5)) <= 1.0
+
+
+def test_a_flight_is_told_from_its_points_not_its_first_rough_state():
+    """A short baseline's track starts with the velocity of its first two points, which
+    depth errors can make hundreds of m/s: the flight test fits from there (or from a
+    ballistic line through the first points) and still recognises the flight, and still
+    rejects a zigzag."""
+    rng = np.random.default_rng(6)
+    fps, sigma = 120.0, 0.01
+    p0, v0 = np.array([0.2, -3.0, 1.5]), np.array([0.5, 14.0, 4.0])
+    frames = np.arange(40)
+    pos, vel = flight.integrate(p0, v0, frames / fps)
+    xyz = pos + rng.normal(0, sigma, pos.shape)
+    wild = vel.copy()
+    wild[:3] = [[150.0, -900.0, 400.0]] * 3  # the filter's first states
+    store: dict = {}
+    seg = _segment_of(frames, xyz, wild, store, sigma)
+    cfg = tracking.TrackerConfig()
+    assert tracking._is_flight(seg, store, fps, cfg)
+    zigzag = xyz + np.outer((-1.0) ** frames, [0.0, 0.0, 0.08])
+    store = {}
+    assert not tracking._is_flight(_segment_of(frames, zigzag, wild, store, sigma), store,
+                                   fps, cfg)
