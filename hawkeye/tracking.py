@@ -1480,16 +1480,19 @@ def _group_rallies(
 
 def _landed_before(a: _Flight, b: _Segment, store: dict, fps: float, cfg: TrackerConfig
                    ) -> bool:
-    """a's shuttle was on the floor before anything could have hit it on to b: the two
-    fitted flights come closest (:func:`_hit_between`) more than a frame after a's path, run
-    on from its last row, has taken the blob centroid below the floor (the rally ended
-    unseen: the shuttle landed out of sight or lying still too briefly to be seen still)."""
+    """a's shuttle was on the floor before anything could have hit it on to b: a's path, run
+    on from its last row, takes the blob centroid below the floor within max_coast_s, and
+    the two fitted flights come closest (:func:`_hit_between`) more than a frame after
+    that (the rally ended unseen: the shuttle landed out of sight or lying still too
+    briefly to be seen still)."""
     last, first_b = a.rows[-1], b.rows[0].frame
     grid = np.arange(last.frame, first_b + 1, dtype=float)
     with np.errstate(all="ignore"):
         z = _curve(last.x, float(last.frame), grid, fps, cfg)[0, :, 2]
     below = np.flatnonzero(z <= 0.0)
-    if not len(below):
+    # only a flight lost close to the floor (within max_coast_s of reaching it) is known to
+    # have come down: one lost higher up may have been hit, unseen, before it got there
+    if not len(below) or grid[below[0]] - last.frame > cfg.max_coast_s * fps:
         return False
     hit_frame = _hit_between(a, _Flight(list(b.rows), b.end), store, fps, cfg)[0]
     return bool(hit_frame > grid[below[0]] + 1.0)
