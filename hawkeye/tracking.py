@@ -1284,11 +1284,12 @@ def _select_flights(segments: list[_Segment], store: dict, fps: float,
             kept.append(seg)
             taken |= _measured_frames(seg)
     kept.sort(key=lambda s: s.rows[0].frame)
-    return _drop_lone_glimpses(_absorb_flight_starts(kept, store, fps, cfg), store, fps,
-                               cfg), stills
+    solid = {id(s) for s in kept if _solid(s, store, fps, cfg)}  # judged once, kept after
+    flights = _absorb_flight_starts(kept, solid, store, fps, cfg)
+    return _drop_lone_glimpses(flights, solid, store, fps, cfg), stills
 
 
-def _absorb_flight_starts(flights: list[_Segment], store: dict, fps: float,
+def _absorb_flight_starts(flights: list[_Segment], solid: set[int], store: dict, fps: float,
                           cfg: TrackerConfig) -> list[_Segment]:
     """A glimpse (too short to stand alone) that ends within max_coast_s before a solid
     flight starts, and that one drag flight fits together with that flight's first
@@ -1297,11 +1298,11 @@ def _absorb_flight_starts(flights: list[_Segment], store: dict, fps: float,
     loses the shuttle and finds it again a few frames later."""
     out = []
     for seg in flights:
-        if _solid(seg, store, fps, cfg):
+        if id(seg) in solid:
             out.append(seg)
             continue
         end = _last_triangulated(seg).frame
-        later = [o for o in flights if o is not seg and _solid(o, store, fps, cfg)
+        later = [o for o in flights if id(o) in solid
                  and 0 < o.rows[0].frame - end <= cfg.max_coast_s * fps]
         nxt = min(later, key=lambda o: o.rows[0].frame, default=None)
         first = None if nxt is None else _start_of(seg, nxt, store, fps, cfg)
@@ -1379,14 +1380,14 @@ def _slow_motion_fits(t_s: np.ndarray, xyz_m: np.ndarray, cov_m2: np.ndarray,
     return chi2_min <= _chi2_999(3 * len(t_s) - 6)
 
 
-def _drop_lone_glimpses(flights: list[_Segment], store: dict, fps: float,
+def _drop_lone_glimpses(flights: list[_Segment], solid: set[int], store: dict, fps: float,
                         cfg: TrackerConfig) -> list[_Segment]:
     """Drop short tracks that no longer flight adjoins (ends within max_coast_s of it, where
     the shuttle could have got to in the gap), or that sit between two flights which meet
     each other: a few points of a hand, a head or a racket fit a drag flight as well as a
     shuttle's. Slow tracks must be longer (min_slow_flight_s),
     long enough for gravity to bend them visibly."""
-    strong = [s for s in flights if _solid(s, store, fps, cfg)]
+    strong = [s for s in flights if id(s) in solid]  # solid: ids of the _solid ones
     reach = cfg.max_coast_s * fps
 
     def meets(end: _Row, start: _Row) -> bool:
