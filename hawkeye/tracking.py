@@ -1235,13 +1235,20 @@ def _ballistic_start(t_frames, xyz_m, cov_m2, fps: float, cfg: TrackerConfig,
     k = min(len(t_frames), max_points)
     tau = (np.asarray(t_frames[:k], float) - t_frames[0]) / fps
     W = np.linalg.inv(measurement_cov(cov_m2[:k], cfg))
-    y = xyz_m[:k] - 0.5 * np.outer(tau**2, flight.GRAVITY)
-    n_pp, n_pv, n_vv = W.sum(0), np.einsum("k,kij->ij", tau, W), np.einsum("k,kij->ij", tau**2, W)
-    b = np.r_[np.einsum("kij,kj->i", W, y), np.einsum("k,kij,kj->i", tau, W, y)]
+    N, b = _line_normal_equations(tau, W, xyz_m[:k] - 0.5 * np.outer(tau**2, flight.GRAVITY))
     try:
-        return np.linalg.solve(np.block([[n_pp, n_pv], [n_pv, n_vv]]), b)
+        return np.linalg.solve(N, b)
     except np.linalg.LinAlgError:
         return np.r_[xyz_m[0], 0.0, 0.0, 0.0]
+
+
+def _line_normal_equations(tau: np.ndarray, W: np.ndarray, y: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """Normal equations (6, 6), (6,) of the weighted least-squares line y = p + v tau through
+    points y (K, 3) at times tau (K,) with weights W (K, 3, 3), unknowns (p, v)."""
+    n_pp, n_pv, n_vv = W.sum(0), np.einsum("k,kij->ij", tau, W), np.einsum("k,kij->ij", tau**2, W)
+    b = np.r_[np.einsum("kij,kj->i", W, y), np.einsum("k,kij,kj->i", tau, W, y)]
+    return np.block([[n_pp, n_pv], [n_pv, n_vv]]), b
 
 
 def _image_motion_px(rows: list[_Row], store: dict) -> float:
@@ -1361,12 +1368,11 @@ def _slow_motion_fits(t_s: np.ndarray, xyz_m: np.ndarray, cov_m2: np.ndarray,
         return True
     W = np.linalg.inv(cov_m2)
     tau = t_s - t_s.mean()
-    n_pp, n_pv, n_vv = W.sum(0), np.einsum("k,kij->ij", tau, W), np.einsum("k,kij->ij", tau**2, W)
-    b_p, b_v = np.einsum("kij,kj->i", W, xyz_m), np.einsum("k,kij,kj->i", tau, W, xyz_m)
-    theta = np.linalg.solve(np.block([[n_pp, n_pv], [n_pv, n_vv]]), np.r_[b_p, b_v])
+    N, b = _line_normal_equations(tau, W, xyz_m)
+    theta = np.linalg.solve(N, b)
     res = xyz_m - theta[:3] - tau[:, None] * theta[3:]
     chi2_min = float(np.einsum("ki,kij,kj->", res, W, res))
-    fisher = n_vv - n_pv @ np.linalg.solve(n_pp, n_pv)
+    fisher = N[3:, 3:] - N[3:, :3] @ np.linalg.solve(N[:3, :3], N[:3, 3:])
     lam, q = np.linalg.eigh(fisher)
     u = q.T @ theta[3:]
     if np.linalg.norm(u) > max_speed_mps:
@@ -1384,10 +1390,10 @@ def _drop_lone_glimpses(flights: list[_Segment], solid: set[int], store: dict, f
                         cfg: TrackerConfig) -> list[_Segment]:
     """Drop short tracks that no longer flight adjoins (ends within max_coast_s of it, where
     the shuttle could have got to in the gap), or that sit between two flights which meet
-    each other: a few points of a hand, a head or a racket fit a drag flight as well as a
-    shuttle's. Slow tracks must be longer (min_slow_flight_s),
-    long enough for gravity to bend them visibly."""
-    strong = [s for s in flights if id(s) in solid]  # solid: ids of the _solid ones
+    each other (also across a long gap: _one_flight_across): a few points of a hand, a head
+    or a racket fit a drag flight as well as a shuttle's. ``solid``: the ids of the flights
+    that stand alone (:func:`_solid`)."""
+    strong = [s for s in flights if id(s) in solid]
     reach = cfg.max_coast_s * fps
 
     def meets(end: _Row, start: _Row) -> bool:
