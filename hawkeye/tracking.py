@@ -110,6 +110,9 @@ class TrackerConfig:
         flight, and a hit's new flight takes the frames from its start (``_resplit``).
     backward_points : a new track takes up to this many earlier free points that its
         flight, run backwards, predicts.
+    landed_min_points : a flight lost within max_coast_s of the floor, with at least this
+        many triangulated points, whose path meets the next flight's only after reaching
+        the floor, ends its rally (the landing unseen; :func:`_landed_before`).
     hit_window_frames : frames on each side of a hit whose points fit the two flights.
     hit_search_frames : how far the split between the flights may move from the track break.
     substep_s : RK4 step of the motion model.
@@ -147,6 +150,7 @@ class TrackerConfig:
     mono_gate_chi2: float = CHI2_2DOF_999
     mono_along_sigma_m: float = 10.0
     backward_points: int = 3
+    landed_min_points: int = 10
     hit_window_frames: int = 10
     hit_search_frames: int = 2
     substep_s: float = 0.01
@@ -1492,6 +1496,10 @@ def _landed_before(a: _Flight, b: _Segment, store: dict, fps: float, cfg: Tracke
     the two fitted flights come closest (:func:`_hit_between`) more than a frame after
     that (the rally ended unseen: the shuttle landed out of sight or lying still too
     briefly to be seen still)."""
+    # a few points of a player's hand after a landing also fall to the floor: only an
+    # established flight is known to have come down (its own rally row would be a call)
+    if sum(r.point >= 0 and not r.sighting for r in a.rows) < cfg.landed_min_points:
+        return False
     last, first_b = a.rows[-1], b.rows[0].frame
     grid = np.arange(last.frame, first_b + 1, dtype=float)
     with np.errstate(all="ignore"):
