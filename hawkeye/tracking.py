@@ -1349,7 +1349,7 @@ def _solid(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bool:
     (:func:`_slow_motion_fits`): a hand or a racket moving about, which on a short
     baseline's depth noise seems to fly at several m/s; a slow flight long enough to stand
     alone bends under gravity."""
-    n = sum(r.point >= 0 and not r.sighting for r in seg.rows)
+    n = len(_measured_frames(seg))
     if n < cfg.min_flight_s * fps:
         return False
     if n < cfg.min_slow_flight_s * fps and _max_speed(seg) < cfg.slow_flight_speed_mps:
@@ -1498,7 +1498,7 @@ def _landed_before(a: _Flight, b: _Segment, store: dict, fps: float, cfg: Tracke
     briefly to be seen still)."""
     # a few points of a player's hand after a landing also fall to the floor: only an
     # established flight is known to have come down (its own rally row would be a call)
-    if sum(r.point >= 0 and not r.sighting for r in a.rows) < cfg.landed_min_points:
+    if len(_measured_frames(a)) < cfg.landed_min_points:
         return False
     last, first_b = a.rows[-1], b.rows[0].frame
     grid = np.arange(last.frame, first_b + 1, dtype=float)

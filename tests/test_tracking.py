@@ -108,13 +108,7 @@ def test_picks_the_shuttle_among_epipolar_consistent_clutter():
 
 def _hit_match(rng, t_hit_s, v_in, v_out):
     """One flight hit back at t_hit_s; returns truth frames/positions and the hit frame."""
-    p0 = np.array([0.2, -4.0, 1.0])
-    f1 = np.arange(1, int(np.floor(t_hit_s * FPS)) + 1)
-    pos1, _ = flight.integrate(p0, v_in, f1 / FPS)
-    p_hit, _ = flight.integrate(p0, v_in, [t_hit_s])
-    f2 = np.arange(f1[-1] + 1, f1[-1] + 40)
-    pos2, _ = flight.integrate(p_hit[0], v_out, f2 / FPS - t_hit_s)
-    return np.concatenate([f1, f2]), np.vstack([pos1, pos2]), t_hit_s * FPS
+    return _hit_match_at(FPS, np.array([0.2, -4.0, 1.0]), v_in, v_out, t_hit_s, n_after=40)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
