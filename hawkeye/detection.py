@@ -391,6 +391,113 @@ def connected_components(mask: np.ndarray, block_px: int = 8,
     return n, labels, np.concatenate(stats)
 
 
+def opening(mask: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """Morphological opening of a uint8 mask: the union of the kernel's translates that fit
+    inside it (Serra 1982). ``cv2.morphologyEx(MORPH_OPEN)`` erodes and dilates with the same
+    anchor, which for an even-sized kernel moves the result by a pixel down and right (a
+    4x4 square opened by a 2x2 kernel comes out one pixel off): a bias in every centroid.
+    Here the dilation uses the kernel reflected about its anchor, so nothing moves."""
+    kh, kw = kernel.shape
+    ax, ay = kw // 2, kh // 2
+    eroded = cv2.erode(mask, kernel, anchor=(ax, ay))
+    return cv2.dilate(eroded, np.ascontiguousarray(kernel[::-1, ::-1]),
+                      anchor=(kw - 1 - ax, kh - 1 - ay))
+
+
+class SparseOpening:
+    """The opening of a mask by a kernel that varies over the image, computed only at its
+    foreground pixels (a frame's mask is mostly empty: well under 1 % set).
+
+    region : (h, w) uint8, the index into ``kernels`` of each pixel's kernel.  ``apply(mask)``
+    equals, at every pixel, :func:`opening` of the whole mask by that pixel's kernel (pixels
+    outside the image count as set, as in OpenCV's erosion); a 1x1 kernel keeps the mask."""
+
+    def __init__(self, region: np.ndarray, kernels: list[np.ndarray]) -> None:
+        self.region = np.ascontiguousarray(region, np.uint8)
+        offsets, starts = [], [0]
+        for k in kernels:
+            dy, dx = np.nonzero(k)
+            # the opening does not depend on the anchor: any pixel of the kernel serves
+            ay, ax = (k.shape[0] // 2, k.shape[1] // 2) if k[k.shape[0] // 2, k.shape[1] // 2] \
+                else (dy[0], dx[0])
+            offsets.append(np.column_stack([dy - ay, dx - ax]))
+            starts.append(starts[-1] + len(dy))
+        self.offsets = np.ascontiguousarray(np.vstack(offsets), np.int32)
+        self.starts = np.array(starts, np.int64)
+        self.sizes = np.array([max(k.shape) for k in kernels], np.int64)  # side, px
+        self.boxes = np.array([self._box(i, k) for i, k in enumerate(kernels)], np.int64)
+
+    def _box(self, index: int, kernel: np.ndarray) -> tuple[int, int, int, int]:
+        """x0, y0, x1, y1 of this kernel's region grown by the kernel's reach."""
+        x, y, bw, bh = cv2.boundingRect((self.region == index).astype(np.uint8))
+        pad = max(kernel.shape)
+        return x - pad, y - pad, x + bw + pad, y + bh + pad
+
+    def apply(self, mask: np.ndarray) -> np.ndarray:
+        return self.apply_and_group(mask, 1)[0]
+
+    def apply_and_group(self, mask: np.ndarray, group_px: int) -> tuple[np.ndarray, np.ndarray]:
+        """The opened mask and its dilation by a ``group_px`` square (as ``cv2.dilate`` with
+        its default anchor gives it; the opened mask itself when ``group_px`` <= 1)."""
+        out = np.zeros_like(mask)
+        grouped = np.zeros_like(mask) if group_px > 1 else out
+        pts = cv2.findNonZero(mask)
+        if pts is not None:
+            pts = pts.reshape(-1, 2)
+            _open_at(mask, self.region, pts, self.sizes, self.offsets, self.starts,
+                     self.boxes, out)
+            if group_px > 1:
+                _dilate_at(out, pts, int(group_px), grouped)
+        return out, grouped
+
+
+@numba.njit(cache=True)
+def _open_at(mask, region, pts, sizes, offsets, starts, boxes, out):
+    """:meth:`SparseOpening.apply`'s work: for each kernel, each foreground pixel p of its
+    (grown) region whose translate of the kernel fits in the mask sets the translate's
+    pixels that belong to the region."""
+    h, w = mask.shape
+    for i in range(pts.shape[0]):
+        x, y = pts[i, 0], pts[i, 1]
+        if sizes[region[y, x]] <= 1:
+            out[y, x] = 255
+    for k in range(sizes.shape[0]):
+        if sizes[k] <= 1:
+            continue
+        x0, y0, x1, y1 = boxes[k, 0], boxes[k, 1], boxes[k, 2], boxes[k, 3]
+        for i in range(pts.shape[0]):
+            x, y = pts[i, 0], pts[i, 1]
+            if x < x0 or x >= x1 or y < y0 or y >= y1:
+                continue
+            fits = True
+            for j in range(starts[k], starts[k + 1]):
+                yy, xx = y + offsets[j, 0], x + offsets[j, 1]
+                if 0 <= yy < h and 0 <= xx < w and mask[yy, xx] == 0:
+                    fits = False
+                    break
+            if not fits:
+                continue
+            for j in range(starts[k], starts[k + 1]):
+                yy, xx = y + offsets[j, 0], x + offsets[j, 1]
+                if 0 <= yy < h and 0 <= xx < w and region[yy, xx] == k:
+                    out[yy, xx] = 255
+
+
+@numba.njit(cache=True)
+def _dilate_at(mask, pts, k, out):
+    """``out`` |= ``cv2.dilate(mask, ones((k, k)))`` (anchor k // 2), from the candidate
+    pixels ``pts`` (every set pixel of ``mask`` among them)."""
+    h, w = mask.shape
+    a = k // 2
+    for i in range(pts.shape[0]):
+        x, y = pts[i, 0], pts[i, 1]
+        if mask[y, x] == 0:
+            continue
+        for yy in range(max(y + a - k + 1, 0), min(y + a + 1, h)):
+            for xx in range(max(x + a - k + 1, 0), min(x + a + 1, w)):
+                out[yy, xx] = 255
+
+
 def clear_labels(labels: np.ndarray, stats: np.ndarray) -> None:
     """Zero the boxes of the components in ``stats`` (rows 1..) of a reused label buffer."""
     if len(stats) > 200:
@@ -405,18 +512,6 @@ def _gradient(img: np.ndarray) -> np.ndarray:
     gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3)
     return cv2.magnitude(gx, gy)
-
-
-def _reach_box(mask: np.ndarray, reach_px: int) -> tuple[int, int, int, int] | None:
-    """Bounding box (x0, y0, x1, y1) of a boolean mask's pixels grown by ``reach_px`` and
-    by one more for their rim (see measure_components), clipped to the mask; None if empty."""
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    if len(rows) == 0:
-        return None
-    h, w = mask.shape
-    r = reach_px + 1
-    return (max(int(cols[0]) - r, 0), max(int(rows[0]) - r, 0),
-            min(int(cols[-1]) + 1 + r, w), min(int(rows[-1]) + 1 + r, h))
 
 
 def _uint8_quantiles(values: np.ndarray, qs: tuple[float, ...]) -> list[float]:
@@ -437,6 +532,29 @@ def _histogram_quantiles(hist: np.ndarray, qs: tuple[float, ...]) -> list[float]
         t = pos - k
         out.append(float(a + (b - a) * t) if t < 0.5 else float(b - (b - a) * (1.0 - t)))
     return out
+
+
+@numba.njit(cache=True)
+def _moved_pixels(fg, labels, gray, prev0, prev1, threshold, label, x0, y0, factor, out):
+    """Set ``out`` (the box at x0, y0 of out's shape) where a pixel is foreground of
+    ``label`` and differs from one of the last two frames by more than ``factor`` x its
+    threshold; returns the set pixels' bounding box (x0, y0, x1, y1 inclusive, box
+    coordinates), or (-1, -1, -1, -1) if none is."""
+    bx0, by0, bx1, by1 = out.shape[1], out.shape[0], -1, -1
+    for j in range(out.shape[0]):
+        y = y0 + j
+        for i in range(out.shape[1]):
+            x = x0 + i
+            if fg[y, x] == 0 or labels[y, x] != label:
+                continue
+            g = np.int32(gray[y, x])
+            moved = max(abs(g - np.int32(prev0[y, x])), abs(g - np.int32(prev1[y, x])))
+            if moved > factor * np.float64(threshold[y, x]):
+                out[j, i] = True
+                bx0, by0, bx1, by1 = min(bx0, i), min(by0, j), max(bx1, i), max(by1, j)
+    if bx1 < 0:
+        return -1, -1, -1, -1
+    return bx0, by0, bx1, by1
 
 
 @numba.njit(cache=True)
@@ -519,6 +637,7 @@ class ShuttleDetector:
 
     STILL_RADIUS_WORK_PX = 1.5  # a blob within this of last frame's "stayed put"
     SLOW_UPDATE_EVERY = 4  # frames between the (amortised) slow updates
+    BG_UPDATE_EVERY = 2  # frames between the background pixels' updates
 
     def __init__(self, camera: CameraModel | None, fps: float,
                  config: DetectorConfig = DetectorConfig()) -> None:
@@ -566,7 +685,7 @@ class ShuttleDetector:
         # reduction blurs every object's edge outward by up to a working pixel: a shuttle
         # passing a player would be grouped with him, so one pixel less when reduced
         k = int(round(gap / self.d)) - (1 if self.d > 1 else 0)
-        self.group_kernel = np.ones((k, k), np.uint8) if k > 1 else None
+        self.group_px = max(k, 1)  # the grouping dilation's square, working px
         step = max(_SUBSAMPLE_STEP, int(np.sqrt(h * w / 12000.0)))  # ~12k samples
         self.grid_start, self.grid_step = step // 2, step  # rows and columns
         self.ratios = np.empty(len(range(step // 2, h, step)) * len(range(step // 2, w, step)),
@@ -579,29 +698,12 @@ class ShuttleDetector:
         k = np.clip(np.round(c.opening_frac_of_size * self.sizes.min_px / self.d),
                     1, c.max_opening_px).astype(np.uint8)
         kmap = cv2.resize(k, (w, h), interpolation=cv2.INTER_NEAREST)
-        self.openings = []
+        kernels = []
         for size in np.unique(kmap):
-            region = np.where(kmap == size, 255, 0).astype(np.uint8)
-            shape = cv2.MORPH_RECT if size <= 3 else cv2.MORPH_ELLIPSE  # rect is separable
-            kernel = cv2.getStructuringElement(shape, (int(size), int(size)))
-            # each kernel runs only on its region's bounding box (plus the kernel's reach)
-            x, y, bw, bh = cv2.boundingRect(region)
-            pad = int(size)
-            box = (max(x - pad, 0), max(y - pad, 0), min(x + bw + pad, w), min(y + bh + pad, h))
-            x0, y0, x1, y1 = box
-            self.openings.append((int(size), kernel, region[y0:y1, x0:x1].copy(), box))
-
-    def _open(self, mask: np.ndarray) -> np.ndarray:
-        if len(self.openings) == 1:
-            size, kernel, _, _ = self.openings[0]
-            return mask if size <= 1 else cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
-        out = np.zeros_like(mask)
-        for size, kernel, region, (x0, y0, x1, y1) in self.openings:
-            crop = mask[y0:y1, x0:x1]
-            opened = crop if size <= 1 else cv2.morphologyEx(crop, cv2.MORPH_OPEN, kernel)
-            view = out[y0:y1, x0:x1]
-            cv2.bitwise_or(view, opened, dst=view, mask=region)
-        return out
+            shape = cv2.MORPH_RECT if size <= 3 else cv2.MORPH_ELLIPSE
+            kernels.append(cv2.getStructuringElement(shape, (int(size), int(size))))
+        self.opening = SparseOpening(np.searchsorted(np.unique(kmap), kmap).astype(np.uint8),
+                                     kernels)
 
     def _gain(self, gray: np.ndarray) -> float:
         """Median frame/background ratio over background pixels of a sparse grid."""
@@ -610,7 +712,9 @@ class ShuttleDetector:
         if n < 50:
             return 1.0
         lo, hi = self.config.gain_limits
-        return float(np.clip(np.median(self.ratios[:n]), lo, hi))
+        # every third sample (~4000): the median's standard error stays ~1e-3 of the gain
+        # at a few % ratio spread, and the partial sort is the step's largest cost
+        return float(np.clip(np.median(self.ratios[:n:3]), lo, hi))
 
     def _track_noise(self, diff: np.ndarray) -> None:
         """Robust global sigma: MAD of |diff| over background pixels, averaged over time."""
@@ -654,9 +758,8 @@ class ShuttleDetector:
         self._track_noise(diff)
         raw = cv2.compare(diff, self._threshold_map(), cv2.CMP_GT)
         t0 = add_time(self.timings, "difference", t0)
-        fg = self._open(raw)
         # fragments closer than group_gap_px are one object (a dark-clad player breaks up)
-        grouped = fg if self.group_kernel is None else cv2.dilate(fg, self.group_kernel)
+        fg, grouped = self.opening.apply_and_group(raw, self.group_px)
         n, labels, stats = connected_components(grouped, labels=self.labels)
         t0 = add_time(self.timings, "opening and components", t0)
         blobs, big, searched = self._candidates(n, fg, labels, stats, diff)
@@ -694,7 +797,7 @@ class ShuttleDetector:
         smax_w, blur_w = smax / self.d, blur / self.d
         max_area = c.max_area_factor * smax_w * (smax_w + blur_w) + 4.0
         max_extent = smax_w + blur_w + 4.0
-        grow = 0 if self.group_kernel is None else self.group_kernel.shape[0] - 1
+        grow = self.group_px - 1
         extent = np.maximum(st[:, cv2.CC_STAT_WIDTH], st[:, cv2.CC_STAT_HEIGHT]) - grow
         big = extent > 1.5 * max_extent
         player_sized = extent > c.search_factor_of_typical * typical / self.d + 2.0
@@ -754,28 +857,27 @@ class ShuttleDetector:
             (x0, y0), (x1, y1) = (int(v) for v in lo[i]), (int(v) for v in hi[i])
             smax, typical = smax_all[i] / self.d, typical_all[i] / self.d
             k = min(max(2 * int(round(float(min(smax, typical)))) + 1, 3), 21)
-            local_sigma = self.threshold[y0:y1, x0:x1] / c.threshold_sigma
             # only foreground pixels (not the floor around a player, which a dark player
             # makes look bright) of this blob
             # and only what moved in the last two frames: a shuttle in flight moves pixels a
             # frame, a head or a shirt's highlight moves with the slower body (two frames:
             # a slow far shuttle overlaps its last position)
-            here = gray[y0:y1, x0:x1]
-            moved = cv2.max(cv2.absdiff(here, self.prev_gray[0][y0:y1, x0:x1]),
-                            cv2.absdiff(here, self.prev_gray[1][y0:y1, x0:x1]))
-            maybe = ((fg[y0:y1, x0:x1] > 0) & (labels[y0:y1, x0:x1] == label)
-                     & (moved > c.spot_moved_sigma * local_sigma))
-            crop = _reach_box(maybe, k - 1)
-            if crop is None:
+            maybe = np.zeros((y1 - y0, x1 - x0), np.bool_)
+            found = _moved_pixels(fg, labels, gray, self.prev_gray[0], self.prev_gray[1],
+                                  self.threshold, int(label), x0, y0,
+                                  c.spot_moved_sigma / c.threshold_sigma, maybe)
+            if found[0] < 0:
                 continue
             # the top-hat only where a spot can be: an opening with a k-disc reads pixels
             # up to k - 1 away (erode, then dilate), so on this crop (clipped to the box, as
             # the whole box's was) it equals the whole box's on the pixels that matter
-            cx0, cy0, cx1, cy1 = crop
+            r = k  # the reach, and one more for the rim (see measure_components)
+            cx0, cy0 = max(found[0] - r, 0), max(found[1] - r, 0)
+            cx1, cy1 = min(found[2] + 1 + r, x1 - x0), min(found[3] + 1 + r, y1 - y0)
             x0, y0, x1, y1 = x0 + cx0, y0 + cy0, x0 + cx1, y0 + cy1
+            local_sigma = self.threshold[y0:y1, x0:x1] / c.threshold_sigma
             disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
             hat = cv2.morphologyEx(gray[y0:y1, x0:x1], cv2.MORPH_TOPHAT, disc)
-            local_sigma = local_sigma[cy0:cy1, cx0:cx1]
             accept = maybe[cy0:cy1, cx0:cx1] & (hat > c.spot_contrast_sigma * local_sigma)
             mask = accept.astype(np.uint8) * 255
             n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8,
@@ -820,8 +922,12 @@ class ShuttleDetector:
         of objects only at ``fg_time_constant_s`` (a still player stays out)."""
         c = self.config
         self.update_mask = cv2.bitwise_not(busy)
-        cv2.accumulateWeighted(gray, self.bg, self._alpha(c.bg_time_constant_s),
-                               mask=self.update_mask)
+        # every other frame at twice the weight: the same time constant (a small fraction
+        # of bg_time_constant_s apart) for half the float work
+        if self.frames_seen % self.BG_UPDATE_EVERY == 0:
+            cv2.accumulateWeighted(gray, self.bg,
+                                   self._alpha(c.bg_time_constant_s, self.BG_UPDATE_EVERY),
+                                   mask=self.update_mask)
         every = self.SLOW_UPDATE_EVERY
         if self.frames_seen % every == 0:
             cv2.accumulateWeighted(gray, self.bg, self._alpha(c.fg_time_constant_s, every),
