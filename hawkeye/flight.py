@@ -159,6 +159,20 @@ def silhouette_offset_m(sin_view: np.ndarray, geometry: ShuttleGeometry = SHUTTL
     return np.interp(np.clip(np.asarray(sin_view, float), s_tab[0], 1.0), s_tab, d_tab)
 
 
+def _in_convex_hull(equations: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """(rows, cols) grid points (X, Y, each row of X the same xs) inside a convex polygon
+    given by its half-planes a x + b y + c <= 0 (``ConvexHull.equations``): each row's
+    inside is an interval of x, found from the half-planes (no test of every point)."""
+    a, b, c = equations[:, 0], equations[:, 1], equations[:, 2]
+    rest = b[None, :] * Y[:, :1] + c[None, :]  # (rows, planes): b y + c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = -rest / a[None, :]
+    lo = np.max(np.where(a < 0, bound, -np.inf), axis=1, initial=-np.inf)
+    hi = np.min(np.where(a > 0, bound, np.inf), axis=1, initial=np.inf)
+    flat = np.all(np.where(a == 0, rest <= 0.0, True), axis=1)  # planes parallel to x
+    return (X >= lo[:, None]) & (X <= hi[:, None]) & flat[:, None]
+
+
 @functools.lru_cache(maxsize=4)
 def _silhouette_table(geometry: ShuttleGeometry, n: int = 40) -> tuple[np.ndarray, np.ndarray]:
     from scipy.spatial import ConvexHull
@@ -170,16 +184,16 @@ def _silhouette_table(geometry: ShuttleGeometry, n: int = 40) -> tuple[np.ndarra
     xs = np.arange(-g.cork_radius_m - step, g.skirt_length_m + g.skirt_diameter_m / 2, step)
     ys = np.arange(-g.skirt_diameter_m / 2 - step, g.skirt_diameter_m / 2 + 2 * step, step)
     X, Y = np.meshgrid(xs, ys)
-    grid = np.c_[X.ravel(), Y.ravel(), np.ones(X.size)]
-    cork = X.ravel() ** 2 + Y.ravel() ** 2 <= g.cork_radius_m**2
+    cork = X**2 + Y**2 <= g.cork_radius_m**2
+    cork_n, cork_x = float(cork.sum()), float(X[cork].sum())
     out = []
     for s in sins:
         c = np.sqrt(1.0 - s * s)  # a ring perpendicular to the axis is an ellipse c high
         rings = [np.c_[d * s + 0.5 * w * c * np.cos(ang), 0.5 * w * np.sin(ang)]
                  for d, w in ((g.skirt_base_m, g.skirt_base_diameter_m),
                               (g.skirt_length_m, g.skirt_diameter_m))]
-        hull = ConvexHull(np.vstack(rings))
-        skirt = np.all(grid @ hull.equations.T <= 0.0, axis=1) & ~cork
-        w = cork + g.feather_opacity * skirt
-        out.append(np.sum(w * X.ravel()) / np.sum(w) / s)  # image offset / sin(theta)
+        inside = _in_convex_hull(ConvexHull(np.vstack(rings)).equations, X, Y) & ~cork
+        n_skirt, x_skirt = float(inside.sum()), float(X[inside].sum())
+        w_sum = cork_n + g.feather_opacity * n_skirt
+        out.append((cork_x + g.feather_opacity * x_skirt) / w_sum / s)  # image offset / sin
     return sins, np.array(out)
