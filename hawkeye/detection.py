@@ -72,6 +72,9 @@ class DetectorConfig:
     bg_time_constant_s: float = 0.5  # background follows lighting drift this fast
     fg_time_constant_s: float = 30.0  # foreground pixels burn in this slowly (ghosts fade)
     noise_time_constant_s: float = 1.0  # per-pixel noise and global MAD tracking
+    # the per-pixel noise, the threshold map and the objects' slow background blend are
+    # refreshed this often (their time constants are 1 s and more): 8 frames at 120 fps
+    slow_update_s: float = 0.0667
     threshold_sigma: float = 4.0  # foreground if |diff| > threshold_sigma * noise sigma
     # a candidate's mean |diff| must reach this x the local noise sigma (hysteresis: the
     # low threshold gives the blob's extent, this one accepts it; compression junk and
@@ -636,7 +639,6 @@ class ShuttleDetector:
     """
 
     STILL_RADIUS_WORK_PX = 1.5  # a blob within this of last frame's "stayed put"
-    SLOW_UPDATE_EVERY = 4  # frames between the (amortised) slow updates
     BG_UPDATE_EVERY = 2  # frames between the background pixels' updates
 
     def __init__(self, camera: CameraModel | None, fps: float,
@@ -678,6 +680,7 @@ class ShuttleDetector:
         self.update_mask = np.full((h, w), 255, np.uint8)
         self.absorb_frames = max(int(round(c.absorb_still_s * self.fps)), 1)
         self.ghost_every = max(int(round(c.ghost_check_s * self.fps)), 1)
+        self.slow_every = max(int(round(c.slow_update_s * self.fps)), 1)
         self._setup_opening(w, h)
         gap = c.group_gap_px
         if self.camera is not None:  # no wider than a far shuttle: keep it off a player
@@ -735,7 +738,7 @@ class ShuttleDetector:
     def _threshold_map(self) -> np.ndarray:
         """Per-pixel threshold: threshold_sigma x max(global sigma, the pixel's own noise).
         Refreshed every few frames (noise changes slowly)."""
-        if self.threshold is None or self.frames_seen % self.SLOW_UPDATE_EVERY == 0:
+        if self.threshold is None or self.frames_seen % self.slow_every == 0:
             k = self.config.threshold_sigma
             local = cv2.convertScaleAbs(cv2.sqrt(self.noise), alpha=k)
             self.threshold = cv2.max(local, int(np.ceil(k * self.sigma)))
@@ -928,7 +931,7 @@ class ShuttleDetector:
             cv2.accumulateWeighted(gray, self.bg,
                                    self._alpha(c.bg_time_constant_s, self.BG_UPDATE_EVERY),
                                    mask=self.update_mask)
-        every = self.SLOW_UPDATE_EVERY
+        every = self.slow_every
         if self.frames_seen % every == 0:
             cv2.accumulateWeighted(gray, self.bg, self._alpha(c.fg_time_constant_s, every),
                                    mask=busy)
