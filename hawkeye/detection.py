@@ -50,7 +50,6 @@ from hawkeye.video import reduce_grey
 
 _GRID = (32, 18)  # coarse grid of image positions for the expected shuttle size
 _SUBSAMPLE_STEP = 7  # pixels between samples for the gain and noise statistics
-MAX_BLOCK_GROUPS = 40  # above this many block groups, label the whole image at once
 MAD_TO_SIGMA = 1.4826
 
 
@@ -347,51 +346,71 @@ def _weight(d, floor):
     return t if (t > 0.0 or t != t) else 0.0
 
 
-def connected_components(mask: np.ndarray, block_px: int = 8,
-                         labels: np.ndarray | None = None
+def connected_components(mask: np.ndarray, labels: np.ndarray | None = None
                          ) -> tuple[int, np.ndarray, np.ndarray]:
-    """``cv2.connectedComponentsWithStats`` (8-connected) of a sparse mask, computed only
-    where there is foreground: the mask is reduced to blocks (any pixel set -> block set),
-    blocks are grouped, and each group's crop is labelled on its own. A component's pixels
-    all lie in one block group, so the result equals the whole-image labelling (up to the
-    label order) at a fraction of the cost. Returns (n, labels (h, w) int32, stats (n, 5));
-    row 0 is the background, as in OpenCV. ``labels`` (optional) is an all-zero int32
-    buffer to reuse; the caller zeroes it again through ``clear_labels``."""
+    """``cv2.connectedComponentsWithStats`` (8-connected) of a sparse mask, computed from its
+    foreground pixels only (union-find over ``cv2.findNonZero``'s raster-order list, so the
+    labels come in the same raster order of each component's first pixel). Returns (n,
+    labels (h, w) int32, stats (n, 5)); row 0 is the background, as in OpenCV. ``labels``
+    (optional) is an all-zero int32 buffer to reuse; the caller zeroes it again through
+    ``clear_labels``."""
     h, w = mask.shape
-    b = block_px
-    coarse = np.zeros((-(-h // b), -(-w // b)), np.uint8)
-    pts = cv2.findNonZero(mask)
-    if pts is not None:  # a block is set if any of its pixels is
-        pts = pts.reshape(-1, 2)
-        coarse[pts[:, 1] // b, pts[:, 0] // b] = 1
-    n_groups, groups, gstats, _ = cv2.connectedComponentsWithStats(
-        coarse, connectivity=8, ltype=cv2.CV_32S)
     if labels is None:
         labels = np.zeros((h, w), np.int32)
-    if n_groups > MAX_BLOCK_GROUPS:  # busy frame: one whole-image pass is cheaper
-        n, labels[:], stats_all, _ = cv2.connectedComponentsWithStats(
-            mask, connectivity=8, ltype=cv2.CV_32S)
-        return n, labels, stats_all
-    stats = [np.zeros((1, 5), np.int32)]
-    n = 1
-    for g in range(1, n_groups):
-        gx, gy, gw, gh = (int(v) for v in gstats[g, :4])
-        x0, y0, x1, y1 = gx * b, gy * b, min((gx + gw) * b, w), min((gy + gh) * b, h)
-        own = (groups[gy:gy + gh, gx:gx + gw] == g).astype(np.uint8)
-        own = np.repeat(np.repeat(own, b, axis=0), b, axis=1)[: y1 - y0, : x1 - x0]
-        crop = mask[y0:y1, x0:x1] & (own * 255)
-        k, local, st, _ = cv2.connectedComponentsWithStats(crop, connectivity=8,
-                                                           ltype=cv2.CV_32S)
-        if k <= 1:
-            continue
-        on = local > 0
-        labels[y0:y1, x0:x1][on] = local[on] + (n - 1)
-        st = st[1:].copy()
-        st[:, 0] += x0
-        st[:, 1] += y0
-        stats.append(st)
-        n += k - 1
-    return n, labels, np.concatenate(stats)
+    pts = cv2.findNonZero(mask)
+    if pts is None:
+        return 1, labels, np.zeros((1, 5), np.int32)
+    stats = _label_points(pts.reshape(-1, 2), labels)
+    return len(stats), labels, stats
+
+
+@numba.njit(cache=True)
+def _find(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@numba.njit(cache=True)
+def _label_points(pts, labels):
+    """Label the foreground pixels ``pts`` ((N, 2) x, y in raster order) 8-connected into
+    ``labels`` (all zero on entry); returns the (n + 1, 5) stats (x, y, width, height,
+    area), row 0 the background's (zeros)."""
+    n = pts.shape[0]
+    h, w = labels.shape
+    parent = np.arange(n)
+    for i in range(n):
+        labels[pts[i, 1], pts[i, 0]] = i + 1
+    for i in range(n):
+        x, y = pts[i, 0], pts[i, 1]
+        for dx, dy in ((-1, 0), (-1, -1), (0, -1), (1, -1)):  # neighbours seen before
+            xx, yy = x + dx, y + dy
+            if 0 <= xx < w and yy >= 0 and labels[yy, xx] > 0:
+                a, b = _find(parent, i), _find(parent, labels[yy, xx] - 1)
+                if a != b:
+                    parent[max(a, b)] = min(a, b)  # the root is a component's first pixel
+    comp = np.full(n, -1, np.int64)
+    box = np.zeros((n + 1, 5), np.int64)  # x0, y0, x1, y1, area per component
+    k = 0
+    for i in range(n):
+        r = _find(parent, i)
+        if comp[r] < 0:
+            k += 1
+            comp[r] = k
+            box[k, 0], box[k, 1], box[k, 2], box[k, 3] = pts[i, 0], pts[i, 1], pts[i, 0], pts[i, 1]
+        c = comp[r]
+        x, y = pts[i, 0], pts[i, 1]
+        labels[y, x] = c
+        box[c, 0], box[c, 2] = min(box[c, 0], x), max(box[c, 2], x)
+        box[c, 3] = max(box[c, 3], y)
+        box[c, 4] += 1
+    stats = np.zeros((k + 1, 5), np.int32)
+    for c in range(1, k + 1):
+        stats[c, 0], stats[c, 1] = box[c, 0], box[c, 1]
+        stats[c, 2], stats[c, 3] = box[c, 2] - box[c, 0] + 1, box[c, 3] - box[c, 1] + 1
+        stats[c, 4] = box[c, 4]
+    return stats
 
 
 def opening(mask: np.ndarray, kernel: np.ndarray) -> np.ndarray:
