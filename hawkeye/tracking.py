@@ -1214,8 +1214,9 @@ def _is_flight(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bo
     if np.all(xyz[:, 2] < cfg.skim_height_m) and t[-1] - t[0] > cfg.max_skim_s * fps:
         return False
     states = {r.frame: r.x for r in seg.rows}
+    span = cfg.flight_check_s * fps
     for k0 in range(min(3, len(t))):
-        window = (t >= t[k0]) & (t <= t[k0] + cfg.flight_check_s * fps)
+        window = (t >= t[k0]) & (t <= t[k0] + span)
         if window.sum() < cfg.init_frames:
             window = t >= t[k0]
         if window.sum() < 3:
@@ -1228,6 +1229,14 @@ def _is_flight(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bo
             if _one_flight(tw, xw, cw, state0, fps, cfg, iterations=_SETTLE_ITERATIONS):
                 seg.rows = [r for r in seg.rows if r.frame >= t[k0]]
                 return True
+    # just after a hit the blob may merge with the racket or the hitter for a tenth of a
+    # second (points centimetres off): a long track whose next flight_check_s lies on one
+    # drag flight is a flight too (its first points are kept: the shot's fit weighs them)
+    later = (t >= t[0] + span) & (t <= t[0] + 2 * span)
+    if t[-1] - t[0] >= 3 * span and later.sum() >= cfg.init_frames:
+        tw, xw, cw = t[later], xyz[later], cov[later]
+        return any(_one_flight(tw, xw, cw, state0, fps, cfg, iterations=_SETTLE_ITERATIONS)
+                   for state0 in (states[int(tw[0])], _ballistic_start(tw, xw, cw, fps, cfg)))
     return False
 
 
@@ -1435,16 +1444,23 @@ def _last_triangulated(seg: _Segment) -> _Row:
                 seg.rows[-1])
 
 
-def _rest_after(seg: _Segment, stills: list[_Segment], fps: float, cfg: TrackerConfig):
-    """The still segment where this flight came to rest (starts soon after, close by)."""
+def _rest_after(seg: _Segment, stills: list[_Segment], flights: list[_Segment], store: dict,
+                fps: float, cfg: TrackerConfig):
+    """The still segment where this flight came to rest: it starts soon after, close by,
+    and no solid flight starts in between (then the shuttle was hit on, low, and the still
+    thing is something else: a shoe, a racket head near the floor)."""
     end = seg.rows[-1]
     for st in stills:
         first = st.rows[0]
         dt_s = (first.frame - end.frame) / fps
         close = np.linalg.norm(first.x[:3] - end.x[:3]) < 1.0
-        if -cfg.max_coast_s <= dt_s <= _REST_AFTER_S and close:
-            stills.remove(st)  # a rest ends one flight only
-            return st
+        if not (-cfg.max_coast_s <= dt_s <= _REST_AFTER_S and close):
+            continue
+        if any(o is not seg and end.frame < o.rows[0].frame <= first.frame
+               and _solid(o, store, fps, cfg) for o in flights):
+            continue
+        stills.remove(st)  # a rest ends one flight only
+        return st
     return None
 
 
@@ -1479,7 +1495,7 @@ def _group_rallies(
             rallies[-1][-1].end = "hit"
             rallies[-1].append(_Flight(list(seg.rows), seg.end))
         prev, prev_still = seg, seg.end == "still"
-        rest = _rest_after(seg, stills, fps, cfg)
+        rest = _rest_after(seg, stills, flights, store, fps, cfg)
         if rest is not None:  # the landing: it came to rest
             last = rallies[-1][-1]
             last.rows.extend(r for r in rest.rows if r.frame > last.rows[-1].frame)

@@ -749,3 +749,51 @@ def test_a_flight_is_told_from_its_points_not_its_first_rough_state():
     store = {}
     assert not tracking._is_flight(_segment_of(frames, zigzag, wild, store, sigma), store,
                                    fps, cfg)
+
+
+def _low_lift(rng, fps, sigma):
+    """A shuttle falling to a low hit (z ~ 0.35 m) and lifted back high, 1.2 s after:
+    frames, true positions, velocities, measured positions and the first frame after the
+    hit."""
+    frames, pos, hit_frame = _hit_match_at(fps, np.array([0.3, -1.0, 2.0]),
+                                           np.array([0.0, 9.0, -2.0]),
+                                           np.array([0.5, -8.0, 9.0]), 0.5, 150)
+    vel = np.gradient(pos, axis=0) * fps
+    return frames, pos, vel, pos + rng.normal(0, sigma, pos.shape), frames[frames > hit_frame][0]
+
+
+def test_a_still_thing_near_a_low_hit_is_not_the_shuttle_at_rest():
+    """A low lift near a player's shoe: the shoe, seen still from 15 frames after the hit,
+    0.6 m from the shuttle, is not where the shuttle came to rest; the flight that started
+    in between (the lift) continues the rally."""
+    rng = np.random.default_rng(5)
+    fps, sigma = 120.0, 0.006
+    frames, pos, vel, xyz, first_after = _low_lift(rng, fps, sigma)
+    store: dict = {}
+    before, after = frames < first_after, frames >= first_after
+    segs = [_segment_of(frames[m], xyz[m], vel[m], store, sigma) for m in (before, after)]
+    shoe_frames = np.arange(first_after + 15, first_after + 45)
+    shoe = pos[before][-1] * [1, 1, 0] + [0.0, 0.6, 0.1] + rng.normal(0, sigma, (30, 3))
+    still = _segment_of(shoe_frames, shoe, np.zeros_like(shoe), store, sigma)
+    still.end = "still"
+    rallies = tracking._group_rallies([*segs, still], store, fps, tracking.TrackerConfig())
+    assert len(rallies) == 1 and len(rallies[0]) == 2
+
+
+def test_a_long_flight_whose_first_points_are_off_is_a_flight():
+    """Just after a hit the blob merges with the racket: a tenth of a second of points
+    5 sigma off. The track is still a flight (its next quarter second is one)."""
+    rng = np.random.default_rng(6)
+    fps, sigma = 120.0, 0.006
+    frames, pos, vel, xyz, first_after = _low_lift(rng, fps, sigma)
+    after = frames >= first_after
+    xyz = xyz[after]
+    xyz[3:15] += rng.choice([-1.0, 1.0], (12, 3)) * 5 * sigma  # the racket's pull
+    store: dict = {}
+    seg = _segment_of(frames[after], xyz, vel[after], store, sigma)
+    cfg = tracking.TrackerConfig()
+    assert tracking._is_flight(seg, store, fps, cfg)
+    # a track that is nowhere one drag flight stays out
+    wobble = xyz + np.outer(np.sin(np.arange(len(xyz)) / 3.0), [0.0, 0.0, 0.1])
+    seg = _segment_of(frames[after], wobble, vel[after], store, sigma)
+    assert not tracking._is_flight(seg, store, fps, cfg)
