@@ -72,8 +72,10 @@ class DetectorConfig:
     fg_time_constant_s: float = 30.0  # foreground pixels burn in this slowly (ghosts fade)
     noise_time_constant_s: float = 1.0  # per-pixel noise and global MAD tracking
     # the per-pixel noise, the threshold map and the objects' slow background blend are
-    # refreshed this often (their time constants are 1 s and more): 8 frames at 120 fps
-    slow_update_s: float = 0.0667
+    # refreshed this often (their time constants are 1 s and more): 4 frames at 120 fps
+    # (every 8 frames saved ~0.2 ms a 1080p frame but moved one near-line binocular call
+    # of the landing bench the wrong way)
+    slow_update_s: float = 0.0333
     threshold_sigma: float = 4.0  # foreground if |diff| > threshold_sigma * noise sigma
     # a candidate's mean |diff| must reach this x the local noise sigma (hysteresis: the
     # low threshold gives the blob's extent, this one accepts it; compression junk and

@@ -577,9 +577,13 @@ def score_match(match, cams: dict[str, CameraModel], echo=print) -> None:
              f" mm along the flight, in any view): {1000 * side_rms:.1f} mm")
         seen = observable_hits(truth)
         found = np.asarray(res.shots.hit_frame, float)
-        ok = [len(found) > 0 and np.min(np.abs(found - h[2])) <= 1.0 for h in seen]
+        nearest = [found[np.argmin(np.abs(found - h[2]))] if len(found) else np.nan
+                   for h in seen]
+        ok = [abs(f - h[2]) <= 1.0 for f, h in zip(nearest, seen, strict=True)]
+        pairs = ", ".join(f"{h[2]:.1f}->{f:.1f}" for f, h in zip(nearest, seen, strict=True))
         echo(f"    hits in sight of both cameras: {len(seen)} of {len(truth.hits)}; found within "
-             f"1 frame: {100 * np.mean(ok) if ok else float('nan'):.0f} %")
+             f"1 frame: {100 * np.mean(ok) if ok else float('nan'):.0f} % (true -> nearest "
+             f"found frame: {pairs})")
         echo(f"    detection {ms[name]:.1f} ms/frame (both cameras), stereo "
              f"{1000 * (t2 - t1) / n:.2f} ms/frame, tracking {1000 * (t3 - t2) / n:.2f} "
              f"ms/frame; candidates/frame {len(dets[name]['left']) / n:.1f} left, "
