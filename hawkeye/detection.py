@@ -1,8 +1,8 @@
 """Per-camera shuttle detection: adaptive background differencing, opening, components.
 
 For every frame of one camera, :class:`ShuttleDetector` returns the shuttle candidates
-(several per frame is normal; the tracker chooses). The steps, all whole-image OpenCV work
-on an 8-bit grey image at a working resolution (``downscale``):
+(several per frame is normal; the tracker chooses). The steps, whole-image OpenCV work where the
+whole image is needed, on an 8-bit grey image at a working resolution (``downscale``):
 
 1. Global gain against flicker: the median ratio frame / background over background
    pixels (a sparse grid), applied to the background before differencing.
@@ -14,9 +14,12 @@ on an 8-bit grey image at a working resolution (``downscale``):
 3. Morphological opening sized to the shuttle's expected size in that part of the image,
    known from the calibration (a ray from the camera through the play volume gives the
    nearest and farthest depth at a coarse grid of image positions): small kernels where a
-   far shuttle is only 3-4 px so it survives, bigger ones where it is near.
-4. Connected components (``cv2.connectedComponentsWithStats``, run block-wise where the
-   mask is sparse; fragments closer than ``group_gap_px`` grouped into one object) become
+   far shuttle is only 3-4 px so it survives, bigger ones where it is near. It is a true
+   opening (OpenCV's ``MORPH_OPEN`` moves the mask a pixel for an even kernel), computed
+   only at the mask's foreground pixels (``SparseOpening``).
+4. Connected components (8-connected, as ``cv2.connectedComponentsWithStats``, by
+   union-find over the foreground pixels; fragments closer than ``group_gap_px`` grouped
+   into one object) become
    candidates with a sub-pixel centroid weighted by the difference image, area,
    elongation and the direction of the major axis (second moments: motion blur),
    brightness. Blobs far bigger, wider or longer than a (motion-blurred) shuttle at that
