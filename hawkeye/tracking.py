@@ -1221,23 +1221,28 @@ def _is_flight(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bo
             window = t >= t[k0]
         if window.sum() < 3:
             return False
-        # a track's first state has the velocity of its first two points, metres per second
-        # (on a short baseline tens of them) off: the fit gets the steps to walk that back,
-        # and starts again from a ballistic line through the first points if that fails
-        tw, xw, cw = t[window], xyz[window], cov[window]
-        for state0 in (states[int(t[k0])], _ballistic_start(tw, xw, cw, fps, cfg)):
-            if _one_flight(tw, xw, cw, state0, fps, cfg, iterations=_SETTLE_ITERATIONS):
-                seg.rows = [r for r in seg.rows if r.frame >= t[k0]]
-                return True
+        if _on_one_flight(t[window], xyz[window], cov[window], states[int(t[k0])], fps, cfg):
+            seg.rows = [r for r in seg.rows if r.frame >= t[k0]]
+            return True
     # just after a hit the blob may merge with the racket or the hitter for a tenth of a
     # second (points centimetres off): a long track whose next flight_check_s lies on one
     # drag flight is a flight too (its first points are kept: the shot's fit weighs them)
     later = (t >= t[0] + span) & (t <= t[0] + 2 * span)
     if t[-1] - t[0] >= 3 * span and later.sum() >= cfg.init_frames:
-        tw, xw, cw = t[later], xyz[later], cov[later]
-        return any(_one_flight(tw, xw, cw, state0, fps, cfg, iterations=_SETTLE_ITERATIONS)
-                   for state0 in (states[int(tw[0])], _ballistic_start(tw, xw, cw, fps, cfg)))
+        first = int(t[later][0])
+        return _on_one_flight(t[later], xyz[later], cov[later], states[first], fps, cfg)
     return False
+
+
+def _on_one_flight(t_frames, xyz_m, cov_m2, state0, fps: float, cfg: TrackerConfig) -> bool:
+    """:func:`_one_flight` with the settling steps, from the track's state at the first
+    point and, if that fails, from a ballistic line through the first points: a track's
+    first state has the velocity of its first two points, metres per second (on a short
+    baseline tens of them) off, which the steps may not walk back."""
+    if _one_flight(t_frames, xyz_m, cov_m2, state0, fps, cfg, iterations=_SETTLE_ITERATIONS):
+        return True
+    start = _ballistic_start(t_frames, xyz_m, cov_m2, fps, cfg)
+    return _one_flight(t_frames, xyz_m, cov_m2, start, fps, cfg, iterations=_SETTLE_ITERATIONS)
 
 
 def _ballistic_start(t_frames, xyz_m, cov_m2, fps: float, cfg: TrackerConfig,
