@@ -110,9 +110,15 @@ class TrackerConfig:
         flight, and a hit's new flight takes the frames from its start (``_resplit``).
     backward_points : a new track takes up to this many earlier free points that its
         flight, run backwards, predicts.
-    landed_min_points : a flight lost within max_coast_s of the floor, with at least this
-        many triangulated points, whose path meets the next flight's only after reaching
-        the floor, ends its rally (the landing unseen; :func:`_landed_before`).
+    landed_min_points, hit_reach_m : a flight lost within max_coast_s of the floor, with at
+        least landed_min_points triangulated points, whose path meets the next flight's
+        only after reaching the floor, or never comes within hit_reach_m of it (a player's
+        hand or foot tracked while the shuttle falls unseen), ends its rally (the landing
+        unseen; :func:`_landed_before`). On the landing bench's rendered matches (with a
+        looser stereo size test, not kept) the flights taken as the hit of one lost near
+        the floor came within 0.2-0.93 m of it, one binocular within 2.0 m (depth errors of
+        decimetres), and a player's track that had taken a landing was 3.5 m away: 2 m is
+        a first choice, not a measured optimum.
     hit_window_frames : frames on each side of a hit whose points fit the two flights.
     hit_search_frames : how far the split between the flights may move from the track break.
     substep_s : RK4 step of the motion model.
@@ -151,6 +157,7 @@ class TrackerConfig:
     mono_along_sigma_m: float = 10.0
     backward_points: int = 3
     landed_min_points: int = 10
+    hit_reach_m: float = 2.0
     hit_window_frames: int = 10
     hit_search_frames: int = 2
     substep_s: float = 0.01
@@ -1513,25 +1520,26 @@ def _group_rallies(
 def _landed_before(a: _Flight, b: _Segment, store: dict, fps: float, cfg: TrackerConfig
                    ) -> bool:
     """a's shuttle was on the floor before anything could have hit it on to b: a's path, run
-    on from its last row, takes the blob centroid below the floor within max_coast_s, and
-    the two fitted flights come closest (:func:`_hit_between`) more than a frame after
-    that (the rally ended unseen: the shuttle landed out of sight or lying still too
-    briefly to be seen still)."""
+    on from its last row, takes the blob centroid below the floor within max_coast_s (b may
+    start before that), and the two fitted flights come closest (:func:`_hit_between`)
+    more than a frame after that, or never within hit_reach_m of each other (the rally
+    ended unseen: the shuttle landed out of sight or lying still too briefly to be seen
+    still, and what followed was not its hit)."""
     # a few points of a player's hand after a landing also fall to the floor: only an
     # established flight is known to have come down (its own rally row would be a call)
     if len(_measured_frames(a)) < cfg.landed_min_points:
         return False
-    last, first_b = a.rows[-1], b.rows[0].frame
-    grid = np.arange(last.frame, first_b + 1, dtype=float)
+    last = a.rows[-1]
+    # only a flight lost close to the floor (within max_coast_s of reaching it) is known to
+    # have come down: one lost higher up may have been hit, unseen, before it got there
+    grid = np.arange(last.frame, last.frame + np.floor(cfg.max_coast_s * fps) + 1)
     with np.errstate(all="ignore"):
         z = _curve(last.x, float(last.frame), grid, fps, cfg)[0, :, 2]
     below = np.flatnonzero(z <= 0.0)
-    # only a flight lost close to the floor (within max_coast_s of reaching it) is known to
-    # have come down: one lost higher up may have been hit, unseen, before it got there
-    if not len(below) or grid[below[0]] - last.frame > cfg.max_coast_s * fps:
+    if not len(below):
         return False
-    hit_frame = _hit_between(a, _Flight(list(b.rows), b.end), store, fps, cfg)[0]
-    return bool(hit_frame > grid[below[0]] + 1.0)
+    hit_frame, _, _, gap_m = _hit_between(a, _Flight(list(b.rows), b.end), store, fps, cfg)
+    return bool(hit_frame > grid[below[0]] + 1.0 or gap_m > cfg.hit_reach_m)
 
 
 def _measured(rows: list[_Row], store: dict, sightings: bool = True
@@ -1676,8 +1684,9 @@ def _levenberg_marquardt_flight(t_frames, xyz_m, W, t_ref, state0, fps, model, e
 
 def _hit_between(
     a: _Flight, b: _Flight, store: dict, fps: float, cfg: TrackerConfig
-) -> tuple[float, np.ndarray, int]:
-    """Fractional hit frame, hit position and the first frame of the new flight.
+) -> tuple[float, np.ndarray, int, float]:
+    """Fractional hit frame, hit position, the first frame of the new flight and how far
+    apart (metres) the two fitted curves are there (NaN if not fitted).
 
     The measured points around the break are re-split where two drag flights fit best; the
     hit is where the two fitted curves come closest in time between their points.
@@ -1709,7 +1718,7 @@ def _hit_between(
         if best is None or c1 + c2 < best[0]:
             best = (c1 + c2, split, s1, s2)
     if best is None or not np.isfinite(best[0]):  # too few points: the hit is at the break
-        return float(tb[0]) - 0.5, xb[0], int(tb[0])
+        return float(tb[0]) - 0.5, xb[0], int(tb[0]), float("nan")
     _, split, s1, s2 = best
     t1, t2 = t[split - 1], t[split]
     # the search starts a frame before the old flight's last point: a point or two just
@@ -1719,13 +1728,15 @@ def _hit_between(
     # (decimetres) must not outweigh what the cameras see across their rays (millimetres)
     near = slice(max(split - 3, 0), split + 3)
     metric = np.linalg.inv(np.mean(measurement_cov(cov[near], cfg), axis=0))
-    hit, xyz_hit = _closest_approach(s1, t[0], s2, t2, t1 - 1.5, t2 + 0.5, fps, cfg, metric)
-    return hit, xyz_hit, int(t2)
+    hit, xyz_hit, gap_m = _closest_approach(s1, t[0], s2, t2, t1 - 1.5, t2 + 0.5, fps, cfg,
+                                            metric)
+    return hit, xyz_hit, int(t2), gap_m
 
 
 def _closest_approach(s1, t_ref1, s2, t_ref2, lo, hi, fps, cfg, metric=None):
     """Frame in [lo, hi] where two flights come closest (coarse grid, then 0.02 frame), in
-    the norm of ``metric`` (3, 3) (Euclidean if None)."""
+    the norm of ``metric`` (3, 3) (Euclidean if None): (frame, the mid-point of the two
+    curves there, their distance there in metres; NaN if a curve diverged)."""
     metric = np.eye(3) if metric is None else metric
     best_t = lo
     for step in (1.0, 0.02):
@@ -1737,12 +1748,13 @@ def _closest_approach(s1, t_ref1, s2, t_ref2, lo, hi, fps, cfg, metric=None):
             diff = p1 - p2
             d = np.einsum("ki,ij,kj->k", diff, metric, diff)
         if not np.isfinite(d).any():
-            return float(lo + 0.5), p1[0]
+            return float(lo + 0.5), p1[0], float("nan")
         k = int(np.nanargmin(np.where(np.isfinite(d), d, np.nan)))
         best_t, best_xyz = float(grid[k]), 0.5 * (p1[k] + p2[k])
+        gap_m = float(np.linalg.norm(p1[k] - p2[k]))
         if not np.all(np.isfinite(best_xyz)):
             best_xyz = p1[k] if np.all(np.isfinite(p1[k])) else p2[k]
-    return best_t, best_xyz
+    return best_t, best_xyz, gap_m
 
 
 def _track_rows(rallies: list[list[_Flight]], store: dict, fps: float,
@@ -1801,7 +1813,7 @@ def _rallies_result(rallies: list[list[_Flight]], store: dict, fps: float, cfg: 
         hits = [(float(first.frame) - 0.5, first.x[:3].copy())]
         for k in range(1, len(flights)):
             a, b = flights[k - 1], flights[k]
-            hit_frame, hit_xyz, new_first = _hit_between(a, b, store, fps, cfg)
+            hit_frame, hit_xyz, new_first, _ = _hit_between(a, b, store, fps, cfg)
             a.rows, b.rows = _resplit(a.rows, b.rows, new_first)
             hits.append((hit_frame, hit_xyz))
         for s_i, (fl, (hf, hx)) in enumerate(zip(flights, hits, strict=True), start=1):

@@ -797,3 +797,32 @@ def test_a_long_flight_whose_first_points_are_off_is_a_flight():
     wobble = xyz + np.outer(np.sin(np.arange(len(xyz)) / 3.0), [0.0, 0.0, 0.1])
     seg = _segment_of(frames[after], wobble, vel[after], store, sigma)
     assert not tracking._is_flight(seg, store, fps, cfg)
+
+
+def test_a_flight_far_from_where_the_shuttle_fell_unseen_is_not_its_hit():
+    """The shuttle's last 0.4 m to the floor are unseen; a few frames before it lands, a
+    flight starts 3 m away (a player's hand, a second shuttle): the two paths never come
+    within reach of each other, so the rally ended in a landing, not a hit."""
+    rng = np.random.default_rng(5)
+    fps, sigma = 120.0, 0.006
+    p0, v0 = np.array([0.4, -2.5, 1.1]), np.array([-0.3, 9.0, 5.0])
+    t_floor = flight.integrate_until_floor(p0, v0)[3]
+    t_all = np.arange(0, t_floor, 1 / fps)
+    pos_a, _ = flight.integrate(p0, v0, t_all)
+    seen = ~((t_all > t_all[np.argmax(pos_a[:, 2])]) & (pos_a[:, 2] < 0.4))
+    f_a = 10 + np.flatnonzero(seen)
+    f_floor = 10 + t_floor * fps
+    start_b = int(f_floor) - 4
+    p_b = pos_a[-1] + np.array([2.5, -2.0, 1.0])
+    f_b = np.arange(start_b, start_b + 60)
+    pos_b, _ = flight.integrate(p_b, np.array([0.5, -8.0, 4.0]), (f_b - start_b) / fps)
+    frames, xyz = np.concatenate([f_a, f_b]), np.vstack([pos_a[seen], pos_b])
+    order = np.argsort(frames, kind="stable")
+    frames, xyz = frames[order], xyz[order]
+    k = len(frames)
+    pts = Points3D(frames, xyz + rng.normal(0, sigma, (k, 3)),
+                   np.tile(np.eye(3) * sigma**2, (k, 1, 1)), np.full((k, 2), np.nan),
+                   np.full((k, 2), np.nan), np.zeros(k))
+    res = tracking.track_points(pts, fps, int(f_b[-1]) + 10)
+    assert res.shots.rally.tolist() == [1, 2], res.shots
+    assert res.shots.end[0] != "hit"
