@@ -85,16 +85,26 @@ def _score(F, left, right, k: int, inlier_px: float) -> tuple[int, float, float]
     return int(np.count_nonzero(d < inlier_px)), float(np.median(d)), cost
 
 
+def _nearest_each(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(len(a), 2): for each point of a, the nearest point of b (image distance)."""
+    d = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
+    return b[np.argmin(d, axis=1)]
+
+
 def _remainder(F, left, right, k: int, inlier_px: float) -> float:
-    """The fraction in [-0.5, 0.5] that minimises the interpolated epipolar distances."""
+    """The fraction in [-0.5, 0.5] that minimises the interpolated epipolar distances: each
+    right candidate of frame i + k moves towards its nearest candidate of the frame before
+    or after (several candidates a frame are normal; the left point's best partner among
+    them counts), over the left frames whose best partner at the whole offset agrees."""
     fractions = np.linspace(-0.5, 0.5, 41)
     totals = np.zeros(len(fractions))
     for f, pts in left.items():
         before, a, b = (right.get(f + k + j) for j in (-1, 0, 1))
-        if any(p is None or len(p) != 1 for p in (before, a, b)):
+        if before is None or a is None or b is None or _min_distance(F, pts, a) >= inlier_px:
             continue
+        back, ahead = _nearest_each(a, before), _nearest_each(a, b)
         for j, frac in enumerate(fractions):
-            q = a + frac * (b - a) if frac >= 0 else a + frac * (a - before)
+            q = a + frac * (ahead - a) if frac >= 0 else a + frac * (a - back)
             totals[j] += min(_min_distance(F, pts, q), inlier_px)
     return float(fractions[np.argmin(totals)]) if totals.any() else 0.0
 
