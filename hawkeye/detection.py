@@ -866,9 +866,15 @@ class ShuttleDetector:
                          gray: np.ndarray, diff: np.ndarray, fg: np.ndarray) -> list[_Blob]:
         """Shuttle-sized bright spots inside player-sized blobs (a white shuttle in the
         server's hand, or just off the racket): the white top-hat of the frame (Meyer 1979)
-        over the blob, with a disc twice the largest expected shuttle, keeps what is small
-        and brighter than its surroundings; a spot must stand ``spot_contrast_sigma`` x the
-        local noise above them. Its brightness is its mean difference from the background."""
+        over the blob, with a disc two pixels wider than the largest expected shuttle (a
+        blurred streak fits no disc wider than itself, however long it is), keeps what is
+        small and brighter than its surroundings; a spot must stand ``spot_contrast_sigma``
+        x the local noise above them, and be brighter than the background model (a white
+        shuttle in front of a player is brighter than the floor or wall it hides; the
+        anti-aliased rim of a dark racket frame around a shuttle on its strings, and the
+        wall seen through the frame, which the disc makes look bright, are not). Its
+        brightness is its mean difference from the background. (The disc was twice the
+        shuttle's size: it reached more of a player's parts, and a racket frame.)"""
         c = self.config
         hgt, wid = diff.shape
         spots: list[_Blob] = []
@@ -883,7 +889,7 @@ class ShuttleDetector:
         for i, label in enumerate(largest):
             (x0, y0), (x1, y1) = (int(v) for v in lo[i]), (int(v) for v in hi[i])
             smax, typical = smax_all[i] / self.d, typical_all[i] / self.d
-            k = min(max(2 * int(round(float(min(smax, typical)))) + 1, 3), 21)
+            k = min(max(int(round(float(min(smax, typical)))) + 2 | 1, 3), 21)
             # only foreground pixels (not the floor around a player, which a dark player
             # makes look bright) of this blob
             # and only what moved in the last two frames: a shuttle in flight moves pixels a
@@ -905,7 +911,11 @@ class ShuttleDetector:
             local_sigma = self.threshold[y0:y1, x0:x1] / c.threshold_sigma
             disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
             hat = cv2.morphologyEx(gray[y0:y1, x0:x1], cv2.MORPH_TOPHAT, disc)
-            accept = maybe[cy0:cy1, cx0:cx1] & (hat > c.spot_contrast_sigma * local_sigma)
+            # and brighter than the background model there: the top-hat alone also keeps the
+            # anti-aliased rim of a dark racket frame around a shuttle on its strings
+            brighter = gray[y0:y1, x0:x1] > self.gain * self.bg[y0:y1, x0:x1]
+            accept = (maybe[cy0:cy1, cx0:cx1] & brighter
+                      & (hat > c.spot_contrast_sigma * local_sigma))
             mask = accept.astype(np.uint8) * 255
             n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8,
                                                              ltype=cv2.CV_32S)

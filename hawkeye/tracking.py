@@ -119,7 +119,9 @@ class TrackerConfig:
         the floor came within 0.2-0.93 m of it, one binocular within 2.0 m (depth errors of
         decimetres), and a player's track that had taken a landing was 3.5 m away: 2 m is
         a first choice, not a measured optimum.
-    hit_window_frames : frames on each side of a hit whose points fit the two flights.
+    hit_window_frames : measured points on each side of a hit that fit the two flights
+        (those within this many frames plus max_coast_s of the break: a flight often coasts
+        unseen, behind the hitter, just before a low hit).
     hit_search_frames : how far the split between the flights may move from the track break.
     substep_s : RK4 step of the motion model.
     """
@@ -1694,8 +1696,13 @@ def _hit_between(
     w = cfg.hit_window_frames
     ta, xa, ca = _measured(a.rows, store)
     tb, xb, cb = _measured(b.rows, store)
-    near_a = ta > ta[-1] - w  # only points close in time: a flight may span a long gap
-    near_b = tb < tb[0] + w
+    # the last w measured points of a and the first w of b, close in time (a flight may span
+    # a long gap): within w frames plus max_coast_s of the break, as a flight often coasts
+    # unseen just before a low hit (before, with only the points within w frames, one such
+    # flight kept a single point and its hit was taken for a landing)
+    span = w + cfg.max_coast_s * fps
+    near_a = (np.arange(len(ta)) >= len(ta) - w) & (ta > ta[-1] - span)
+    near_b = (np.arange(len(tb)) < w) & (tb < tb[0] + span)
     ta, xa, ca, tb, xb, cb = ta[near_a], xa[near_a], ca[near_a], tb[near_b], xb[near_b], cb[near_b]
     t = np.concatenate([ta, tb])
     xyz = np.concatenate([xa, xb])

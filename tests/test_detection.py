@@ -513,3 +513,37 @@ def test_component_moments_match_a_whole_image_pass():
         assert b.brightness == pytest.approx(bright) and b.area == count
         half, root = 0.5 * (cxx + cyy), np.hypot(0.5 * (cxx - cyy), cxy)
         assert b.length == pytest.approx(4 * np.sqrt(half + root + 1 / 12), rel=1e-9)
+
+
+@pytest.mark.parametrize("dx_px", [0.0, 2.0])
+def test_the_spot_search_finds_a_shuttle_in_a_racket_frame_and_nothing_else(dx_px):
+    """A white shuttle inside a dark, anti-aliased racket frame, on a plain wall, all of it
+    one object that has just moved in: the spot search finds the shuttle, and neither the
+    wall seen through the frame (bright beside the frame, as the wall it is) nor the
+    frame's rim."""
+    rng = np.random.default_rng(7)
+    det = ShuttleDetector(_camera(W, H, 400.0), FPS, DetectorConfig())
+    wall = np.full((H, W), 140.0, np.float32)
+    for i in range(10):  # the background: the wall, and its noise
+        noisy = np.clip(np.round(wall + rng.normal(0, NOISE_SIGMA, wall.shape)), 0, 255)
+        det.detect(noisy.astype(np.uint8), i)
+    q = 16  # OpenCV's shift 4: the frame drawn at sub-pixel positions, anti-aliased
+    rim = np.zeros((H, W), np.uint8)
+    cv2.circle(rim, (int(160.3 * q), int(80.4 * q)), 5 * q, 255, 1, cv2.LINE_AA, 4)
+    cv2.line(rim, (int(156.5 * q), int(83.5 * q)), (130 * q, 110 * q), 255, 1, cv2.LINE_AA, 4)
+    frame = wall + (35.0 - wall) * (rim.astype(np.float32) / 255)
+    shuttle = np.array([160.0 + dx_px, 80.6])
+    ys, xs = np.mgrid[0:H, 0:W]
+    frame += 80.0 * np.exp(-((xs - shuttle[0]) ** 2 + (ys - shuttle[1]) ** 2) / (2 * 1.4**2))
+    gray = np.clip(np.round(frame + rng.normal(0, NOISE_SIGMA, wall.shape)), 0, 255)
+    gray = gray.astype(np.uint8)
+    diff = cv2.absdiff(gray, cv2.convertScaleAbs(det.bg, alpha=det.gain))
+    fg = np.where(diff > det.threshold, 255, 0).astype(np.uint8)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8, ltype=cv2.CV_32S)
+    label = int(labels[int(shuttle[1] + 0.5), int(shuttle[0] + 0.5)])
+    assert label > 0 and labels[110, 130] == label  # the shuttle, the frame and its shaft
+    before = np.full((H, W), 140, np.uint8)
+    det.prev_gray = (before, before)
+    spots = det._bright_spots_in([label], labels, stats, gray, diff, fg)
+    assert len(spots) == 1
+    assert np.hypot(spots[0].u - shuttle[0], spots[0].v - shuttle[1]) < 0.5

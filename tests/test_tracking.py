@@ -826,3 +826,27 @@ def test_a_flight_far_from_where_the_shuttle_fell_unseen_is_not_its_hit():
     res = tracking.track_points(pts, fps, int(f_b[-1]) + 10)
     assert res.shots.rally.tolist() == [1, 2], res.shots
     assert res.shots.end[0] != "hit"
+
+
+def test_a_low_hit_after_the_shuttle_was_hidden_stays_in_the_rally():
+    """The shuttle comes down behind the hitter (hidden for 0.15 s but for one glimpse just
+    before the hit), is lifted from 0.35 m and seen again 0.12 s later: one rally, and the
+    hit timed from the flights' points, not from where the new flight was first seen."""
+    rng = np.random.default_rng(8)
+    fps, sigma = 120.0, 0.005
+    p0, v_in = np.array([0.3, -4.0, 2.6]), np.array([0.2, 11.0, 2.0])
+    t = np.arange(0, 3, 1 / fps)
+    pos, _ = flight.integrate(p0, v_in, t)
+    falling = np.flatnonzero((pos[:, 2] < 0.35) & (np.gradient(pos[:, 2]) < 0))
+    t_hit_s = float(t[falling[0]]) + 0.3 / fps
+    frames, xyz, hit = _hit_match_at(fps, p0, v_in, np.array([-0.3, -7.0, 9.0]), t_hit_s, 80)
+    h = int(np.floor(hit))
+    seen = ~(((frames > h - 20) & (frames < h)) | ((frames > h) & (frames <= h + 14)))
+    frames, xyz = frames[seen], xyz[seen]
+    k = len(frames)
+    pts = Points3D(frames, xyz + rng.normal(0, sigma, (k, 3)),
+                   np.tile(np.eye(3) * sigma**2, (k, 1, 1)), np.full((k, 2), np.nan),
+                   np.full((k, 2), np.nan), np.zeros(k))
+    res = tracking.track_points(pts, fps, int(frames[-1]) + 10)
+    assert res.shots.rally.tolist() == [1, 1], res.shots
+    assert abs(res.shots.hit_frame[1] - hit) <= 1.0
