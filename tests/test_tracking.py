@@ -704,6 +704,15 @@ def _hit_match_at(fps, p0, v_in, v_out, t_hit_s, n_after):
     return np.concatenate([f1, f2]), np.vstack([pos1, pos2]), t_hit_s * fps
 
 
+def _noisy_points(frames, xyz, rng, sigma_m):
+    """Points3D at frames: xyz_m (N, 3) plus Gaussian noise of sigma_m, with that covariance
+    (pixels not simulated)."""
+    k = len(frames)
+    return Points3D(np.asarray(frames, int), xyz + rng.normal(0, sigma_m, (k, 3)),
+                    np.tile(np.eye(3) * sigma_m**2, (k, 1, 1)), np.full((k, 2), np.nan),
+                    np.full((k, 2), np.nan), np.zeros(k))
+
+
 def test_a_landing_not_seen_at_rest_still_ends_the_rally():
     """The shuttle lands and is never seen lying still (a player stands over it); 1.5 s
     later the next serve. Gone less than rally_gap_s, but it was on the floor before
@@ -719,10 +728,7 @@ def test_a_landing_not_seen_at_rest_still_ends_the_rally():
     f2 = np.arange(start2, start2 + 60)
     second, _ = flight.integrate(p1, v1, (f2 - start2) / fps)
     frames, xyz = np.concatenate([f1, f2]), np.vstack([first, second])
-    k = len(frames)
-    pts = Points3D(frames, xyz + rng.normal(0, sigma, (k, 3)),
-                   np.tile(np.eye(3) * sigma**2, (k, 1, 1)), np.full((k, 2), np.nan),
-                   np.full((k, 2), np.nan), np.zeros(k))
+    pts = _noisy_points(frames, xyz, rng, sigma)
     res = tracking.track_points(pts, fps, int(f2[-1]) + 10)
     assert res.shots.rally.tolist() == [1, 2], res.shots
     assert abs(res.shots.hit_frame[1] - (start2 - 0.5)) <= 1.0
@@ -819,10 +825,7 @@ def test_a_flight_far_from_where_the_shuttle_fell_unseen_is_not_its_hit():
     frames, xyz = np.concatenate([f_a, f_b]), np.vstack([pos_a[seen], pos_b])
     order = np.argsort(frames, kind="stable")
     frames, xyz = frames[order], xyz[order]
-    k = len(frames)
-    pts = Points3D(frames, xyz + rng.normal(0, sigma, (k, 3)),
-                   np.tile(np.eye(3) * sigma**2, (k, 1, 1)), np.full((k, 2), np.nan),
-                   np.full((k, 2), np.nan), np.zeros(k))
+    pts = _noisy_points(frames, xyz, rng, sigma)
     res = tracking.track_points(pts, fps, int(f_b[-1]) + 10)
     assert res.shots.rally.tolist() == [1, 2], res.shots
     assert res.shots.end[0] != "hit"
@@ -843,10 +846,7 @@ def test_a_low_hit_after_the_shuttle_was_hidden_stays_in_the_rally():
     h = int(np.floor(hit))
     seen = ~(((frames > h - 20) & (frames < h)) | ((frames > h) & (frames <= h + 14)))
     frames, xyz = frames[seen], xyz[seen]
-    k = len(frames)
-    pts = Points3D(frames, xyz + rng.normal(0, sigma, (k, 3)),
-                   np.tile(np.eye(3) * sigma**2, (k, 1, 1)), np.full((k, 2), np.nan),
-                   np.full((k, 2), np.nan), np.zeros(k))
+    pts = _noisy_points(frames, xyz, rng, sigma)
     res = tracking.track_points(pts, fps, int(frames[-1]) + 10)
     assert res.shots.rally.tolist() == [1, 1], res.shots
     assert abs(res.shots.hit_frame[1] - hit) <= 1.0
