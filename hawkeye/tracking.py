@@ -55,6 +55,7 @@ CHI2_2DOF_999 = 13.82  # ... with 2 (a single camera's sighting: across its ray 
 _GATE_BOUND_MARGIN = 1.0 + 1e-6
 _SETTLE_ITERATIONS = 20  # fit steps when a track's first, rough, state starts the fit
 _REST_AFTER_S = 1.0  # a flight's rest (the still track where it came to rest) starts within this
+_DIVERGED_SIGMA_M = 10.0  # a track whose position is less sure than this has lost the shuttle
 
 
 @dataclass(frozen=True)
@@ -270,6 +271,15 @@ def _curve_kernel(states, t0, t, fps, model, out):
                 _propagate_rows(s, dt_s, model)
             now = t[k]
             out[:, k] = s
+
+
+def _diverged(kf: ExtendedKalmanFilter) -> bool:
+    """The filter's state or covariance is not finite, or its position is uncertain by more
+    than _DIVERGED_SIGMA_M: a wild start (a fast false pairing) whose drag Jacobian blew the
+    covariance up (seen on a real rally: 10^9 m), which no measurement can gate."""
+    P = kf.P
+    return not (np.all(np.isfinite(kf.x)) and np.all(np.isfinite(P))
+                and np.trace(P[:3, :3]) <= _DIVERGED_SIGMA_M**2)
 
 
 def _mahalanobis2(y: np.ndarray, S: np.ndarray) -> np.ndarray:
@@ -588,8 +598,10 @@ class ShuttleTracker:
     def _advance_tracks(self, frame: int, ids: list[int]) -> set[int]:
         """Predict every live track, give each at most one candidate (greedy on the
         Mahalanobis distance inside the gate, each candidate to one track), update."""
-        for seg in self.tracks:
+        for seg in list(self.tracks):
             seg.kf.predict_dt(self.dt)
+            if _diverged(seg.kf):
+                self._end(seg, "lost")
         pairs = []
         if self.tracks and ids:
             _, z, R = self._point_rows(ids)  # (K, 3), (K, 3, 3)

@@ -850,3 +850,22 @@ def test_a_low_hit_after_the_shuttle_was_hidden_stays_in_the_rally():
     res = tracking.track_points(pts, fps, int(frames[-1]) + 10)
     assert res.shots.rally.tolist() == [1, 1], res.shots
     assert abs(res.shots.hit_frame[1] - hit) <= 1.0
+
+
+def test_a_diverged_filter_ends_its_track_instead_of_breaking_the_gate():
+    """A track whose covariance blew up (a wild start's drag Jacobian; 10^9 m was seen on a
+    real rally) is ended as lost when predicted; the next frame's gating goes on."""
+    rng = np.random.default_rng(9)
+    frames = np.arange(0, 40)
+    pos, pts = _points_of_flight(np.array([0.0, -4.0, 1.5]), np.array([0.5, 12.0, 6.0]),
+                                 frames, rng)
+    tracker = tracking.ShuttleTracker(FPS)
+    for f in frames[:20]:
+        tracker.update(int(f), pts.select(pts.frame == f))
+    assert len(tracker.tracks) == 1
+    u = np.array([0.06, -0.006, 0.998, 0.0, 0.0, 0.0])  # one direction 10^9 m unsure
+    tracker.tracks[0].kf.P = tracker.tracks[0].kf.P + 1e18 * np.outer(u, u)
+    for f in frames[20:]:
+        tracker.update(int(f), pts.select(pts.frame == f))
+    result = tracker.finish()
+    assert len(result.track) > 0 and np.all(np.isfinite(result.track.xyz_m))
