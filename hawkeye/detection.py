@@ -38,6 +38,7 @@ followed by the same connected components and measurements.
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, replace
 
@@ -157,12 +158,16 @@ class SizeMap:
     def lookup(self, uv_px: np.ndarray) -> tuple[np.ndarray, ...]:
         """(N, 2) full-resolution pixels -> (min_px, max_px, blur_px, valid, typical_px),
         each (N,)."""
-        iu = np.clip(np.round(np.interp(uv_px[:, 0], self.u_px, np.arange(len(self.u_px)))),
-                     0, len(self.u_px) - 1).astype(int)
-        iv = np.clip(np.round(np.interp(uv_px[:, 1], self.v_px, np.arange(len(self.v_px)))),
-                     0, len(self.v_px) - 1).astype(int)
+        iu = _grid_index(uv_px[:, 0], self.u_px)
+        iv = _grid_index(uv_px[:, 1], self.v_px)
         return (self.min_px[iv, iu], self.max_px[iv, iu], self.blur_px[iv, iu],
                 self.valid[iv, iu], self.typical_px[iv, iu])
+
+
+def _grid_index(x: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """Index of the nearest grid node (grid ascending) for each x, clipped to the grid."""
+    i = np.round(np.interp(x, grid, np.arange(len(grid), dtype=float)))
+    return np.minimum(np.maximum(i, 0), len(grid) - 1).astype(int)
 
 
 def expected_size_map(camera: CameraModel | None, image_size: tuple[int, int], fps: float,
@@ -250,28 +255,66 @@ def measure_components(fg: np.ndarray, labels: np.ndarray, stats: np.ndarray,
     sub-pixel); second moments give the axes (elongation, blur direction); brightness is
     the mean ``diff`` of the foreground pixels. Positions are working-resolution pixels.
     """
+    rows, boxes = component_moments(fg, labels, stats, ids, diff, floor)
+    return _blobs(rows, boxes)
+
+
+# the columns of component_moments' rows (the fields of _Blob, in order)
+_U, _V, _AREA, _ELONGATION, _ANGLE, _BRIGHTNESS, _WIDTH, _LENGTH = range(8)
+
+
+def component_moments(fg: np.ndarray, labels: np.ndarray, stats: np.ndarray,
+                      ids: np.ndarray, diff: np.ndarray, floor: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`measure_components` as arrays: rows (len(ids), 8) float64 -- u, v, area,
+    elongation, angle (rad), brightness, width, length (working px; the columns ``_U`` ..
+    ``_LENGTH``) -- and boxes (len(ids), 4) int64 x0, y0, x1, y1 (with the rim, clipped).
+    The callers filter on the arrays and build a _Blob only for what they keep."""
     ids = np.asarray(ids, np.int64).reshape(-1)
-    if len(ids) == 0:
-        return []
-    h, w_img = labels.shape
-    x, y, bw, bh = stats[ids, :4].astype(np.int64).T
-    # each component's box with its one-pixel rim, clipped to the image: (x0, y0, x1, y1)
-    boxes = np.column_stack([np.maximum(x - 1, 0), np.maximum(y - 1, 0),
-                             np.minimum(x + bw + 1, w_img), np.minimum(y + bh + 1, h)])
-    sums = np.zeros((len(ids), 8))
-    _moments_kernel(np.ascontiguousarray(fg), np.ascontiguousarray(labels, np.int32),
-                    np.ascontiguousarray(diff), boxes, ids, float(floor), sums)
-    _, mx, my, cxx, cyy, cxy, count, diff_sum = sums.T
-    brightness = diff_sum / np.maximum(count, 1.0)
-    half_tr = 0.5 * (cxx + cyy)
-    root = np.hypot(0.5 * (cxx - cyy), cxy)
-    l1 = half_tr + root + 1.0 / 12.0  # a pixel's own variance floors the minor axis
-    l2 = np.maximum(half_tr - root, 0.0) + 1.0 / 12.0
-    angle = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
-    # one conversion to Python floats for all the components (not one per value)
-    values = np.column_stack([mx, my, count, np.sqrt(l1 / l2), angle, brightness,
-                              4.0 * np.sqrt(l2), 4.0 * np.sqrt(l1)]).tolist()
-    return [_Blob(*row, box=tuple(box)) for row, box in zip(values, boxes.tolist(), strict=True)]
+    rows, boxes = np.empty((len(ids), 8)), np.empty((len(ids), 4), np.int64)
+    if len(ids):
+        _component_rows(np.ascontiguousarray(fg), np.ascontiguousarray(labels, np.int32),
+                        np.ascontiguousarray(diff), stats, ids, float(floor), rows, boxes)
+    return rows, boxes
+
+
+@numba.njit(cache=True, error_model="numpy")  # 0 / 0 -> NaN, as in numpy
+def _component_rows(fg, labels, diff, stats, ids, floor, rows, boxes):
+    """:func:`component_moments`' work: each component's box with its one-pixel rim,
+    clipped to the image, its sums (:func:`_moments_kernel`), and from them the row."""
+    h, w = labels.shape
+    for j in range(ids.shape[0]):
+        x, y, bw, bh = stats[ids[j], 0], stats[ids[j], 1], stats[ids[j], 2], stats[ids[j], 3]
+        boxes[j, 0], boxes[j, 1] = max(x - 1, 0), max(y - 1, 0)
+        boxes[j, 2], boxes[j, 3] = min(x + bw + 1, w), min(y + bh + 1, h)
+    sums = np.zeros((ids.shape[0], 8))
+    _moments_kernel(fg, labels, diff, boxes, ids, floor, sums)
+    for j in range(ids.shape[0]):
+        mx, my, cxx, cyy, cxy = sums[j, 1], sums[j, 2], sums[j, 3], sums[j, 4], sums[j, 5]
+        count, diff_sum = sums[j, 6], sums[j, 7]
+        half_tr = 0.5 * (cxx + cyy)
+        root = np.hypot(0.5 * (cxx - cyy), cxy)
+        l1 = half_tr + root + 1.0 / 12.0  # a pixel's own variance floors the minor axis
+        l2 = _weight(half_tr - root, 0.0) + 1.0 / 12.0
+        rows[j, 0], rows[j, 1], rows[j, 2] = mx, my, count
+        rows[j, 3] = np.sqrt(l1 / l2)
+        rows[j, 4] = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
+        rows[j, 5] = diff_sum / max(count, 1.0)
+        rows[j, 6], rows[j, 7] = 4.0 * np.sqrt(l2), 4.0 * np.sqrt(l1)
+
+
+def _blobs(rows: np.ndarray, boxes: np.ndarray) -> list[_Blob]:
+    """_Blobs of component_moments' rows (one conversion to Python values for them all)."""
+    return [_Blob(*row, box=tuple(box))
+            for row, box in zip(rows.tolist(), boxes.tolist(), strict=True)]
+
+
+def _centre_pixels(rows: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column indices of the pixel each row's (u, v) falls in (clipped to shape)."""
+    # (np.clip costs more than the two ufuncs on a few values)
+    vi = np.minimum(np.maximum((rows[:, _V] + 0.5).astype(np.int64), 0), shape[0] - 1)
+    ui = np.minimum(np.maximum((rows[:, _U] + 0.5).astype(np.int64), 0), shape[1] - 1)
+    return vi, ui
 
 
 @numba.njit(cache=True)
@@ -562,26 +605,33 @@ def _histogram_quantiles(hist: np.ndarray, qs: tuple[float, ...]) -> list[float]
 
 
 @numba.njit(cache=True)
-def _moved_pixels(fg, labels, gray, prev0, prev1, threshold, label, x0, y0, factor, out):
+def _moved_pixels(fg, labels, gray, prev0, prev1, threshold, bg, gain, label, x0, y0, factor,
+                  out):
     """Set ``out`` (the box at x0, y0 of out's shape) where a pixel is foreground of
-    ``label`` and differs from one of the last two frames by more than ``factor`` x its
+    ``label``, brighter than the background ``bg`` x ``gain`` (float32 arithmetic, as numpy
+    does it) and differs from one of the last two frames by more than ``factor`` x its
     threshold; returns the set pixels' bounding box (x0, y0, x1, y1 inclusive, box
-    coordinates), or (-1, -1, -1, -1) if none is."""
+    coordinates) and their count, or (-1, -1, -1, -1, 0) if none is."""
     bx0, by0, bx1, by1 = out.shape[1], out.shape[0], -1, -1
+    count = 0
+    gain32 = np.float32(gain)
     for j in range(out.shape[0]):
         y = y0 + j
         for i in range(out.shape[1]):
             x = x0 + i
             if fg[y, x] == 0 or labels[y, x] != label:
                 continue
+            if not np.float32(gray[y, x]) > gain32 * bg[y, x]:
+                continue
             g = np.int32(gray[y, x])
             moved = max(abs(g - np.int32(prev0[y, x])), abs(g - np.int32(prev1[y, x])))
             if moved > factor * np.float64(threshold[y, x]):
                 out[j, i] = True
+                count += 1
                 bx0, by0, bx1, by1 = min(bx0, i), min(by0, j), max(bx1, i), max(by1, j)
     if bx1 < 0:
-        return -1, -1, -1, -1
-    return bx0, by0, bx1, by1
+        return -1, -1, -1, -1, 0
+    return bx0, by0, bx1, by1, count
 
 
 @numba.njit(cache=True)
@@ -612,6 +662,12 @@ def _grid_histogram(diff, update_mask, start, step):
                 background[diff[y, x]] += 1
                 n += 1
     return background if n >= 50 else every
+
+
+@functools.cache
+def _disc(k: int) -> np.ndarray:
+    """The k x k elliptic structuring element (k odd), made once per size."""
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
 
 
 def _to_full(uv_work: np.ndarray, downscale: int) -> np.ndarray:
@@ -831,22 +887,18 @@ class ShuttleDetector:
         keep = np.flatnonzero(~big & valid)
         if len(keep) > c.max_measured:  # a busy frame: measure the most compact only
             keep = keep[np.argsort(extent[keep], kind="stable")[: c.max_measured]]
-        measured = measure_components(fg, labels, stats, idx[keep], diff, self.sigma)
-        blobs = []
-        searched: dict[int, _Blob] = {}
-        not_shuttle = [int(i) for i in idx[big]]
-        for j, b in zip(keep, measured, strict=True):
-            if (b.area > max_area[j] or b.width > c.max_width_factor * smax_w[j] + 2.0
-                    or b.length > max_extent[j]):
-                not_shuttle.append(int(idx[j]))  # too big, wide or long: a limb, a racket
-                continue
-            local_sigma = self.threshold[int(b.v + 0.5), int(b.u + 0.5)] / c.threshold_sigma
-            faint = b.brightness < c.min_contrast_sigma * local_sigma
-            if b.area < c.min_area_work_px or faint:
-                continue
-            if player_sized[j]:
-                searched[int(idx[j])] = b
-            blobs.append(b)
+        rows, boxes = component_moments(fg, labels, stats, idx[keep], diff, self.sigma)
+        too_big = ((rows[:, _AREA] > max_area[keep])  # too big, wide or long: a limb, a racket
+                   | (rows[:, _WIDTH] > c.max_width_factor * smax_w[keep] + 2.0)
+                   | (rows[:, _LENGTH] > max_extent[keep]))
+        vi, ui = _centre_pixels(rows, self.threshold.shape)
+        local_sigma = self.threshold[vi, ui] / c.threshold_sigma
+        faint = rows[:, _BRIGHTNESS] < c.min_contrast_sigma * local_sigma
+        ok = ~too_big & ~(faint | (rows[:, _AREA] < c.min_area_work_px))
+        not_shuttle = [int(i) for i in idx[big]] + [int(i) for i in idx[keep[too_big]]]
+        blobs = _blobs(rows[ok], boxes[ok])
+        searched = {int(label): b for label, b, player in
+                    zip(idx[keep[ok]], blobs, player_sized[keep[ok]], strict=True) if player}
         return blobs, not_shuttle, searched
 
     def _with_spots(self, blobs: list[_Blob], big: list[int], searched: dict[int, _Blob],
@@ -891,16 +943,17 @@ class ShuttleDetector:
             smax, typical = smax_all[i] / self.d, typical_all[i] / self.d
             k = min(max(int(round(float(min(smax, typical)))) + 2 | 1, 3), 21)
             # only foreground pixels (not the floor around a player, which a dark player
-            # makes look bright) of this blob
-            # and only what moved in the last two frames: a shuttle in flight moves pixels a
-            # frame, a head or a shirt's highlight moves with the slower body (two frames:
-            # a slow far shuttle overlaps its last position)
+            # makes look bright) of this blob, brighter than the background model there
+            # (the top-hat alone also keeps the anti-aliased rim of a dark racket frame
+            # around a shuttle on its strings), and only what moved in the last two frames:
+            # a shuttle in flight moves pixels a frame, a head or a shirt's highlight moves
+            # with the slower body (two frames: a slow far shuttle overlaps its last position)
             maybe = np.zeros((y1 - y0, x1 - x0), np.bool_)
             found = _moved_pixels(fg, labels, gray, self.prev_gray[0], self.prev_gray[1],
-                                  self.threshold, int(label), x0, y0,
+                                  self.threshold, self.bg, self.gain, int(label), x0, y0,
                                   c.spot_moved_sigma / c.threshold_sigma, maybe)
-            if found[0] < 0:
-                continue
+            if found[4] < c.min_area_work_px:
+                continue  # too few such pixels for a spot
             # the top-hat only where a spot can be: an opening with a k-disc reads pixels
             # up to k - 1 away (erode, then dilate), so on this crop (clipped to the box, as
             # the whole box's was) it equals the whole box's on the pixels that matter
@@ -909,35 +962,30 @@ class ShuttleDetector:
             cx1, cy1 = min(found[2] + 1 + r, x1 - x0), min(found[3] + 1 + r, y1 - y0)
             x0, y0, x1, y1 = x0 + cx0, y0 + cy0, x0 + cx1, y0 + cy1
             local_sigma = self.threshold[y0:y1, x0:x1] / c.threshold_sigma
-            disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-            hat = cv2.morphologyEx(gray[y0:y1, x0:x1], cv2.MORPH_TOPHAT, disc)
-            # and brighter than the background model there: the top-hat alone also keeps the
-            # anti-aliased rim of a dark racket frame around a shuttle on its strings
-            brighter = gray[y0:y1, x0:x1] > self.gain * self.bg[y0:y1, x0:x1]
-            accept = (maybe[cy0:cy1, cx0:cx1] & brighter
-                      & (hat > c.spot_contrast_sigma * local_sigma))
-            mask = accept.astype(np.uint8) * 255
-            n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8,
-                                                             ltype=cv2.CV_32S)
+            hat = cv2.morphologyEx(gray[y0:y1, x0:x1], cv2.MORPH_TOPHAT, _disc(k))
+            accept = maybe[cy0:cy1, cx0:cx1] & (hat > c.spot_contrast_sigma * local_sigma)
+            n, lab, st = connected_components(accept.view(np.uint8))
             if n <= 1:
                 continue
             limit = min(smax, typical) + 2
             ok = np.flatnonzero((st[1:, cv2.CC_STAT_AREA] >= c.min_area_work_px)
                                 & (np.maximum(st[1:, 2], st[1:, 3]) <= limit)) + 1
-            blobs = measure_components(mask, lab, st, ok, hat, 0.0)
-            if not blobs:
+            rows, boxes = component_moments(accept.view(np.uint8), lab, st, ok, hat, 0.0)
+            if not len(rows):
                 continue
-            # mean difference from the background of each spot's pixels
+            # mean difference from the background of each spot's pixels (of the spot its
+            # centroid falls in: none, for a ring)
             diff_sum = np.bincount(lab.ravel(), diff[y0:y1, x0:x1].ravel(), n)
-            for b in blobs:
-                inside = lab[int(b.v + 0.5), int(b.u + 0.5)]
-                bright = float(diff_sum[inside] / st[inside, cv2.CC_STAT_AREA]) if inside else 0.0
-                noise = float(local_sigma[int(b.v + 0.5), int(b.u + 0.5)])
-                if bright < c.min_contrast_sigma * noise:
-                    continue  # no brighter than the background there: the player's edge
-                spots.append(replace(b, u=b.u + x0, v=b.v + y0, brightness=bright,
-                                     box=(b.box[0] + x0, b.box[1] + y0,
-                                          b.box[2] + x0, b.box[3] + y0)))
+            vi, ui = _centre_pixels(rows, lab.shape)
+            inside = lab[vi, ui]
+            rows[:, _BRIGHTNESS] = np.where(inside > 0, diff_sum[inside]
+                                            / np.maximum(st[inside, cv2.CC_STAT_AREA], 1), 0.0)
+            # no brighter than the background there: the player's edge
+            bright = ~(rows[:, _BRIGHTNESS] < c.min_contrast_sigma * local_sigma[vi, ui])
+            rows, boxes = rows[bright], boxes[bright]
+            rows[:, _U] += x0
+            rows[:, _V] += y0
+            spots += _blobs(rows, boxes + np.array([x0, y0, x0, y0]))
         return spots
 
     def _object_mask(self, blobs: list[_Blob], stats: np.ndarray, big: list[int]) -> np.ndarray:
