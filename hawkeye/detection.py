@@ -635,17 +635,20 @@ def _moved_pixels(fg, labels, gray, prev0, prev1, threshold, bg, gain, label, x0
 
 
 @numba.njit(cache=True)
-def _grid_gain_ratios(gray, bg, update_mask, start, step, out):
+def _grid_gain_ratios(gray, bg, update_mask, start, step, every, out):
     """Frame / background ratios (float32) at the grid pixels (rows and columns start,
-    start + step, ...) that are background (``update_mask`` set) and not dark (bg > 8),
-    written to ``out`` in row-major order; returns how many."""
-    n = 0
+    start + step, ...) that are background (``update_mask`` set) and not dark (bg > 8):
+    the 0th, every-th, 2 every-th, ... of them in row-major order, written to ``out``;
+    returns how many grid pixels qualify and how many ratios were written."""
+    n = m = 0
     for y in range(start, gray.shape[0], step):
         for x in range(start, gray.shape[1], step):
             if update_mask[y, x] > 0 and bg[y, x] > 8.0:
-                out[n] = np.float32(gray[y, x]) / bg[y, x]
+                if n % every == 0:
+                    out[m] = np.float32(gray[y, x]) / bg[y, x]
+                    m += 1
                 n += 1
-    return n
+    return n, m
 
 
 @numba.njit(cache=True)
@@ -790,14 +793,14 @@ class ShuttleDetector:
 
     def _gain(self, gray: np.ndarray) -> float:
         """Median frame/background ratio over background pixels of a sparse grid."""
-        n = _grid_gain_ratios(gray, self.bg, self.update_mask, self.grid_start, self.grid_step,
-                              self.ratios)
+        # every third sample (~4000): the median's standard error stays ~1e-3 of the gain
+        # at a few % ratio spread, and the partial sort is the step's largest cost
+        n, m = _grid_gain_ratios(gray, self.bg, self.update_mask, self.grid_start,
+                                 self.grid_step, 3, self.ratios)
         if n < 50:
             return 1.0
         lo, hi = self.config.gain_limits
-        # every third sample (~4000): the median's standard error stays ~1e-3 of the gain
-        # at a few % ratio spread, and the partial sort is the step's largest cost
-        return float(np.clip(np.median(self.ratios[:n:3]), lo, hi))
+        return float(np.clip(np.median(self.ratios[:m]), lo, hi))
 
     def _track_noise(self, diff: np.ndarray) -> None:
         """Robust global sigma: MAD of |diff| over background pixels, averaged over time."""
