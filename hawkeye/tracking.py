@@ -415,6 +415,203 @@ def _hx(x: np.ndarray) -> np.ndarray:
     return x[:3]
 
 
+# --- candidate chains (track initiation) -----------------------------------------------------
+
+# Every frame each candidate chain (a few hundred) is scored against each free point (a few
+# dozen): compiled loops instead of numpy calls on arrays of a few rows. The arithmetic is
+# that of the numpy expressions they replaced, operation for operation in the same order
+# (so the scores are the same to the bit); the Mahalanobis solves stay numpy's batched solve.
+
+
+@numba.njit(cache=True)
+def _gravity_and_drag(vx, vy, vz, model):
+    """flight.acceleration of one velocity (m/s): gravity plus quadratic drag, m/s^2
+    (model: see :func:`_model`; no still rule, unlike _accel_one)."""
+    k = model[0] * np.sqrt(vx * vx + vy * vy + vz * vz)
+    return 0.0 - k * vx, 0.0 - k * vy, -model[1] - k * vz
+
+
+@numba.njit(cache=True)
+def _second_difference(o, q, f_p, dt, accel_sigma, model, pred, S):
+    """A two-point chain's prediction at frame f_p: the drag flight from its points o, q
+    (packed (13,) rows, see ShuttleTracker._rows), written to pred (3,), m, and the
+    covariance of the second difference without the new point's own, to S (3, 3), m^2."""
+    dt1 = (q[0] - o[0]) * dt
+    dt2 = (f_p - q[0]) * dt
+    vx, vy, vz = (q[1] - o[1]) / dt1, (q[2] - o[2]) / dt1, (q[3] - o[3]) / dt1
+    ax, ay, az = _gravity_and_drag(vx, vy, vz, model)
+    dz = az - -model[1]  # the drag alone: acceleration - GRAVITY
+    drag = np.sqrt(ax * ax + ay * ay + dz * dz)
+    model_m = (accel_sigma + 0.5 * drag) * dt2 * (dt1 + dt2) / 2
+    r = dt2 / dt1
+    w_q, w_o, w_model = (1 + r) * (1 + r), r * r, model_m * model_m
+    for a in range(3):
+        for b in range(3):
+            S[a, b] = (w_q * q[4 + 3 * a + b] + w_o * o[4 + 3 * a + b]
+                       + w_model * (1.0 if a == b else 0.0))
+    start = np.empty((1, 6))
+    start[0, 0], start[0, 1], start[0, 2] = q[1], q[2], q[3]
+    start[0, 3], start[0, 4], start[0, 5] = (vx + 0.5 * dt1 * ax, vy + 0.5 * dt1 * ay,
+                                             vz + 0.5 * dt1 * az)
+    _propagate_rows(start, dt2, model)
+    pred[0], pred[1], pred[2] = start[0, 0], start[0, 1], start[0, 2]
+
+
+@numba.njit(cache=True)
+def _third_difference(x, f_p, dt, accel_sigma, model, pred, S):
+    """A longer chain's prediction at frame f_p from its last three points x (3, 13) (packed
+    rows): the quadratic through them extrapolated plus the drag flight's jerk, written to
+    pred (3,), m, and its covariance without the new point's own, to S (3, 3), m^2."""
+    t0, t1, t2 = x[0, 0] * dt, x[1, 0] * dt, x[2, 0] * dt
+    tp = f_p * dt
+    # Lagrange weights of the quadratic through the three points, at tp
+    w0 = (tp - t1) / (t0 - t1) * ((tp - t2) / (t0 - t2))
+    w1 = (tp - t0) / (t1 - t0) * ((tp - t2) / (t1 - t2))
+    w2 = (tp - t0) / (t2 - t0) * ((tp - t1) / (t2 - t1))
+    dt21 = t2 - t1
+    vx, vy, vz = (x[2, 1] - x[1, 1]) / dt21, (x[2, 2] - x[1, 2]) / dt21, (x[2, 3] - x[1, 3]) / dt21
+    h = 1e-3
+    ax, ay, az = _gravity_and_drag(vx, vy, vz, model)
+    bx, by, bz = _gravity_and_drag(vx + h * ax, vy + h * ay, vz + h * az, model)
+    jx, jy, jz = (bx - ax) / h, (by - ay) / h, (bz - az) / h
+    span = (tp - t0) * (tp - t1) * (tp - t2)  # s^3
+    model_m = (accel_sigma * dt * dt
+               + 0.5 * np.sqrt(jx * jx + jy * jy + jz * jz) * np.abs(span) / 6)
+    for a in range(3):
+        for b in range(3):
+            S[a, b] = model_m * model_m * (1.0 if a == b else 0.0)
+    for k, w in ((0, w0), (1, w1), (2, w2)):
+        for a in range(3):
+            for b in range(3):
+                S[a, b] = S[a, b] + w * w * x[k, 4 + 3 * a + b]
+    for a, j in ((0, jx), (1, jy), (2, jz)):
+        pred[a] = w0 * x[0, 1 + a] + w1 * x[1, 1 + a] + w2 * x[2, 1 + a] + j * span / 6
+
+
+@numba.njit(cache=True)
+def _chain_prediction(rows, length, f_p, dt, accel_sigma, model, pred, S):
+    """Where a chain of two or more points (packed rows (L, 13), the first ``length`` used)
+    predicts its next point at frame f_p: pred (3,), m, and S (3, 3), m^2, written. Two
+    points: the drag flight from them (:func:`_second_difference`); more: the quadratic
+    through the last three plus the drag jerk (:func:`_third_difference`)."""
+    if length == 2:
+        _second_difference(rows[0], rows[1], f_p, dt, accel_sigma, model, pred, S)
+    else:
+        _third_difference(rows[length - 3:length], f_p, dt, accel_sigma, model, pred, S)
+
+
+@numba.njit(cache=True)
+def _chain_predictions_kernel(rows, length, f_p, dt, accel_sigma, model):
+    """(C, 3) predictions and (C, 3, 3) covariances of :func:`_chain_prediction` for C chains
+    (rows (C, L, 13), length (C,), all at least 2)."""
+    pred = np.empty((rows.shape[0], 3))
+    S = np.empty((rows.shape[0], 3, 3))
+    for c in range(rows.shape[0]):
+        _chain_prediction(rows[c], length[c], f_p, dt, accel_sigma, model, pred[c], S[c])
+    return pred, S
+
+
+@numba.njit(cache=True)
+def _chain_candidates(rows, length, points, f_p, dt, limits, model):
+    """Extension scores of C chains by K free points of frame f_p, as far as they are known
+    without a solve, and the pairs left to solve.
+
+    rows (C, L, 13) : the chains' packed point rows (the first ``length`` (C,) of each).
+    points (K, 13) : the free points' packed rows.   limits : [init_max_speed_mps,
+    accel_sigma_mps2, bound (1/m^2 units of chi-square: margin * gate)].
+    Returns scores (C, K) (0 where a one-point chain reaches the point, inf elsewhere) and
+    the N pairs a longer chain's prediction leaves inside the trace bound: chain (N,),
+    point (N,), residual y (N, 3), m, covariance S (N, 3, 3), m^2 (see
+    ShuttleTracker._extension_scores for the tests).
+    """
+    n_c, n_k = rows.shape[0], points.shape[0]
+    scores = np.full((n_c, n_k), np.inf)
+    pair_c = np.empty(n_c * n_k, np.int64)
+    pair_k = np.empty(n_c * n_k, np.int64)
+    y = np.empty((n_c * n_k, 3))
+    S = np.empty((n_c * n_k, 3, 3))
+    pred = np.empty(3)
+    S0 = np.empty((3, 3))
+    trace_R = np.empty(n_k)
+    for k in range(n_k):
+        trace_R[k] = points[k, 4] + points[k, 8] + points[k, 12]
+    n = 0
+    for c in range(n_c):
+        if length[c] == 1:  # within reach of the fastest shuttle
+            q = rows[c, 0]
+            reach = limits[0] * (f_p - q[0]) * dt
+            for k in range(n_k):
+                dx, dy, dz = points[k, 1] - q[1], points[k, 2] - q[2], points[k, 3] - q[3]
+                if np.sqrt(dx * dx + dy * dy + dz * dz) <= reach:
+                    scores[c, k] = 0.0
+            continue
+        _chain_prediction(rows[c], length[c], f_p, dt, limits[1], model, pred, S0)
+        trace_S0 = S0[0, 0] + S0[1, 1] + S0[2, 2]
+        for k in range(n_k):
+            y0, y1, y2 = points[k, 1] - pred[0], points[k, 2] - pred[1], points[k, 3] - pred[2]
+            # y^T S^-1 y >= |y|^2 / trace(S) (S positive definite): beyond the gate unsolved
+            if y0 * y0 + y1 * y1 + y2 * y2 > limits[2] * (trace_S0 + trace_R[k]):
+                continue
+            pair_c[n], pair_k[n] = c, k
+            y[n, 0], y[n, 1], y[n, 2] = y0, y1, y2
+            for a in range(3):
+                for b in range(3):
+                    S[n, a, b] = S0[a, b] + points[k, 4 + 3 * a + b]
+            n += 1
+    return scores, pair_c[:n], pair_k[:n], y[:n], S[:n]
+
+
+@dataclass
+class _Chains:
+    """Candidate chains of free points (a track's possible start), one per row, best first.
+
+    ids : (C, L) int point ids (L = init_frames), the first ``length`` of each row (-1 after).
+    rows : (C, L, 13) those points' packed rows (see ``ShuttleTracker._rows``), carried along
+        so that scoring a frame's points needs no look-ups.
+    length : (C,) int points in each chain.
+    """
+
+    ids: np.ndarray
+    rows: np.ndarray
+    length: np.ndarray
+
+    @classmethod
+    def of_points(cls, ids: list[int], rows: np.ndarray, width: int) -> _Chains:
+        """One-point chains of the points ids (K,) with packed rows (K, 13)."""
+        c = cls(np.full((len(ids), width), -1, np.int64), np.zeros((len(ids), width, 13)),
+                np.ones(len(ids), np.int64))
+        c.ids[:, 0] = ids
+        c.rows[:, 0] = rows
+        return c
+
+    @classmethod
+    def concat(cls, parts: list[_Chains]) -> _Chains:
+        return cls(*(np.concatenate([getattr(p, name) for p in parts])
+                     for name in ("ids", "rows", "length")))
+
+    def __len__(self) -> int:
+        return len(self.length)
+
+    def select(self, index: np.ndarray | slice) -> _Chains:
+        return _Chains(self.ids[index], self.rows[index], self.length[index])
+
+    def last_frames(self) -> np.ndarray:
+        """(C,) frame of each chain's last point."""
+        return self.rows[np.arange(len(self)), self.length - 1, 0]
+
+    def extended(self, chain: np.ndarray, ids: np.ndarray, rows: np.ndarray) -> _Chains:
+        """The chains at indices chain (N,), each with one more point: ids (N,), rows (N, 13)."""
+        new = self.select(chain)
+        at = (np.arange(len(new)), new.length)
+        new.ids[at], new.rows[at] = ids, rows
+        new.length += 1
+        return new
+
+    def chain(self, c: int) -> list[int]:
+        """Chain c's point ids."""
+        return self.ids[c, : self.length[c]].tolist()
+
+
 # --- online tracker --------------------------------------------------------------------------
 
 
@@ -460,7 +657,7 @@ class ShuttleTracker:
         self.cfg = config
         self.segments: list[_Segment] = []  # ended, not yet committed
         self.tracks: list[_Segment] = []  # live tracks
-        self._chains: list[list[int]] = []
+        self._chains = self._no_chains()
         self._still_spots: list[list] = []  # [xyz, last frame seen]
         self._store: dict[int, tuple] = {}  # point id -> (frame, xyz, cov, uv_l, uv_r)
         self._R: dict[int, np.ndarray] = {}  # each stored point's measurement covariance
@@ -569,7 +766,7 @@ class ShuttleTracker:
     def _step(self, frame: int, ids: list[int]) -> FrameState | None:
         used = self._advance_tracks(frame, ids)
         free = [i for i in ids if i not in used and not self._near_still_spot(i, frame)]
-        self._grow_chains(frame, free)
+        self._grow_chains(frame, free, self._packed_rows(free))
         self._free_by_frame[frame] = free
         self._free_by_frame.pop(frame - self.cfg.init_gap_frames - self.cfg.init_frames - 2, None)
         chain = self._confirmed_chain(frame) if len(self.tracks) < self.cfg.max_tracks else None
@@ -584,10 +781,17 @@ class ShuttleTracker:
         return FrameState(row.frame, row.x[:3].copy(), row.x[3:].copy(), row.point >= 0,
                           best.track_id)
 
+    def _no_chains(self) -> _Chains:
+        return _Chains.of_points([], np.zeros((0, 13)), self.cfg.init_frames)
+
+    def _packed_rows(self, ids: list[int]) -> np.ndarray:
+        """(K, 13) the points ids' packed rows (see ``_rows``)."""
+        return np.array([self._rows[i] for i in ids]).reshape(-1, 13)
+
     def _point_rows(self, ids: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The points ids' frames (K,), positions (K, 3), m, and measurement covariances
         (K, 3, 3), m^2, gathered from their packed rows in one array."""
-        rows = np.array([self._rows[i] for i in ids]).reshape(-1, 13)
+        rows = self._packed_rows(ids)
         return rows[:, 0], rows[:, 1:4], rows[:, 4:].reshape(-1, 3, 3)
 
     def _measurement(self, i: int) -> tuple[np.ndarray, np.ndarray]:
@@ -773,132 +977,66 @@ class ShuttleTracker:
 
     # -- track initiation ---------------------------------------------------------------------
 
-    def _extension_scores(self, chains: list[list[int]], f_p: int, p: np.ndarray,
-                          R: np.ndarray, predictions: tuple[np.ndarray, np.ndarray] | None
-                          ) -> np.ndarray:
+    def _extension_scores(self, chains: _Chains, points: np.ndarray, f_p: int) -> np.ndarray:
         """(len(chains), K) chi-square scores of appending each of the K free points of frame
-        f_p (positions p (K, 3), m; measurement covariances R (K, 3, 3), m^2) to each chain
-        (inf where implausible); the chains are all one point long, or all longer.
-        ``predictions`` (per chain: (C, 3) positions, m, and (C, 3, 3) covariances
-        without the new point's, m^2; None for one-point chains) depend only on the chain and
-        the frame, so they are made once for all the points.
+        f_p (packed rows (K, 13), see ``_rows``) to each chain (inf where implausible).
 
         Two points: within reach of the fastest shuttle. Three: the drag prediction from the
         last two, gated with the covariance of the second difference and a generous model
         error (the terminal speed is not known well). Four and more: the quadratic through
         the last three points extrapolated, corrected by the drag flight's jerk; this test
-        does not depend on the drag coefficient and is tight.
+        does not depend on the drag coefficient and is tight (see :func:`_chain_prediction`).
+
+        Most pairs are far outside the gate, which a bound shows without a solve: for the
+        covariance S = S0 + R (symmetric positive definite) y^T S^-1 y >= |y|^2 / trace(S),
+        the trace being at least the largest eigenvalue. Only the pairs the bound leaves
+        (with a margin far above rounding) are solved (:func:`_chain_candidates`).
         """
-        if predictions is None:
-            f_q, q, _ = self._point_rows([c[-1] for c in chains])  # (C,), (C, 3)
-            dist = np.linalg.norm(p[None, :, :] - q[:, None, :], axis=2)
-            reach = self.cfg.init_max_speed_mps * (f_p - f_q) * self.dt
-            return np.where(dist <= reach[:, None], 0.0, np.inf)
-        pred, S0 = predictions  # (C, 3), (C, 3, 3)
-        y = p[None, :, :] - pred[:, None, :]  # (C, K, 3)
-        # Most pairs are far outside the gate, which a bound shows without a solve: for
-        # the covariance S = S0 + R (symmetric positive definite) y^T S^-1 y >= |y|^2 /
-        # trace(S), the trace being at least the largest eigenvalue. Only the pairs the
-        # bound leaves (with a margin far above rounding) are solved, each as before.
-        trace_S = np.trace(S0, axis1=1, axis2=2)[:, None] + np.trace(R, axis1=1, axis2=2)[None]
-        outside = np.sum(y * y, axis=2) > _GATE_BOUND_MARGIN * self.cfg.gate_chi2 * trace_S
-        c, k = np.nonzero(~outside)
-        scores = np.full(outside.shape, np.inf)
+        cfg = self.cfg
+        limits = np.array([cfg.init_max_speed_mps, cfg.accel_sigma_mps2,
+                           _GATE_BOUND_MARGIN * cfg.gate_chi2])
+        scores, c, k, y, S = _chain_candidates(chains.rows, chains.length, points, float(f_p),
+                                               self.dt, limits, _model(cfg))
         if len(c):
-            y_ck, S = y[c, k], S0[c] + R[k]  # (N, 3), (N, 3, 3)
-            d2 = np.einsum("ni,ni->n", y_ck, np.linalg.solve(S, y_ck[..., None])[..., 0])
-            scores[c, k] = np.where(d2 <= self.cfg.gate_chi2, d2, np.inf)
+            d2 = np.einsum("ni,ni->n", y, np.linalg.solve(S, y[..., None])[..., 0])
+            scores[c, k] = np.where(d2 <= cfg.gate_chi2, d2, np.inf)
         return scores
 
-    def _second_difference_predictions(self, chains: list[list[int]], f_p: int
-                                       ) -> tuple[np.ndarray, np.ndarray]:
-        """For the C two-point chains: the (C, 3) predicted positions at frame f_p from their
-        points, and the (C, 3, 3) covariances of the second difference without the new
-        point's own. The drag flights are integrated together (one RK4 run per gap length)."""
-        cfg, dt = self.cfg, self.dt
-        f_o, o, R_o = self._point_rows([c[-2] for c in chains])
-        f_q, q, R_q = self._point_rows([c[-1] for c in chains])
-        dt1, dt2 = (f_q - f_o) * dt, (f_p - f_q) * dt
-        v_mid = (q - o) / dt1[:, None]
-        acc = flight.acceleration(v_mid, cfg.terminal_speed_mps)
-        drag = np.linalg.norm(acc - flight.GRAVITY, axis=1)
-        model_m = (cfg.accel_sigma_mps2 + 0.5 * drag) * dt2 * (dt1 + dt2) / 2
-        r = dt2 / dt1
-        S = ((1 + r) ** 2)[:, None, None] * R_q + (r**2)[:, None, None] * R_o \
-            + (model_m**2)[:, None, None] * np.eye(3)
-        start = np.hstack([q, v_mid + 0.5 * dt1[:, None] * acc])
-        pred = np.empty_like(q)
-        gaps = (f_p - f_q).astype(int)
-        for gap in np.unique(gaps):
-            ks = np.flatnonzero(gaps == gap)
-            pred[ks] = propagate(start[ks], gap * dt, cfg)[:, :3]
-        return pred, S
+    def _chain_predictions(self, chains: _Chains, f_p: int) -> tuple[np.ndarray, np.ndarray]:
+        """For chains of two or more points: the (C, 3) predicted positions at frame f_p, m,
+        and their (C, 3, 3) covariances without the new point's, m^2."""
+        return _chain_predictions_kernel(chains.rows, chains.length, float(f_p), self.dt,
+                                         self.cfg.accel_sigma_mps2, _model(self.cfg))
 
-    def _third_difference_predictions(self, chains: list[list[int]], f_p: int
-                                      ) -> tuple[np.ndarray, np.ndarray]:
-        """For the C chains of three or more points: the (C, 3) predicted positions at frame
-        f_p, m, from the quadratic through each chain's last three points plus the drag
-        flight's jerk, and their (C, 3, 3) covariances without the new point's, m^2."""
-        cfg, dt = self.cfg, self.dt
-        f, x, R = self._point_rows([j for c in chains for j in c[-3:]])
-        t = f.reshape(-1, 3) * dt  # (C, 3) s, the chains' last three points
-        x = x.reshape(-1, 3, 3)  # (C, 3, 3) m
-        R = R.reshape(-1, 3, 3, 3)  # (C, 3, 3, 3) m^2
-        tp = f_p * dt
-        # Lagrange weights (C, 3) of the quadratic through the three points, at tp
-        w = np.stack([(tp - t[:, m]) / (t[:, k] - t[:, m]) * ((tp - t[:, n]) / (t[:, k] - t[:, n]))
-                      for k, m, n in ((0, 1, 2), (1, 0, 2), (2, 0, 1))], axis=1)
-        v = (x[:, 2] - x[:, 1]) / (t[:, 2] - t[:, 1])[:, None]  # (C, 3) m/s
-        h = 1e-3
-        a = flight.acceleration(v, cfg.terminal_speed_mps)
-        jerk = (flight.acceleration(v + h * a, cfg.terminal_speed_mps) - a) / h  # (C, 3)
-        span = np.prod(tp - t, axis=1)  # (C,) s^3
-        model_m = (cfg.accel_sigma_mps2 * dt * dt
-                   + 0.5 * np.linalg.norm(jerk, axis=1) * np.abs(span) / 6)
-        S = model_m[:, None, None] ** 2 * np.eye(3)
-        for k in range(3):
-            S = S + (w[:, k] ** 2)[:, None, None] * R[:, k]
-        pred = w[:, 0, None] * x[:, 0] + w[:, 1, None] * x[:, 1] + w[:, 2, None] * x[:, 2]
-        return pred + jerk * span[:, None] / 6, S
-
-    def _grow_chains(self, frame: int, free: list[int]) -> None:
-        """Extend candidate chains with this frame's free points (gaps up to init_gap_frames)."""
-        oldest = frame - 1 - self.cfg.init_gap_frames
-        alive = [c for c in self._chains if self._store[c[-1]][0] >= oldest]
-        growing = [c for c in alive if len(c) < self.cfg.init_frames]
-        grown: list[tuple[float, list[int]]] = []
-        if free and growing:
-            f_p = self._store[free[0]][0]
-            scores = self._chain_scores(growing, free, f_p)
-            for ci, k in zip(*np.nonzero(np.isfinite(scores)), strict=True):
-                grown.append((float(scores[ci, k]), growing[ci] + [free[k]]))
-        grown.sort(key=lambda t: (-len(t[1]), t[0]))
-        self._chains = [c for _, c in grown[:200]] + growing[:200] + [[i] for i in free]
-
-    def _chain_scores(self, chains: list[list[int]], free: list[int], f_p: int) -> np.ndarray:
-        """(len(chains), len(free)) extension scores, computed a chain length at a time."""
-        out = np.empty((len(chains), len(free)))
-        _, p, R = self._point_rows(free)  # (K, 3), (K, 3, 3)
-        groups: dict[int, list[int]] = {}
-        for k, c in enumerate(chains):
-            groups.setdefault(min(len(c), 3), []).append(k)
-        for length, ks in groups.items():
-            group = [chains[k] for k in ks]
-            if length == 1:
-                predictions = None
-            elif length == 2:
-                predictions = self._second_difference_predictions(group, f_p)
-            else:
-                predictions = self._third_difference_predictions(group, f_p)
-            out[ks] = self._extension_scores(group, f_p, p, R, predictions)
-        return out
+    def _grow_chains(self, frame: int, free: list[int], free_rows: np.ndarray) -> None:
+        """Extend candidate chains with this frame's free points (ids, packed rows (K, 13));
+        gaps up to init_gap_frames. The chains grown are kept best first (longest, then
+        lowest score; at most 200), then the 200 first of those that could grow, as they
+        were, then the free points as new chains."""
+        cfg = self.cfg
+        chains = self._chains
+        alive = chains.last_frames() >= frame - 1 - cfg.init_gap_frames
+        growing = chains.select(np.flatnonzero(alive & (chains.length < cfg.init_frames)))
+        parts = []
+        if free and len(growing):
+            scores = self._extension_scores(growing, free_rows, frame)
+            c, k = np.nonzero(np.isfinite(scores))  # chain by chain, points in order
+            # a stable sort (ties keep that order): longest first, then lowest score
+            best = np.lexsort((scores[c, k], -growing.length[c]))[:200]
+            parts.append(growing.extended(c[best], np.asarray(free)[k[best]],
+                                          free_rows[k[best]]))
+        parts += [growing.select(slice(0, 200)),
+                  _Chains.of_points(free, free_rows, cfg.init_frames)]
+        self._chains = _Chains.concat(parts)
 
     def _confirmed_chain(self, frame: int) -> list[int] | None:
-        done = [c for c in self._chains
-                if len(c) >= self.cfg.init_frames and self._store[c[-1]][0] == frame]
-        for chain in done[:5]:  # _grow_chains sorted them best first
+        chains = self._chains
+        done = np.flatnonzero((chains.length >= self.cfg.init_frames)
+                              & (chains.last_frames() == frame))
+        for c in done[:5]:  # _grow_chains sorted them best first
+            chain = chains.chain(c)
             if self._fits_one_flight(chain):
-                self._chains = []
+                self._chains = self._no_chains()
                 return chain
         return None
 
@@ -1028,7 +1166,7 @@ class ShuttleTracker:
         """No track that starts from now on has a row before this frame (a chain's points
         are recent; a new track reaches back init_gap_frames + 1 frames before them)."""
         first = [frame] + [s.rows[0].frame for s in self.tracks]
-        first += [self._store[c[0]][0] for c in self._chains if c[0] in self._store]
+        first += [self._store[i][0] for i in self._chains.ids[:, 0].tolist() if i in self._store]
         return min(first) - self.cfg.init_gap_frames - 2
 
     def _clean_cut(self, cut: int) -> bool:

@@ -373,44 +373,63 @@ def test_fit_flight_recovers_a_noise_free_flight_from_a_rough_start():
     assert np.allclose(state, truth, atol=1e-4) and chi2 < 1e-3
 
 
+def _stored_chains(tracker, xyz, chains):
+    """Store the points xyz (K, 3) as frames 0 .. K-1 of tracker and return tracking._Chains
+    of the point ids in chains (lists)."""
+    for i, p in enumerate(xyz):
+        assert tracker._store_points(i, Points3D(
+            np.array([i]), p[None], np.eye(3)[None] * 1e-6, np.zeros((1, 2)),
+            np.zeros((1, 2)), np.zeros(1))) == [i]
+    width = max(len(c) for c in chains)
+    parts = []
+    for c in chains:
+        one = tracking._Chains.of_points([c[0]], tracker._packed_rows([c[0]]), width)
+        for i in c[1:]:
+            one = one.extended(np.array([0]), np.array([i]), tracker._packed_rows([i]))
+        parts.append(one)
+    return tracking._Chains.concat(parts)
+
+
 def test_extension_scores_solve_only_what_the_trace_bound_leaves():
     """The scores equal the full batched Mahalanobis computation, pair for pair (the bound
     only skips pairs that are beyond the gate anyway)."""
     cfg = tracking.TrackerConfig()
     tracker = tracking.ShuttleTracker(FPS, cfg)
     rng = np.random.default_rng(5)
-    n_chains, n_points = 40, 12
-    pred = rng.normal(0.0, 1.0, (n_chains, 3))
-    A = rng.normal(0.0, 0.05, (n_chains, 3, 3))
-    S0 = A @ np.swapaxes(A, 1, 2) + 1e-4 * np.eye(3)
-    p = np.vstack([pred[:6] + rng.normal(0.0, 0.03, (6, 3)),  # some close to a prediction
-                   rng.normal(0.0, 1.0, (n_points - 6, 3))])
+    truth = np.array([0.5, -5.0, 1.5, 1.0, 30.0, 8.0])
+    xyz = tracking._curve(truth, 0.0, np.arange(0.0, 4.0), FPS, cfg)[0, :, :3]
+    chains = _stored_chains(tracker, xyz + rng.normal(0.0, 0.002, xyz.shape),
+                            [[0, 1, 2], [0, 2], [1, 2], [0, 1, 2], [0, 1]] * 8)
+    target = tracking._curve(truth, 0.0, np.array([4.0]), FPS, cfg)[0, :, :3]
+    n_points = 12
+    p = np.vstack([target + rng.normal(0.0, 0.01, (4, 3)),  # some close to the prediction
+                   target + rng.normal(0.0, 1.0, (n_points - 4, 3))])
     R = tracking.measurement_cov(np.broadcast_to(np.eye(3) * 1e-4, (n_points, 3, 3)), cfg)
-    scores = tracker._extension_scores([[0, 1]] * n_chains, 0, p, R, (pred, S0))
+    rows = np.hstack([np.full((n_points, 1), 4.0), p, R.reshape(-1, 9)])
+    scores = tracker._extension_scores(chains, rows, 4)
+    pred, S0 = tracker._chain_predictions(chains, 4)
     y = p[None] - pred[:, None]
     S = S0[:, None] + R[None]
     d2 = np.einsum("cki,cki->ck", y, np.linalg.solve(S, y[..., None])[..., 0])
     full = np.where(d2 <= cfg.gate_chi2, d2, np.inf)
-    assert np.isfinite(full).sum() >= 6 and np.isinf(full).sum() > n_chains * n_points / 2
+    assert np.isfinite(full).sum() >= 6 and np.isinf(full).sum() > len(chains) * n_points / 2
     assert np.array_equal(scores, full)
 
 
-def test_third_difference_predictions_of_chains_on_one_flight():
+def test_chain_predictions_of_chains_on_one_flight():
     cfg = tracking.TrackerConfig()
     tracker = tracking.ShuttleTracker(FPS, cfg)
     truth = np.array([0.5, -5.0, 1.5, 1.0, 30.0, 8.0])
     frames = np.arange(0.0, 5.0)
     xyz = tracking._curve(truth, 0.0, frames, FPS, cfg)[0, :, :3]
-    for i, f in enumerate(frames):
-        assert tracker._store_points(int(f), Points3D(
-            np.array([int(f)]), xyz[i:i + 1], np.eye(3)[None] * 1e-6, np.zeros((1, 2)),
-            np.zeros((1, 2)), np.zeros(1))) == [i]
-    # two chains at once (one skips a frame), each predicted as it would be alone
-    chains = [[0, 1, 2, 3], [0, 1, 3]]
-    pred, S = tracker._third_difference_predictions(chains, 4)
+    # chains at once (one skips a frame; two points: the drag flight from them), each
+    # predicted as it would be alone
+    lists = [[0, 1, 2, 3], [0, 1, 3], [2, 3]]
+    chains = _stored_chains(tracker, xyz, lists)
+    pred, S = tracker._chain_predictions(chains, 4)
     for c, (p, s) in enumerate(zip(pred, S, strict=True)):
-        alone_p, alone_s = tracker._third_difference_predictions([chains[c]], 4)
-        assert np.allclose(p, alone_p[0], rtol=1e-14) and np.allclose(s, alone_s[0], rtol=1e-14)
+        alone_p, alone_s = tracker._chain_predictions(chains.select([c]), 4)
+        assert np.array_equal(p, alone_p[0]) and np.array_equal(s, alone_s[0])
         assert np.linalg.norm(p - xyz[4]) < 0.01  # within a centimetre of the flight
         assert np.all(np.linalg.eigvalsh(s) > 0)
 
