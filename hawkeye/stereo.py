@@ -222,12 +222,9 @@ def refine_points(
 def in_play_volume(xyz_m: np.ndarray) -> np.ndarray:
     """(N,) True where (N, 3) court points lie inside ``court.PLAY_VOLUME_M``."""
     xyz = np.asarray(xyz_m, float).reshape(-1, 3)
-    inside = np.ones(len(xyz), bool)
-    for axis, key in enumerate("xyz"):
-        lo, hi = court.PLAY_VOLUME_M[key]
-        with np.errstate(invalid="ignore"):
-            inside &= (xyz[:, axis] >= lo) & (xyz[:, axis] <= hi)
-    return inside
+    lo, hi = np.array([court.PLAY_VOLUME_M[key] for key in "xyz"]).T  # (3,) each
+    with np.errstate(invalid="ignore"):  # NaN lies outside
+        return np.all((xyz >= lo) & (xyz <= hi), axis=1)
 
 
 # --- matching ------------------------------------------------------------------------------

@@ -40,6 +40,7 @@ from dataclasses import dataclass, field, replace
 
 import numba
 import numpy as np
+import scipy.linalg
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.optimize import brentq
 from scipy.stats import chi2
@@ -277,9 +278,16 @@ def _diverged(kf: ExtendedKalmanFilter) -> bool:
     """The filter's state or covariance is not finite, or its position is uncertain by more
     than _DIVERGED_SIGMA_M: a wild start (a fast false pairing) whose drag Jacobian blew the
     covariance up (seen on a real rally: 10^9 m), which no measurement can gate."""
-    P = kf.P
-    return not (np.all(np.isfinite(kf.x)) and np.all(np.isfinite(P))
-                and np.trace(P[:3, :3]) <= _DIVERGED_SIGMA_M**2)
+    return _diverged_kernel(kf.x, kf.P, _DIVERGED_SIGMA_M**2)
+
+
+@numba.njit(cache=True)
+def _diverged_kernel(x, P, max_variance_m2):
+    """:func:`_diverged` of the state x (6, 1) and covariance P (6, 6) (compiled: it runs
+    for every live track every frame)."""
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+        return True
+    return not P[0, 0] + P[1, 1] + P[2, 2] <= max_variance_m2
 
 
 def _mahalanobis2(y: np.ndarray, S: np.ndarray) -> np.ndarray:
@@ -386,33 +394,43 @@ def _process_noise(x: np.ndarray, dt_s: float, cfg: TrackerConfig) -> np.ndarray
 
 
 class _DragEKF(ExtendedKalmanFilter):
-    """filterpy EKF whose state prediction is the RK4 drag propagation."""
+    """filterpy EKF whose state prediction is the RK4 drag propagation.
+
+    The tracker runs thousands of predictions and updates a second, so :meth:`predict_dt`
+    and :meth:`update_point` are filterpy's predict and update, the same numpy and scipy
+    operations in the same order (the same results to the bit), without its bookkeeping
+    (priors, posteriors, likelihood caches, argument checks), which nothing here reads.
+    """
 
     def __init__(self, cfg: TrackerConfig) -> None:
         super().__init__(dim_x=6, dim_z=3)
         self.cfg = cfg
-        self._x_next = None
-
-    def predict_x(self, u=0) -> None:
-        self.x = self._x_next.reshape(6, 1)
+        self._model = _model(cfg)  # hashing the config for every prediction costs more
 
     def predict_dt(self, dt_s: float) -> None:
-        x_next, F = _transition(self.x[:, 0], dt_s, self.cfg)
-        self._x_next = x_next
+        """Predict dt_s seconds on: x, and P = F P F^T + Q (filterpy's predict)."""
+        x = self.x[:, 0]
+        x_next, F = _transition_kernel(np.ascontiguousarray(x, float), float(dt_s),
+                                       self._model, _JACOBIAN_EPS)
+        self.Q = _process_noise(x, dt_s, self.cfg)
         self.F = F
-        self.Q = _process_noise(self.x[:, 0], dt_s, self.cfg)
-        self.predict()
+        self.x = x_next.reshape(6, 1)
+        self.P = np.dot(F, self.P).dot(F.T) + self.Q
+
+    def update_point(self, z: np.ndarray, R: np.ndarray) -> None:
+        """Update with a measured position z (3,), m, of covariance R (3, 3), m^2
+        (filterpy's update with H = [I 0], Joseph form)."""
+        H = _H
+        PHT = np.dot(self.P, H.T)
+        S = np.dot(H, PHT) + R
+        K = PHT.dot(scipy.linalg.inv(S))
+        y = np.subtract(z.reshape(3, 1), self.x[:3])
+        self.x = self.x + np.dot(K, y)
+        I_KH = self._I - np.dot(K, H)
+        self.P = np.dot(I_KH, self.P).dot(I_KH.T) + np.dot(K, R).dot(K.T)
 
 
 _H = np.hstack([np.eye(3), np.zeros((3, 3))])
-
-
-def _h_jacobian(_x: np.ndarray) -> np.ndarray:
-    return _H
-
-
-def _hx(x: np.ndarray) -> np.ndarray:
-    return x[:3]
 
 
 # --- candidate chains (track initiation) -----------------------------------------------------
@@ -828,7 +846,7 @@ class ShuttleTracker:
             i = choice.get(t, -1)
             if i >= 0:
                 z, R = self._measurement(i)
-                seg.kf.update(z.reshape(3, 1), _h_jacobian, _hx, R=R)
+                seg.kf.update_point(z, R)
                 seg.n_measured += 1
             seg.rows.append(_Row(frame, seg.kf.x[:, 0].copy(), i, seg.kf.P.copy()))
         if tracks:
@@ -860,7 +878,7 @@ class ShuttleTracker:
             i = self._sighting(kf, frame, rays_at[frame])
             if i >= 0:
                 z, R = self._measurement(i)
-                kf.update(z.reshape(3, 1), _h_jacobian, _hx, R=R)
+                kf.update_point(z, R)
                 misses = 0
             else:
                 misses += 1
@@ -1073,7 +1091,7 @@ class ShuttleTracker:
             i = chain[f.index(frame)] if frame in f else -1
             if i >= 0:
                 z, R = self._measurement(i)
-                kf.update(z.reshape(3, 1), _h_jacobian, _hx, R=R)
+                kf.update_point(z, R)
             seg.rows.append(_Row(frame, kf.x[:, 0].copy(), i, kf.P.copy()))
         self._extend_backwards(seg)
         seg.n_measured = sum(r.point >= 0 for r in seg.rows)
@@ -1310,7 +1328,7 @@ def _continues(a: _Segment, b: _Segment, store: dict, fps: float, cfg: TrackerCo
         y = xyz - kf.x[:3, 0]
         if float(y @ np.linalg.solve(kf.P[:3, :3] + R, y)) > cfg.gate_chi2:
             return False
-        kf.update(xyz.reshape(3, 1), _h_jacobian, _hx, R=R)
+        kf.update_point(xyz, R)
         checked += 1
         if checked >= cfg.init_frames:
             break
