@@ -6,27 +6,35 @@ name says otherwise; 3D is the court frame in metres.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, fields
 
 import numpy as np
+
+
+@functools.cache
+def _column_names(cls: type) -> tuple[str, ...]:
+    """A record class's field names, in order (dataclasses.fields is slow for the tracker,
+    which selects each frame's rows)."""
+    return tuple(f.name for f in fields(cls))
 
 
 class _Columnar:
     """Shared helpers: length, boolean/index selection, concatenation."""
 
     def __len__(self) -> int:
-        return len(getattr(self, fields(self)[0].name))
+        return len(getattr(self, _column_names(type(self))[0]))
 
     def select(self, index: np.ndarray | slice):
         """The rows at ``index`` (boolean mask or indices: copies; a slice: views)."""
-        return type(self)(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+        return type(self)(*(getattr(self, name)[index] for name in _column_names(type(self))))
 
     @classmethod
     def concat(cls, parts: list):
         if not parts:
             return cls.empty()
-        return cls(**{f.name: np.concatenate([getattr(p, f.name) for p in parts])
-                      for f in fields(cls)})
+        return cls(*(np.concatenate([getattr(p, name) for p in parts])
+                     for name in _column_names(cls)))
 
 
 @dataclass(frozen=True)

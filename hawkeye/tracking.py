@@ -299,7 +299,15 @@ def _mahalanobis2(y: np.ndarray, S: np.ndarray) -> np.ndarray:
 def measurement_cov(cov_m2: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
     """(..., 3, 3) covariance the filter gives a measured point: its triangulation
     covariance ``cov_m2`` (..., 3, 3), m^2, inflated, plus a floor."""
-    return cfg.meas_inflation * cov_m2 + cfg.meas_floor_m**2 * np.eye(3)
+    return cfg.meas_inflation * cov_m2 + _floor_cov(cfg.meas_floor_m)
+
+
+@functools.lru_cache(maxsize=16)
+def _floor_cov(floor_m: float) -> np.ndarray:
+    """(3, 3) floor_m^2 I, m^2 (cached, read-only: measurement_cov runs for every point)."""
+    floor = floor_m**2 * np.eye(3)
+    floor.setflags(write=False)
+    return floor
 
 
 def sighting_cov(dir_unit: np.ndarray, across_sigma_m: np.ndarray, along_sigma_m: float
@@ -733,18 +741,21 @@ class ShuttleTracker:
     def _store_points(self, frame: int, points: Points3D) -> list[int]:
         """Keep frame's points (their ids returned, in order): the point itself
         (``_store``), its measurement covariance (``_R``) and its packed row (``_rows``)."""
-        ids = []
+        n = len(points)
+        ids = list(range(self._next_point, self._next_point + n))
+        self._next_point += n
+        if not n:
+            return ids
         R = measurement_cov(points.cov_m2, self.cfg)
-        rows = np.hstack([np.full((len(points), 1), float(frame)), points.xyz_m,
-                          R.reshape(-1, 9)])
-        for k in range(len(points)):  # copies: a kept point must not keep its frame's arrays
-            i = self._next_point
-            self._next_point += 1
-            self._store[i] = (frame, points.xyz_m[k].copy(), points.cov_m2[k].copy(),
-                              points.uv_left[k].copy(), points.uv_right[k].copy())
-            self._rows[i] = rows[k].copy()
-            self._R[i] = self._rows[i][4:].reshape(3, 3)  # a view: R is kept once
-            ids.append(i)
+        rows = np.hstack([np.full((n, 1), float(frame)), points.xyz_m, R.reshape(-1, 9)])
+        # the points are views of copies of this frame's columns: a kept point must not keep
+        # the caller's (a whole batch's) arrays
+        xyz, cov, uv_l, uv_r = (a.copy() for a in (points.xyz_m, points.cov_m2,
+                                                  points.uv_left, points.uv_right))
+        for k, i in enumerate(ids):
+            self._store[i] = (frame, xyz[k], cov[k], uv_l[k], uv_r[k])
+            self._rows[i] = rows[k]
+            self._R[i] = rows[k, 4:].reshape(3, 3)  # a view: R is kept once
         return ids
 
     def _forget_untaken(self, frame: int, ids: list[int]) -> None:
