@@ -223,8 +223,9 @@ def in_play_volume(xyz_m: np.ndarray) -> np.ndarray:
     """(N,) True where (N, 3) court points lie inside ``court.PLAY_VOLUME_M``."""
     xyz = np.asarray(xyz_m, float).reshape(-1, 3)
     lo, hi = np.array([court.PLAY_VOLUME_M[key] for key in "xyz"]).T  # (3,) each
-    with np.errstate(invalid="ignore"):  # NaN lies outside
-        return np.all((xyz >= lo) & (xyz <= hi), axis=1)
+    # NaN lies outside (numpy 2 compares NaN without a floating-point error: no errstate,
+    # which would cost more than the test for the tracker's few points a frame)
+    return np.all((xyz >= lo) & (xyz <= hi), axis=1)
 
 
 # --- matching ------------------------------------------------------------------------------

@@ -684,6 +684,10 @@ class ShuttleTracker:
         self.segments: list[_Segment] = []  # ended, not yet committed
         self.tracks: list[_Segment] = []  # live tracks
         self._chains = self._no_chains()
+        self._model = _model(config)  # looked up once: hashing the config costs microseconds
+        # the chain scores' limits (see _chain_candidates)
+        self._chain_limits = np.array([config.init_max_speed_mps, config.accel_sigma_mps2,
+                                       _GATE_BOUND_MARGIN * config.gate_chi2])
         self._still_spots: list[list] = []  # [xyz, last frame seen]
         self._store: dict[int, tuple] = {}  # point id -> (frame, xyz, cov, uv_l, uv_r)
         self._R: dict[int, np.ndarray] = {}  # each stored point's measurement covariance
@@ -1021,21 +1025,18 @@ class ShuttleTracker:
         the trace being at least the largest eigenvalue. Only the pairs the bound leaves
         (with a margin far above rounding) are solved (:func:`_chain_candidates`).
         """
-        cfg = self.cfg
-        limits = np.array([cfg.init_max_speed_mps, cfg.accel_sigma_mps2,
-                           _GATE_BOUND_MARGIN * cfg.gate_chi2])
         scores, c, k, y, S = _chain_candidates(chains.rows, chains.length, points, float(f_p),
-                                               self.dt, limits, _model(cfg))
+                                               self.dt, self._chain_limits, self._model)
         if len(c):
             d2 = np.einsum("ni,ni->n", y, np.linalg.solve(S, y[..., None])[..., 0])
-            scores[c, k] = np.where(d2 <= cfg.gate_chi2, d2, np.inf)
+            scores[c, k] = np.where(d2 <= self.cfg.gate_chi2, d2, np.inf)
         return scores
 
     def _chain_predictions(self, chains: _Chains, f_p: int) -> tuple[np.ndarray, np.ndarray]:
         """For chains of two or more points: the (C, 3) predicted positions at frame f_p, m,
         and their (C, 3, 3) covariances without the new point's, m^2."""
         return _chain_predictions_kernel(chains.rows, chains.length, float(f_p), self.dt,
-                                         self.cfg.accel_sigma_mps2, _model(self.cfg))
+                                         self.cfg.accel_sigma_mps2, self._model)
 
     def _grow_chains(self, frame: int, free: list[int], free_rows: np.ndarray) -> None:
         """Extend candidate chains with this frame's free points (ids, packed rows (K, 13));
@@ -1137,14 +1138,15 @@ class ShuttleTracker:
             if not np.all(np.isfinite(x_b)):
                 return None
             best, best_d2 = -1, self.cfg.gate_chi2
-            for i in self._free_by_frame.get(frame0 - back, []):
-                if i in self._taken:
-                    continue
-                z, R = self._measurement(i)
+            ids = [i for i in self._free_by_frame.get(frame0 - back, []) if i not in self._taken]
+            if ids:  # one batched solve (the same per matrix), then each distance as before
+                _, z, R = self._point_rows(ids)
                 y = z - x_b[:3]
-                d2 = float(y @ np.linalg.solve(P_b[:3, :3] + R, y))
-                if d2 <= best_d2:
-                    best, best_d2 = i, d2
+                solved = np.linalg.solve(P_b[:3, :3] + R, y[..., None])[..., 0]
+                for i, y_i, s_i in zip(ids, y, solved, strict=True):
+                    d2 = float(y_i @ s_i)
+                    if d2 <= best_d2:
+                        best, best_d2 = i, d2
             if best >= 0:
                 return frame0 - back, best, x_b, P_b
         return None
