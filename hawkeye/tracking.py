@@ -587,6 +587,64 @@ def _chain_candidates(rows, length, points, f_p, dt, limits, model):
     return scores, pair_c[:n], pair_k[:n], y[:n], S[:n]
 
 
+@numba.njit(cache=True)
+def _growing_chains(rows, length, oldest_frame, max_length):
+    """Indices (G,) of the chains (rows (C, L, 13), length (C,)) that may still grow: last
+    point at oldest_frame or later, fewer than max_length points."""
+    keep = np.empty(rows.shape[0], np.int64)
+    n = 0
+    for c in range(rows.shape[0]):
+        if rows[c, length[c] - 1, 0] >= oldest_frame and length[c] < max_length:
+            keep[n] = c
+            n += 1
+    return keep[:n]
+
+
+@numba.njit(cache=True)
+def _next_chains(ids, rows, length, scores, free_ids, free_rows, keep):
+    """The candidate chains after a frame, best first: the G chains (ids (G, L), rows
+    (G, L, 13), length (G,)) each extended by every free point (ids (K,), rows (K, 13)) of
+    finite score (scores (G, K)), longest first, then lowest score, ties in chain then point
+    order (at most keep of them); then the first keep of the G chains as they were; then
+    each free point alone. Returns ids, rows and length of the new chains."""
+    n_g, n_k = scores.shape
+    pair_c = np.empty(n_g * n_k, np.int64)
+    pair_k = np.empty(n_g * n_k, np.int64)
+    pair_score = np.empty(n_g * n_k)
+    n = 0
+    for c in range(n_g):
+        for k in range(n_k):
+            if np.isfinite(scores[c, k]):
+                pair_c[n], pair_k[n], pair_score[n] = c, k, scores[c, k]
+                n += 1
+    # two stable sorts: by score, then by length (longest first)
+    order = np.argsort(pair_score[:n], kind="mergesort")
+    order = order[np.argsort(-length[pair_c[order]], kind="mergesort")]
+    n_grown, n_kept = min(n, keep), min(n_g, keep)
+    total = n_grown + n_kept + n_k
+    new_ids = np.full((total, ids.shape[1]), -1, np.int64)
+    new_rows = np.zeros((total, ids.shape[1], 13))
+    new_length = np.empty(total, np.int64)
+    for j in range(n_grown):
+        c, k = pair_c[order[j]], pair_k[order[j]]
+        m = length[c]
+        new_ids[j, :m] = ids[c, :m]
+        new_rows[j, :m] = rows[c, :m]
+        new_ids[j, m] = free_ids[k]
+        new_rows[j, m] = free_rows[k]
+        new_length[j] = m + 1
+    for j in range(n_kept):
+        new_ids[n_grown + j] = ids[j]
+        new_rows[n_grown + j] = rows[j]
+        new_length[n_grown + j] = length[j]
+    for k in range(n_k):
+        j = n_grown + n_kept + k
+        new_ids[j, 0] = free_ids[k]
+        new_rows[j, 0] = free_rows[k]
+        new_length[j] = 1
+    return new_ids, new_rows, new_length
+
+
 @dataclass
 class _Chains:
     """Candidate chains of free points (a track's possible start), one per row, best first.
@@ -1045,19 +1103,14 @@ class ShuttleTracker:
         were, then the free points as new chains."""
         cfg = self.cfg
         chains = self._chains
-        alive = chains.last_frames() >= frame - 1 - cfg.init_gap_frames
-        growing = chains.select(np.flatnonzero(alive & (chains.length < cfg.init_frames)))
-        parts = []
+        growing = chains.select(_growing_chains(chains.rows, chains.length,
+                                                frame - 1 - cfg.init_gap_frames, cfg.init_frames))
         if free and len(growing):
             scores = self._extension_scores(growing, free_rows, frame)
-            c, k = np.nonzero(np.isfinite(scores))  # chain by chain, points in order
-            # a stable sort (ties keep that order): longest first, then lowest score
-            best = np.lexsort((scores[c, k], -growing.length[c]))[:200]
-            parts.append(growing.extended(c[best], np.asarray(free)[k[best]],
-                                          free_rows[k[best]]))
-        parts += [growing.select(slice(0, 200)),
-                  _Chains.of_points(free, free_rows, cfg.init_frames)]
-        self._chains = _Chains.concat(parts)
+        else:
+            scores = np.full((len(growing), len(free)), np.inf)
+        self._chains = _Chains(*_next_chains(growing.ids, growing.rows, growing.length, scores,
+                                             np.asarray(free, np.int64), free_rows, 200))
 
     def _confirmed_chain(self, frame: int) -> list[int] | None:
         chains = self._chains
