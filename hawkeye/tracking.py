@@ -808,8 +808,11 @@ class ShuttleTracker:
         self._next_point += n
         if not n:
             return ids
-        R = measurement_cov(points.cov_m2, self.cfg)
-        rows = np.hstack([np.full((n, 1), float(frame)), points.xyz_m, R.reshape(-1, 9)])
+        rows = np.empty((n, 13))
+        rows[:, 0] = frame
+        rows[:, 1:4] = points.xyz_m
+        R = rows[:, 4:].reshape(n, 3, 3)  # a view of the rows
+        R[:] = measurement_cov(points.cov_m2, self.cfg)
         # the points are views of copies of this frame's columns: a kept point must not keep
         # the caller's (a whole batch's) arrays
         xyz, cov, uv_l, uv_r = (a.copy() for a in (points.xyz_m, points.cov_m2,
@@ -817,7 +820,7 @@ class ShuttleTracker:
         for k, i in enumerate(ids):
             self._store[i] = (frame, xyz[k], cov[k], uv_l[k], uv_r[k])
             self._rows[i] = rows[k]
-            self._R[i] = rows[k, 4:].reshape(3, 3)  # a view: R is kept once
+            self._R[i] = R[k]  # a view: R is kept once
         return ids
 
     def _forget_untaken(self, frame: int, ids: list[int]) -> None:
@@ -1370,7 +1373,8 @@ def _is_still(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> boo
 
 
 def _max_speed(seg: _Segment) -> float:
-    return float(max(np.linalg.norm(r.x[3:]) for r in seg.rows))
+    # np.linalg.norm of a vector is sqrt(v.dot(v)); called directly, without its checks
+    return float(max(math.sqrt(v.dot(v)) for v in (r.x[3:] for r in seg.rows)))
 
 
 def _continues(a: _Segment, b: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bool:
