@@ -1035,7 +1035,7 @@ class ShuttleTracker:
         if frame - seg.last_measured_frame > cfg.max_coast_s * self.fps:
             self._end(seg, "lost", carry_on=True)
             return
-        span = int(np.ceil(cfg.still_s * self.fps))
+        span = math.ceil(cfg.still_s * self.fps)
         if len(seg.rows) >= span and _rows_still(seg.rows[-span:], self._store, self.fps, cfg):
             self._still_spots.append([x[:3].copy(), frame])
             self._end(seg, "still")
@@ -1357,7 +1357,7 @@ def _rows_still(rows: list[_Row], store: dict, fps: float, cfg: TrackerConfig) -
         return False
     # the median height is below still_height_m only if at least half of the points are
     # (the lower middle one is): a flight's rows fail here before any array is formed
-    low = sum(store[r.point][1][2] < cfg.still_height_m for r in m)
+    low = sum(1 for r in m if store[r.point][1][2] < cfg.still_height_m)
     if low < (len(m) + 1) // 2:
         return False
     xyz = np.array([store[r.point][1] for r in m])
