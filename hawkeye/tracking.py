@@ -786,11 +786,11 @@ class ShuttleTracker:
                 raise ValueError(f"frames must increase: {frame} after {self._last_frame}")
             for f in range(self._last_frame + 1, frame):
                 self._keep_rays(f, None)
-                self._step(f, [])
+                self._step(f, [], np.zeros((0, 13)))
         self._last_frame = frame
         self._keep_rays(frame, rays)
-        ids = self._store_points(frame, points)
-        state = self._step(frame, ids)
+        ids, rows = self._store_frame(frame, points)
+        state = self._step(frame, ids, rows)
         self._forget_untaken(frame, ids)
         self._commit_closed_rallies(frame)
         return state
@@ -803,11 +803,15 @@ class ShuttleTracker:
     def _store_points(self, frame: int, points: Points3D) -> list[int]:
         """Keep frame's points (their ids returned, in order): the point itself
         (``_store``), its measurement covariance (``_R``) and its packed row (``_rows``)."""
+        return self._store_frame(frame, points)[0]
+
+    def _store_frame(self, frame: int, points: Points3D) -> tuple[list[int], np.ndarray]:
+        """:meth:`_store_points`, also returning the points' packed rows (K, 13)."""
         n = len(points)
         ids = list(range(self._next_point, self._next_point + n))
         self._next_point += n
         if not n:
-            return ids
+            return ids, np.zeros((0, 13))
         rows = np.empty((n, 13))
         rows[:, 0] = frame
         rows[:, 1:4] = points.xyz_m
@@ -821,7 +825,7 @@ class ShuttleTracker:
             self._store[i] = (frame, xyz[k], cov[k], uv_l[k], uv_r[k])
             self._rows[i] = rows[k]
             self._R[i] = R[k]  # a view: R is kept once
-        return ids
+        return ids, rows
 
     def _forget_untaken(self, frame: int, ids: list[int]) -> None:
         """Drop the points of frames forget_frames back that no track took: by then no chain
@@ -857,10 +861,12 @@ class ShuttleTracker:
             return None
         return max(self.tracks, key=lambda s: (s.rows[-1].point >= 0, s.n_measured))
 
-    def _step(self, frame: int, ids: list[int]) -> FrameState | None:
-        used = self._advance_tracks(frame, ids)
-        free = [i for i in ids if i not in used and not self._near_still_spot(i, frame)]
-        self._grow_chains(frame, free, self._packed_rows(free))
+    def _step(self, frame: int, ids: list[int], rows: np.ndarray) -> FrameState | None:
+        """One frame: its points' ids (K,) and packed rows (K, 13)."""
+        used = self._advance_tracks(frame, ids, rows)
+        is_free = [i not in used and not self._near_still_spot(i, frame) for i in ids]
+        free = [i for i, f in zip(ids, is_free, strict=True) if f]
+        self._grow_chains(frame, free, rows[np.array(is_free, bool)])
         self._free_by_frame[frame] = free
         self._free_by_frame.pop(frame - self.cfg.init_gap_frames - self.cfg.init_frames - 2, None)
         chain = self._confirmed_chain(frame) if len(self.tracks) < self.cfg.max_tracks else None
@@ -893,7 +899,7 @@ class ShuttleTracker:
         inflated, plus a floor (computed once, when the point is stored)."""
         return self._store[i][1], self._R[i]
 
-    def _advance_tracks(self, frame: int, ids: list[int]) -> set[int]:
+    def _advance_tracks(self, frame: int, ids: list[int], rows: np.ndarray) -> set[int]:
         """Predict every live track, give each at most one candidate (greedy on the
         Mahalanobis distance inside the gate, each candidate to one track), update."""
         for seg in list(self.tracks):
@@ -902,7 +908,7 @@ class ShuttleTracker:
                 self._end(seg, "lost")
         pairs = []
         if self.tracks and ids:
-            _, z, R = self._point_rows(ids)  # (K, 3), (K, 3, 3)
+            z, R = rows[:, 1:4], rows[:, 4:].reshape(-1, 3, 3)  # (K, 3), (K, 3, 3)
             x = np.array([seg.kf.x[:3, 0] for seg in self.tracks])  # (T, 3) predicted
             P = np.array([seg.kf.P[:3, :3] for seg in self.tracks])  # (T, 3, 3)
             d2 = _mahalanobis2(z[None, :, :] - x[:, None, :], P[:, None] + R[None])  # (T, K)
