@@ -14,9 +14,9 @@ All 3D is the court frame in metres; all pixels raw unless a name says ``_u`` (u
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from hawkeye import court
@@ -151,21 +151,98 @@ def cork_from_blob(cams: dict[str, CameraModel], xyz_m: np.ndarray, vel_mps: np.
     return out
 
 
-@functools.lru_cache(maxsize=8)
-def _jacobian_offsets(step_m: float) -> np.ndarray:
-    """(7, 3) m: no offset, then +step_m and -step_m along x, y, z (read-only)."""
-    offsets = np.vstack([np.zeros(3), np.eye(3) * step_m, -np.eye(3) * step_m])
-    offsets.setflags(write=False)
-    return offsets
+def _camera_row(cam: CameraModel) -> np.ndarray:
+    """(18,) the model as :func:`_project_point` reads it: R (row-major), T, f, sx, cx, cy,
+    kappa1, kappa2."""
+    return np.concatenate([cam.R.ravel(), cam.T, [cam.f_px, cam.sx, cam.cx, cam.cy,
+                                                  cam.kappa1, cam.kappa2]])
 
 
-def _project_with_derivatives(cam: CameraModel, xyz: np.ndarray, step_m: float = 1e-4):
-    """(N, 2) raw pixels and (N, 3, 2) d(pixels)/d(xyz), axis by axis (the transposed
-    Jacobian), by central differences: the N points and their 6 offsets projected at once."""
-    n = len(xyz)
-    stacked = (xyz[:, None, :] + _jacobian_offsets(step_m)[None]).reshape(-1, 3)
-    uv = cam.project(stacked).reshape(n, 7, 2)
-    return uv[:, 0], (uv[:, 1:4] - uv[:, 4:7]) / (2 * step_m)
+@numba.njit(cache=True)
+def _project_point(cam, x, y, z):
+    """CameraModel.project of one point (court frame, m) -> raw pixel (u, v); NaN behind the
+    camera. The radial distortion is inverted by Newton's method on r_d, as
+    ``ideal_to_distorted`` does (stopping once the step is below 1e-9 px)."""
+    xc = cam[0] * x + cam[1] * y + cam[2] * z + cam[9]
+    yc = cam[3] * x + cam[4] * y + cam[5] * z + cam[10]
+    zc = cam[6] * x + cam[7] * y + cam[8] * z + cam[11]
+    if not zc > 0.0:
+        return np.nan, np.nan
+    f, sx, cx, cy, k1, k2 = cam[12], cam[13], cam[14], cam[15], cam[16], cam[17]
+    xu, yu = f * xc / zc, f * yc / zc
+    ru = np.hypot(xu, yu)
+    rd = ru
+    for _ in range(30):
+        r2 = rd * rd
+        g = rd * (1.0 + k1 * r2 + k2 * r2 * r2) - ru
+        dg = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2
+        step = g / (1e-12 if abs(dg) < 1e-12 else dg)
+        rd = rd - step
+        if abs(step) < 1e-9:
+            break
+    scale = rd / ru if ru > 1e-12 else 1.0
+    return sx * xu * scale + cx, yu * scale + cy
+
+
+@numba.njit(cache=True)
+def _normal_equations(cams, uv, p, step_m, JtJ, Jtr):
+    """J^T J (3, 3) and J^T r (3,) of point p (3,) over the two cameras (cams (2, 18), uv
+    (2, 2) their observed raw pixels), J by central differences of step_m (m); returns the
+    sum of squared residuals, px^2."""
+    JtJ[:] = 0.0
+    Jtr[:] = 0.0
+    sq = 0.0
+    D = np.empty((3, 2))  # J^T
+    for c in range(2):
+        u0, v0 = _project_point(cams[c], p[0], p[1], p[2])
+        for a in range(3):
+            hi, lo = p.copy(), p.copy()
+            hi[a] += step_m
+            lo[a] -= step_m
+            uh, vh = _project_point(cams[c], hi[0], hi[1], hi[2])
+            ul, vl = _project_point(cams[c], lo[0], lo[1], lo[2])
+            D[a, 0], D[a, 1] = (uh - ul) / (2 * step_m), (vh - vl) / (2 * step_m)
+        ru, rv = uv[c, 0] - u0, uv[c, 1] - v0
+        for a in range(3):
+            for b in range(3):
+                JtJ[a, b] += D[a, 0] * D[b, 0] + D[a, 1] * D[b, 1]
+            Jtr[a] += D[a, 0] * ru + D[a, 1] * rv
+        sq += ru * ru + rv * rv
+    return sq
+
+
+@numba.njit(cache=True)
+def _all_finite(a):
+    for v in a.ravel():
+        if not np.isfinite(v):
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _refine_kernel(cams, uv_left, uv_right, xyz, iterations, sigma_px, cov, reproj):
+    """:func:`refine_points`' work, point by point: xyz (N, 3) refined in place, cov
+    (N, 3, 3) and reproj (N,) written (NaN where it fails)."""
+    lam = 1e-9  # tiny Levenberg damping keeps near-singular systems solvable
+    JtJ, Jtr, uv = np.empty((3, 3)), np.empty(3), np.empty((2, 2))
+    eye = np.eye(3)
+    for i in range(xyz.shape[0]):
+        uv[0], uv[1] = uv_left[i], uv_right[i]
+        p = xyz[i]
+        sq = np.nan
+        for it in range(iterations + 1):
+            sq = _normal_equations(cams, uv, p, 1e-4, JtJ, Jtr)
+            if it == iterations:
+                break
+            scale = (JtJ[0, 0] + JtJ[1, 1] + JtJ[2, 2]) / 3.0
+            A = JtJ + lam * (1.0 if np.isnan(scale) else scale) * eye
+            if _all_finite(A) and _all_finite(Jtr):
+                p += np.linalg.solve(A, Jtr)
+            else:
+                p[:] = np.nan
+        if _all_finite(JtJ) and abs(np.linalg.det(JtJ)) > 0:
+            cov[i] = np.linalg.inv(JtJ) * sigma_px**2
+            reproj[i] = np.sqrt(sq / 2.0)
 
 
 def refine_points(
@@ -176,7 +253,8 @@ def refine_points(
     pixel_sigma_px: float = 0.5,
     iterations: int = 4,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Minimise the raw-pixel reprojection error of each point (Gauss-Newton, vectorised).
+    """Minimise the raw-pixel reprojection error of each point (Gauss-Newton, compiled, the
+    Jacobian by central differences of 0.1 mm).
 
     uv_left, uv_right : (N, 2) raw pixels.   xyz0_m : (N, 3) start (e.g. the DLT point).
     pixel_sigma_px : 1-sigma centroid noise per image coordinate.
@@ -184,39 +262,14 @@ def refine_points(
     Hartley-Zisserman 5.2) and reproj_px (N,), the RMS pixel distance over the two cameras.
     Points that cannot be refined (behind a camera, singular geometry) come back with NaN.
     """
-    uv = [np.asarray(uv_left, float).reshape(-1, 2), np.asarray(uv_right, float).reshape(-1, 2)]
-    xyz = np.asarray(xyz0_m, float).reshape(-1, 3).copy()
-    n = len(xyz)
-    if n == 0:
-        return xyz, np.zeros((0, 3, 3)), np.zeros(0)
-    lam = 1e-9  # tiny Levenberg damping keeps near-singular systems solvable
-    for it in range(iterations + 1):
-        JtJ = np.zeros((n, 3, 3))
-        Jtr = np.zeros((n, 3))
-        sq = np.zeros(n)
-        for cam, obs in zip((cams["left"], cams["right"]), uv, strict=True):
-            pred, D = _project_with_derivatives(cam, xyz)  # D = J^T, (N, 3, 2)
-            r = obs - pred
-            # J^T J and J^T r written out over the two pixel coordinates
-            JtJ += D[:, :, None, 0] * D[:, None, :, 0] + D[:, :, None, 1] * D[:, None, :, 1]
-            Jtr += D[:, :, 0] * r[:, 0, None] + D[:, :, 1] * r[:, 1, None]
-            sq += np.sum(r * r, axis=1)
-        if it == iterations:
-            break
-        scale = np.trace(JtJ, axis1=1, axis2=2)[:, None, None] / 3.0
-        A = JtJ + lam * np.nan_to_num(scale, nan=1.0) * np.eye(3)
-        ok = np.all(np.isfinite(A), axis=(1, 2)) & np.all(np.isfinite(Jtr), axis=1)
-        step = np.zeros_like(xyz)
-        if ok.any():
-            step[ok] = np.linalg.solve(A[ok], Jtr[ok][:, :, None])[:, :, 0]
-        xyz = np.where(ok[:, None], xyz + step, np.nan)
-    ok = np.all(np.isfinite(JtJ), axis=(1, 2)) & (np.abs(np.linalg.det(
-        np.where(np.isfinite(JtJ), JtJ, 0.0))) > 0)
-    cov = np.full((n, 3, 3), np.nan)
-    if ok.any():
-        cov[ok] = np.linalg.inv(JtJ[ok]) * pixel_sigma_px**2
-    reproj = np.sqrt(sq / 2.0)
-    return xyz, cov, np.where(ok, reproj, np.nan)
+    xyz = np.array(xyz0_m, float).reshape(-1, 3)
+    cov, reproj = np.full((len(xyz), 3, 3), np.nan), np.full(len(xyz), np.nan)
+    if len(xyz):
+        rig = np.stack([_camera_row(cams["left"]), _camera_row(cams["right"])])
+        _refine_kernel(rig, np.ascontiguousarray(uv_left, float).reshape(-1, 2),
+                       np.ascontiguousarray(uv_right, float).reshape(-1, 2), xyz,
+                       int(iterations), float(pixel_sigma_px), cov, reproj)
+    return xyz, cov, reproj
 
 
 def in_play_volume(xyz_m: np.ndarray) -> np.ndarray:
