@@ -955,8 +955,8 @@ class ShuttleDetector:
             found = _moved_pixels(fg, labels, gray, self.prev_gray[0], self.prev_gray[1],
                                   self.threshold, self.bg, self.gain, int(label), x0, y0,
                                   c.spot_moved_sigma / c.threshold_sigma, maybe)
-            if found[4] < c.min_area_work_px:
-                continue  # too few such pixels for a spot
+            if found[4] < max(c.min_area_work_px, 1):
+                continue  # too few such pixels for a spot (or none)
             # the top-hat only where a spot can be: an opening with a k-disc reads pixels
             # up to k - 1 away (erode, then dilate), so on this crop (clipped to the box, as
             # the whole box's was) it equals the whole box's on the pixels that matter
