@@ -800,13 +800,10 @@ class ShuttleTracker:
         while self._rays[0][0] < frame - self._rays_kept_frames:
             self._rays.popleft()
 
-    def _store_points(self, frame: int, points: Points3D) -> list[int]:
-        """Keep frame's points (their ids returned, in order): the point itself
-        (``_store``), its measurement covariance (``_R``) and its packed row (``_rows``)."""
-        return self._store_frame(frame, points)[0]
-
     def _store_frame(self, frame: int, points: Points3D) -> tuple[list[int], np.ndarray]:
-        """:meth:`_store_points`, also returning the points' packed rows (K, 13)."""
+        """Keep frame's points: the point itself (``_store``), its measurement covariance
+        (``_R``) and its packed row (``_rows``). Returns their ids, in order, and their packed
+        rows (K, 13)."""
         n = len(points)
         ids = list(range(self._next_point, self._next_point + n))
         self._next_point += n

@@ -377,9 +377,9 @@ def _stored_chains(tracker, xyz, chains):
     """Store the points xyz (K, 3) as frames 0 .. K-1 of tracker and return tracking._Chains
     of the point ids in chains (lists)."""
     for i, p in enumerate(xyz):
-        assert tracker._store_points(i, Points3D(
+        assert tracker._store_frame(i, Points3D(
             np.array([i]), p[None], np.eye(3)[None] * 1e-6, np.zeros((1, 2)),
-            np.zeros((1, 2)), np.zeros(1))) == [i]
+            np.zeros((1, 2)), np.zeros(1)))[0] == [i]
     width = max(len(c) for c in chains)
     parts = []
     for c in chains:
