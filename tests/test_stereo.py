@@ -42,6 +42,21 @@ def test_linear_triangulation_is_exact_without_noise(layout):
     assert np.max(np.linalg.norm(got - xyz, axis=1)) < 1e-6
 
 
+def test_the_refinement_projects_as_the_camera_model_does():
+    """refine_points' compiled projection is CameraModel.project written out per point: the
+    same pixels, with strong two-term distortion and sx != 1, and NaN behind the camera."""
+    rng = np.random.default_rng(5)
+    cam = make_rig("wide", (1280, 720), rng)["left"]
+    cam = CameraModel(cam.image_size, cam.f_px, cam.cx + 7.0, cam.cy - 5.0, cam.R, cam.T,
+                      sx=1.02, kappa1=-3e-7, kappa2=4e-14)
+    xyz = np.vstack([_points(rng, 200), cam.centre_m + 2.0 * (cam.centre_m - [0.0, 0.0, 1.0])])
+    row = stereo._camera_row(cam)
+    got = np.array([stereo._project_point(row, *p) for p in xyz])
+    want = cam.project(xyz)
+    assert np.all(np.isnan(got[-1])) and np.all(np.isnan(want[-1]))
+    assert np.allclose(got[:-1], want[:-1], rtol=0.0, atol=1e-6)
+
+
 @pytest.mark.parametrize("layout,seed", [("wide", 1), ("binocular", 2), ("wide", 3)])
 def test_refined_points_errors_follow_their_covariance(layout, seed):
     rng = np.random.default_rng(seed)
