@@ -219,12 +219,20 @@ def propagate(states: np.ndarray, dt_s: float, cfg: TrackerConfig) -> np.ndarray
 
 
 @numba.njit(cache=True)
+def _gravity_and_drag(vx, vy, vz, model):
+    """flight.acceleration of one velocity (m/s): gravity plus quadratic drag, m/s^2
+    (model: see :func:`_model`; no still rule, unlike _accel_one)."""
+    k = model[0] * np.sqrt(vx * vx + vy * vy + vz * vz)
+    return 0.0 - k * vx, 0.0 - k * vy, -model[1] - k * vz
+
+
+@numba.njit(cache=True)
 def _accel_one(z, vx, vy, vz, model):
-    speed = np.sqrt(vx * vx + vy * vy + vz * vz)
-    if z < model[2] and speed < model[3]:
+    """:func:`_gravity_and_drag`, or none for a shuttle at rest (low and slow: the still
+    rule)."""
+    if z < model[2] and np.sqrt(vx * vx + vy * vy + vz * vz) < model[3]:
         return 0.0, 0.0, 0.0
-    k = -model[0] * speed
-    return k * vx, k * vy, k * vz - model[1]
+    return _gravity_and_drag(vx, vy, vz, model)
 
 
 @numba.njit(cache=True)
@@ -447,14 +455,6 @@ _H = np.hstack([np.eye(3), np.zeros((3, 3))])
 # dozen): compiled loops instead of numpy calls on arrays of a few rows. The arithmetic is
 # that of the numpy expressions they replaced, operation for operation in the same order
 # (so the scores are the same to the bit); the Mahalanobis solves stay numpy's batched solve.
-
-
-@numba.njit(cache=True)
-def _gravity_and_drag(vx, vy, vz, model):
-    """flight.acceleration of one velocity (m/s): gravity plus quadratic drag, m/s^2
-    (model: see :func:`_model`; no still rule, unlike _accel_one)."""
-    k = model[0] * np.sqrt(vx * vx + vy * vy + vz * vz)
-    return 0.0 - k * vx, 0.0 - k * vy, -model[1] - k * vz
 
 
 @numba.njit(cache=True)
