@@ -660,18 +660,10 @@ class _Chains:
     length: np.ndarray
 
     @classmethod
-    def of_points(cls, ids: list[int], rows: np.ndarray, width: int) -> _Chains:
-        """One-point chains of the points ids (K,) with packed rows (K, 13)."""
-        c = cls(np.full((len(ids), width), -1, np.int64), np.zeros((len(ids), width, 13)),
-                np.ones(len(ids), np.int64))
-        c.ids[:, 0] = ids
-        c.rows[:, 0] = rows
-        return c
-
-    @classmethod
-    def concat(cls, parts: list[_Chains]) -> _Chains:
-        return cls(*(np.concatenate([getattr(p, name) for p in parts])
-                     for name in ("ids", "rows", "length")))
+    def empty(cls, width: int) -> _Chains:
+        """No chains, of up to ``width`` points."""
+        return cls(np.full((0, width), -1, np.int64), np.zeros((0, width, 13)),
+                   np.zeros(0, np.int64))
 
     def __len__(self) -> int:
         return len(self.length)
@@ -682,14 +674,6 @@ class _Chains:
     def last_frames(self) -> np.ndarray:
         """(C,) frame of each chain's last point."""
         return self.rows[np.arange(len(self)), self.length - 1, 0]
-
-    def extended(self, chain: np.ndarray, ids: np.ndarray, rows: np.ndarray) -> _Chains:
-        """The chains at indices chain (N,), each with one more point: ids (N,), rows (N, 13)."""
-        new = self.select(chain)
-        at = (np.arange(len(new)), new.length)
-        new.ids[at], new.rows[at] = ids, rows
-        new.length += 1
-        return new
 
     def chain(self, c: int) -> list[int]:
         """Chain c's point ids."""
@@ -879,7 +863,7 @@ class ShuttleTracker:
                           best.track_id)
 
     def _no_chains(self) -> _Chains:
-        return _Chains.of_points([], np.zeros((0, 13)), self.cfg.init_frames)
+        return _Chains.empty(self.cfg.init_frames)
 
     def _packed_rows(self, ids: list[int]) -> np.ndarray:
         """(K, 13) the points ids' packed rows (see ``_rows``)."""

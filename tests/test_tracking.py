@@ -381,13 +381,12 @@ def _stored_chains(tracker, xyz, chains):
             np.array([i]), p[None], np.eye(3)[None] * 1e-6, np.zeros((1, 2)),
             np.zeros((1, 2)), np.zeros(1)))[0] == [i]
     width = max(len(c) for c in chains)
-    parts = []
-    for c in chains:
-        one = tracking._Chains.of_points([c[0]], tracker._packed_rows([c[0]]), width)
-        for i in c[1:]:
-            one = one.extended(np.array([0]), np.array([i]), tracker._packed_rows([i]))
-        parts.append(one)
-    return tracking._Chains.concat(parts)
+    ids = np.full((len(chains), width), -1, np.int64)
+    rows = np.zeros((len(chains), width, 13))
+    for j, c in enumerate(chains):
+        ids[j, : len(c)] = c
+        rows[j, : len(c)] = tracker._packed_rows(c)
+    return tracking._Chains(ids, rows, np.array([len(c) for c in chains], np.int64))
 
 
 def test_extension_scores_solve_only_what_the_trace_bound_leaves():
