@@ -193,10 +193,12 @@ def _normal_equations(cams, uv, p, step_m, JtJ, Jtr):
     Jtr[:] = 0.0
     sq = 0.0
     D = np.empty((3, 2))  # J^T
+    hi, lo = np.empty(3), np.empty(3)  # p moved by +-step_m along one axis
     for c in range(2):
         u0, v0 = _project_point(cams[c], p[0], p[1], p[2])
         for a in range(3):
-            hi, lo = p.copy(), p.copy()
+            hi[:] = p
+            lo[:] = p
             hi[a] += step_m
             lo[a] -= step_m
             uh, vh = _project_point(cams[c], hi[0], hi[1], hi[2])
@@ -272,10 +274,15 @@ def refine_points(
     return xyz, cov, reproj
 
 
+# (2, 3) the play volume's lower and upper corners, m (court.PLAY_VOLUME_M, made once: the
+# tracker tests a few points every frame)
+_PLAY_VOLUME_LO_HI_M = np.array([court.PLAY_VOLUME_M[key] for key in "xyz"]).T
+
+
 def in_play_volume(xyz_m: np.ndarray) -> np.ndarray:
     """(N,) True where (N, 3) court points lie inside ``court.PLAY_VOLUME_M``."""
     xyz = np.asarray(xyz_m, float).reshape(-1, 3)
-    lo, hi = np.array([court.PLAY_VOLUME_M[key] for key in "xyz"]).T  # (3,) each
+    lo, hi = _PLAY_VOLUME_LO_HI_M
     # NaN lies outside (numpy 2 compares NaN without a floating-point error: no errstate,
     # which would cost more than the test for the tracker's few points a frame)
     return np.all((xyz >= lo) & (xyz <= hi), axis=1)
