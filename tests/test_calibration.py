@@ -427,6 +427,40 @@ def test_bad_rig_json_and_bad_board_images_exit_2(tmp_path):
     assert res.exit_code == 2 and "--board" in res.output
 
 
+CUBE = DATA / "bailus-tsai-stereo-cube"
+
+
+@pytest.mark.skipif(not CUBE.is_dir(), reason="shared stereo cube absent")
+def test_real_stereo_cube_calibrates_to_the_click_precision():
+    """Bailey's real photo pair of a two-faced chessboard cube (26 hand-picked points): each
+    camera fits to about the precision of a click (the author's own fit: mean 2.5 / 3.6 px),
+    a point left out of both calibrations triangulates within a millimetre or so of where it
+    is at 250 mm, and the camera centres agree with the author's to a few mm."""
+    from hawkeye.benchmarks.calibration import CUBE_AUTHOR, CUBE_IMAGE, read_cube_points
+    from hawkeye.stereo import refine_points, triangulate_linear
+
+    xyz, uv_l, uv_r = read_cube_points(CUBE)
+
+    def rig(keep):
+        res = {s: calibrate_tsai(xyz[keep], uv[keep], CUBE_IMAGE)
+               for s, uv in (("left", uv_l), ("right", uv_r))}
+        assert all(r.success and r.model == "non-coplanar" for r in res.values())
+        return {s: r.camera for s, r in res.items()}
+
+    cams = rig(np.ones(len(xyz), bool))
+    for side in ("left", "right"):
+        assert cams[side].rms_px < 1.0
+        author = -np.array(CUBE_AUTHOR[side][3]).T @ np.array(CUBE_AUTHOR[side][4])
+        assert np.linalg.norm(1e3 * cams[side].centre_m * [1, -1, 1] - author) < 5.0
+    err_mm = []
+    for i in range(0, len(xyz), 3):
+        c = rig(np.arange(len(xyz)) != i)
+        p = refine_points(c, uv_l[i:i + 1], uv_r[i:i + 1],
+                          triangulate_linear(c, uv_l[i:i + 1], uv_r[i:i + 1]))[0]
+        err_mm.append(1e3 * np.linalg.norm(p[0] - xyz[i]))
+    assert np.median(err_mm) < 1.0 and max(err_mm) < 3.0, err_mm
+
+
 NYCU_CFG = DATA / "nycu-cv2024-badminton-2cam" / "2024-12-19_11-46-04" / "CameraReader_1.cfg"
 
 

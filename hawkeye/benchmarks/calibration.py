@@ -5,10 +5,14 @@
    OpenCV's ``calibrateCamera`` on the same points.
 2. OpenCV's chessboard images: Tsai (coplanar) on every single view vs OpenCV's reference
    intrinsics, and the stereo baseline from each left/right pair vs the PROVENANCE figure.
-3. Simulated rigs (``hawkeye.simulate.make_rig``, 0.3 px landmark noise, several seeds):
+3. Bailey's real stereo photo pair of a two-faced chessboard cube (26 hand-picked points seen
+   by both cameras): each camera by Tsai (non-coplanar), then the rig's leave-one-out 3D
+   error (both cameras calibrated without a point, the point triangulated), beside OpenCV
+   ``calibrateCamera`` and the author's published result.
+4. Simulated rigs (``hawkeye.simulate.make_rig``, 0.3 px landmark noise, several seeds):
    held-out reprojection error and camera-centre error vs the true camera, a planted 25 px
    outlier, beside OpenCV ``calibrateCamera`` and ``solvePnP`` with the true intrinsics.
-4. The same rigs as the product calibrates them: each camera's view of the simulator's hall
+5. The same rigs as the product calibrates them: each camera's view of the simulator's hall
    rendered (``hawkeye.render``, Tsai lens), the floor landmarks and points on the net tape
    found from the court lines and the tape (``hawkeye.landmarks``, started from the noisy
    floor clicks), the net posts kept as 0.3 px clicks; ours (weighted by each landmark's
@@ -39,6 +43,23 @@ from hawkeye.camera import CameraModel
 DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 WILLSON = DATA / "tsai-willson-v3.0b3"
 BOARD = DATA / "opencv-stereo-chessboard"
+CUBE = DATA / "bailus-tsai-stereo-cube"
+CUBE_IMAGE = (3000, 3000)  # config.json: the photos padded to square
+# the author's published result (reference_output.txt): per camera mean / max error over the
+# 26 points (px), f (mm), R and T (world to camera, mm)
+CUBE_PIXEL_MM = 1.096e-3
+CUBE_AUTHOR = {
+    "left": (2.508, 11.52, 1.8946,
+             [[0.757959554442581, 0.016940859365460165, -0.6520815294985465],
+              [-0.015973850588773823, 0.9998449658865362, 0.007408123157640411],
+              [0.6521059345892902, 0.004801195196088, 0.7581126556113659]],
+             [-22.11017515, 56.02545786, -243.47114396]),
+    "right": (3.577, 13.52, 1.9319,
+              [[0.7351430573548834, 0.023898275940176034, -0.6774906328725155],
+               [-0.03532181420481261, 0.9993712590114392, -0.0030750777504884087],
+               [0.6769911776856439, 0.02619082031892193, 0.7355249732448428]],
+              [9.60452172, 63.09430007, -244.05432333]),
+}
 DPY_MM = 0.023
 NOISE_PX = 0.3
 OUTLIER_PX = 25.0
@@ -59,6 +80,10 @@ def run(quick: bool = False) -> None:
         _chessboard()
     else:
         print(f"(skipped chessboard: {BOARD} absent)")
+    if CUBE.is_dir():
+        _cube()
+    else:
+        print(f"(skipped the stereo cube: {CUBE} absent)")
     _simulated(seeds=range(3) if quick else range(10))
     _simulated_from_lines(seeds=range(2) if quick else range(10))
     print(f"\nbench calibration: {time.perf_counter() - t0:.1f} s")
@@ -219,7 +244,110 @@ def _baselines(obj, views, ours, ocv, intr: dict[str, Intrinsics], boards) -> No
               f"rotation {rot:.2f} deg;  per pair: {' '.join(f'{v:.0f}' for v in rel[:, 0])}")
 
 
-# --- 3. simulated rigs ----------------------------------------------------------------------
+# --- 3. the real stereo cube ----------------------------------------------------------------
+
+
+def read_cube_points(folder: Path = CUBE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bailey's cube: (26, 3) world points (metres), (26, 2) left and right pixels.
+
+    The author's world frame is left-handed (his f comes out negative), so its y is negated
+    here: a right-handed frame in which no distance changes.
+    """
+    a = np.loadtxt(folder / "points.csv", delimiter=",", ndmin=2)
+    return a[:, :3] * np.array([1e-3, -1e-3, 1e-3]), a[:, 3:5], a[:, 5:7]
+
+
+def _opencv_cube_camera(xyz: np.ndarray, uv: np.ndarray, k2: bool) -> _OpenCVCam | None:
+    """calibrateCamera (k1, or k1 and k2; square pixels) seeded with f = width, centre."""
+    if not k2:
+        return _opencv_calibrate(xyz, uv, CUBE_IMAGE)
+    w, h = CUBE_IMAGE
+    K0 = np.array([[float(w), 0, (w - 1) / 2], [0, float(w), (h - 1) / 2], [0, 0, 1]])
+    flags = (cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3 | cv2.CALIB_USE_INTRINSIC_GUESS
+             | cv2.CALIB_FIX_ASPECT_RATIO)
+    try:
+        _, K, d, rv, tv = cv2.calibrateCamera([xyz.astype(np.float32)],
+                                              [uv.astype(np.float32)], CUBE_IMAGE, K0, None,
+                                              flags=flags)
+    except cv2.error:
+        return None
+    return _OpenCVCam(K, d, rv[0], tv[0])
+
+
+def _triangulate_opencv(cams: dict, uv_l: np.ndarray, uv_r: np.ndarray) -> np.ndarray:
+    """cv2.triangulatePoints on undistorted normalised pixels of two _OpenCVCam."""
+    x = [cv2.undistortPoints(uv.reshape(-1, 1, 2).astype(float), c.K, c.dist).reshape(-1, 2).T
+         for c, uv in ((cams["left"], uv_l), (cams["right"], uv_r))]
+    P = [np.hstack([cv2.Rodrigues(c.rv)[0], c.tv.reshape(3, 1)])
+         for c in (cams["left"], cams["right"])]
+    X = cv2.triangulatePoints(P[0], P[1], x[0], x[1])
+    return (X[:3] / X[3]).T
+
+
+def _cube_rig(method: str, xyz, uv_l, uv_r) -> dict | None:
+    if method == "ours":
+        cams = {side: calibrate_tsai(xyz, uv, CUBE_IMAGE).camera
+                for side, uv in (("left", uv_l), ("right", uv_r))}
+    else:
+        cams = {side: _opencv_cube_camera(xyz, uv, method == "opencv k1 k2")
+                for side, uv in (("left", uv_l), ("right", uv_r))}
+    return None if any(c is None for c in cams.values()) else cams
+
+
+def _cube_point(method: str, cams: dict, uv_l: np.ndarray, uv_r: np.ndarray) -> np.ndarray:
+    from hawkeye.stereo import refine_points, triangulate_linear
+
+    if method == "ours":
+        return refine_points(cams, uv_l, uv_r, triangulate_linear(cams, uv_l, uv_r))[0]
+    return _triangulate_opencv(cams, uv_l, uv_r)
+
+
+def _cube_leave_one_out_mm(method: str, xyz, uv_l, uv_r) -> np.ndarray:
+    """(N,) 3D error (mm) of each point triangulated by a rig calibrated without it."""
+    err = np.full(len(xyz), np.nan)
+    for i in range(len(xyz)):
+        rest = np.arange(len(xyz)) != i
+        cams = _cube_rig(method, xyz[rest], uv_l[rest], uv_r[rest])
+        if cams is not None:
+            p = _cube_point(method, cams, uv_l[i:i + 1], uv_r[i:i + 1])
+            err[i] = 1e3 * float(np.linalg.norm(p[0] - xyz[i]))
+    return err
+
+
+def _cube() -> None:
+    xyz, uv_l, uv_r = read_cube_points()
+    print(f"\n== Bailey's stereo cube: a real photo pair, {len(xyz)} hand-picked points on two "
+          "faces (non-coplanar), 3000x3000 px; OpenCV seeded with f = width, square pixels ==")
+    print(f"{'':24s}{'left rms / max px':>20s}{'right rms / max px':>20s}{'f L / R mm':>16s}"
+          f"{'centres mm':>12s}{'leave-one-out 3D mm (median / max)':>38s}")
+    for method, label in (("ours", "Tsai (ours)"), ("opencv k1", "OpenCV calib., k1"),
+                          ("opencv k1 k2", "OpenCV calib., k1 k2")):
+        cams = _cube_rig(method, xyz, uv_l, uv_r)
+        if cams is None:
+            print(f"{label:24s} failed")
+            continue
+        errs = [np.linalg.norm(cams[s].project(xyz) - uv, axis=1)
+                for s, uv in (("left", uv_l), ("right", uv_r))]
+        f_mm = [CUBE_PIXEL_MM * (c.f_px if method == "ours" else c.K[1, 1])
+                for c in cams.values()]
+        loo = _cube_leave_one_out_mm(method, xyz, uv_l, uv_r)
+        apart = 1e3 * np.linalg.norm(cams["left"].centre_m - cams["right"].centre_m)
+        cells = "".join(f"{np.sqrt(np.mean(e**2)):10.2f} /{e.max():8.2f}" for e in errs)
+        print(f"{label:24s}{cells}{f_mm[0]:9.3f} /{f_mm[1]:5.3f}{apart:12.1f}"
+              f"{np.nanmedian(loo):26.2f} /{np.nanmax(loo):8.2f}")
+    centres = {s: -np.array(a[3]).T @ np.array(a[4]) for s, a in CUBE_AUTHOR.items()}
+    a_l, a_r = CUBE_AUTHOR["left"], CUBE_AUTHOR["right"]
+    print(f"{'the author (published)':24s}{'mean ' + f'{a_l[0]:.2f} /{a_l[1]:8.2f}':>20s}"
+          f"{'mean ' + f'{a_r[0]:.2f} /{a_r[1]:8.2f}':>20s}{a_l[2]:9.3f} /{a_r[2]:5.3f}"
+          f"{np.linalg.norm(centres['left'] - centres['right']):12.1f}")
+    ours = _cube_rig("ours", xyz, uv_l, uv_r)
+    flip = np.array([1.0, -1.0, 1.0])  # into the author's (left-handed) world frame
+    moved = [np.linalg.norm(1e3 * ours[s].centre_m * flip - centres[s]) for s in centres]
+    print(f"  our camera centres are {moved[0]:.1f} / {moved[1]:.1f} mm from the author's "
+          "(his printed 'baseline', 32.5 mm, is |T_left - T_right|, not the centres' distance)")
+
+
+# --- 4. simulated rigs ----------------------------------------------------------------------
 
 
 def _held_out_points() -> np.ndarray:
