@@ -113,6 +113,16 @@ class CameraModel:
         k = self.distort_factor(xd * xd + yd * yd)
         return np.column_stack([self.sx * xd * k + self.cx, yd * k + self.cy])
 
+    def floor_points(self, uv_px: np.ndarray, z_m: float = 0.0) -> np.ndarray:
+        """(N, 2) raw pixels -> (N, 3) court frame, metres: where each viewing ray meets the
+        plane Z = z_m (the floor by default); NaN where the ray does not reach it."""
+        d = self.rays(uv_px)
+        c = self.centre_m
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (z_m - c[2]) / d[:, 2]
+        t[~(t > 0)] = np.nan
+        return c + t[:, None] * d
+
     def rays(self, uv_px: np.ndarray) -> np.ndarray:
         """(N, 2) raw pixels -> (N, 3) unit viewing directions in the court frame."""
         uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)

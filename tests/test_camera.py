@@ -34,6 +34,17 @@ def test_rays_point_at_the_points(points):
     np.testing.assert_allclose(d, expected, atol=1e-9)
 
 
+def test_floor_points_put_pixels_back_on_their_plane(points):
+    cam = _camera([3.5, -11.0, 5.0], kappa1=5e-8)
+    for z in (0.0, 1.55):
+        on_plane = points.copy()
+        on_plane[:, 2] = z
+        np.testing.assert_allclose(cam.floor_points(cam.project(on_plane), z), on_plane,
+                                   atol=1e-7)
+    sky = cam.project(np.array([[0.0, 30.0, 12.0]]))  # a ray that rises never meets the floor
+    assert np.isnan(cam.floor_points(sky)).all()
+
+
 def test_look_at_conventions():
     cam = _camera([0.0, -12.0, 4.0], kappa1=0.0)
     np.testing.assert_allclose(cam.centre_m, [0.0, -12.0, 4.0], atol=1e-12)

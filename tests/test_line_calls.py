@@ -4,6 +4,7 @@ whole simulated rallies (landings, serves, the rows that say why there is no cal
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -537,3 +538,35 @@ def test_a_first_shot_landing_far_outside_the_court_gets_no_serve_call(rig):
     assert far.serve_call == "NONE"
     assert far_unchecked.serve_call == "OUT"  # what it would have been called without the gate
     assert real.serve_call == "IN" and bool(real.serve_extrapolated)
+
+
+BROADCAST = Path(__file__).resolve().parents[2] / "shared" / "data" / \
+    "coachai-broadcast-denmark-open-2019"
+
+
+@pytest.mark.skipif(not BROADCAST.is_dir(), reason="shared broadcast data absent")
+def test_real_broadcast_landings_are_called_as_the_umpires_did():
+    """A real broadcast court (Denmark Open 2019): the camera from its court lines, and the
+    annotated landing pixels of the 25 rallies of set 1 that ended on a landing put on the
+    floor and called against the singles in-area. The annotated outcomes agree except for one
+    landing the annotation puts 9-11 cm inside a sideline (a 1 px click there is 16 mm, so
+    the click or the outcome is wrong there, not the call); our floor points agree with the
+    dataset's own homography to within a few annotation pixels."""
+    from hawkeye.benchmarks.broadcast import (
+        annotated_landings,
+        broadcast_camera,
+        homography_floor_m,
+    )
+
+    cam = broadcast_camera(BROADCAST)
+    assert not isinstance(cam, str), cam
+    rows = annotated_landings(BROADCAST)
+    assert len(rows) == 25 and set(rows["outcome"]) == {"IN", "OUT"}
+    uv = rows[["u_px", "v_px"]].to_numpy()
+    xy = cam.floor_points(uv)[:, :2]
+    area = court.rally_area("singles")
+    margin = np.array([court.margin_m(x, y, area) for x, y in xy])
+    calls = np.array([judge_landing(p, np.zeros((2, 2)), area).call for p in xy])
+    wrong = calls != rows["outcome"].to_numpy()
+    assert wrong.sum() <= 1 and np.all(np.abs(margin[wrong]) < 0.15), rows[wrong]
+    assert np.all(np.linalg.norm(xy - homography_floor_m(BROADCAST, uv), axis=1) < 0.1)
