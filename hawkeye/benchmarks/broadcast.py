@@ -17,6 +17,10 @@ tests the calibration of a real court and the line call, not the landing's conta
    agree with the annotated outcome, each landing's margin, how far a 1 px error of the
    annotation moves the margin there, and the distance between our floor point and the
    homography's.
+3. Detection on the two clips' video (``ShuttleDetector`` with our camera, every frame)
+   against the dataset's shuttle track, which is TrackNetV2's output (a learned detector's,
+   not hand labels): the share of its visible frames with one of our candidates within
+   MATCH_PX, candidates a frame, and the share of them near its shuttle.
 """
 
 from __future__ import annotations
@@ -37,6 +41,9 @@ OUTCOMES = {"出界": "OUT", "對手落地致勝": "IN"}  # lose_reason of a ral
 # the homography's court model: the outer doubles corners at these model units
 MODEL_X = (25.0, 325.0)  # left, right sideline
 MODEL_Y = (150.0, 810.0)  # far, near baseline
+CLIPS = ("1_00_01", "1_01_01")
+FPS = 25.0
+MATCH_PX = 8.0
 
 
 def broadcast_camera(folder: Path = DATA) -> CameraModel | str:
@@ -130,4 +137,30 @@ def run(quick: bool = False) -> None:
     print(f"our floor points vs the homography's: median {rows['apart_mm'].median():.0f} mm, "
           f"max {rows['apart_mm'].max():.0f} mm; a 1 px annotation error moves a margin by "
           f"{rows['mm_per_px'].min():.0f}-{rows['mm_per_px'].max():.0f} mm")
+    for clip in CLIPS:
+        print(detection_row(cam, clip))
     print(f"\nbench broadcast: {time.perf_counter() - t0:.1f} s")
+
+
+def detection_row(cam: CameraModel, clip: str, folder: Path = DATA) -> str:
+    """Our detector on one clip against the dataset's (TrackNetV2's) shuttle track."""
+    from hawkeye.detection import DetectorConfig, ShuttleDetector
+    from hawkeye.video import open_video
+
+    track = pd.read_csv(folder / f"set_{clip}.csv")  # row i = video frame i (PROVENANCE)
+    detector = ShuttleDetector(cam, FPS, DetectorConfig())
+    seen = found = candidates = near = frames = 0
+    with open_video(folder / f"{clip}.mp4") as video:
+        for i, frame in video.frames():
+            det = detector.detect(frame, i)
+            frames, candidates = frames + 1, candidates + len(det)
+            if i >= len(track) or track["Visibility"].iat[i] != 1:
+                continue
+            seen += 1
+            d = np.linalg.norm(det.uv_px - track[["X", "Y"]].to_numpy(float)[i], axis=1)
+            found += bool(len(d) and d.min() < MATCH_PX)
+            near += int((d < MATCH_PX).sum())
+    return (f"clip {clip}: {frames} frames, the track's shuttle visible in {seen}: ours within "
+            f"{MATCH_PX:.0f} px in {found / max(seen, 1):.1%} of them; "
+            f"{candidates / max(frames, 1):.1f} candidates a frame, {near / max(candidates, 1):.1%}"
+            " near its shuttle")
