@@ -123,6 +123,11 @@ class CallConfig:
     # hit, and so about the server's half and the receiving court.
     serve_max_hit_z_m: float = 1.25
     serve_max_unseen_s: float = 0.1
+    # a tracked rally with nothing in play (no flight over the net, no landing) gets a row
+    # that says what was tracked only if its flights have at least this many points: a few
+    # points that never cross the net are a player's arm or racket followed between
+    # rallies more often than a rally, and a rally seen so little cannot be called anyway
+    unplayed_min_points: int = 20
 
 
 @dataclass(frozen=True)
@@ -227,8 +232,9 @@ def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps
             played = _in_play(group, landing["status"] == "landed", config)
             if played:
                 rallies.append((played, landing, land_contact, landing_s))
-        if not rallies:  # nothing in play: one row that says what was tracked
-            whole = [sf for g in groups for sf in g]
+        whole = [sf for g in groups for sf in g]
+        if not rallies and sum(sf.n_points for sf in whole) >= config.unplayed_min_points:
+            # nothing in play: one row that says what was tracked
             landing, land_contact = _landing_row(0, whole, discipline, fps, frame0, config,
                                                  calibration)
             rallies = [(whole, landing, land_contact, float("nan"))]
@@ -305,7 +311,8 @@ def _in_play(group: list[_ShotFit], landed: bool, config: CallConfig) -> list[_S
     """The shots of a rally from its first flight over the net on. Tracks before it (a
     player's racket or hand followed before the serve) are not play; a group with no such
     flight is not a rally unless it ends on the floor (``judge_match`` still gives a tracked
-    rally with nothing in play one row, which says what was tracked)."""
+    rally with nothing in play one row, which says what was tracked, if its flights have
+    ``unplayed_min_points``)."""
     first = next((k for k, sf in enumerate(group) if _over_the_net(sf, config)), None)
     if first is None:
         return list(group) if landed else []

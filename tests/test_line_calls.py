@@ -279,11 +279,31 @@ def test_calibration_sigma_widens_the_contact_uncertainty(rig):
 def test_too_few_points_gives_a_row_that_says_why(rig):
     part, shots = _single_shot_rally(np.random.default_rng(1), rig, [0.5, -5.0, 2.6],
                                      [0.0, 13.0, 11.0], keep=slice(-7, -4))
-    calls = judge_match(part, shots, "singles", FPS)
+    # three points are below the evidence a row of nothing in play needs by default
+    calls = judge_match(part, shots, "singles", FPS, CallConfig(unplayed_min_points=0))
     row = calls.landings.iloc[0]
     assert row.status == "too_few_points" and "too few points" in row.reason
     assert row.call == "NONE" and np.isnan(row.x_m)
     assert calls.shots.iloc[0].end == "lost"
+
+
+def test_a_short_track_that_never_crosses_the_net_is_not_a_rally():
+    """A hand or racket followed for a few frames between rallies (no flight over the net,
+    no landing) gets no rally row: with fewer than unplayed_min_points points it is more
+    likely not the shuttle than a rally seen that little; longer, it gets a row that says
+    what was tracked. Its frames are no rally's (rally 0)."""
+    n = CallConfig().unplayed_min_points
+    for points, rows in ((n // 2, 0), (n, 1)):
+        junk = _junk_track(100, points, 3.0)
+        shots = records.Shots(np.array([1]), np.array([1]), np.array([100]),
+                              np.array([100 + points - 1]), np.array([99.5]),
+                              junk.xyz_meas_m[:1].copy(), np.array(["lost"], dtype=object))
+        calls = judge_match(junk, shots, "singles", FPS)
+        assert len(calls.landings) == rows
+        if rows:
+            assert calls.landings.iloc[0].call == "NONE"
+        else:
+            assert np.all(calls.track.rally == 0) and len(calls.shots) == 0
 
 
 def test_polynomial_fallback_is_labelled_in_the_output(rig):

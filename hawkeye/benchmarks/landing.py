@@ -583,7 +583,7 @@ def run_end_to_end(quick: bool, cfg: EndToEndConfig | None = None) -> pd.DataFra
     # which must not inherit the pipeline's threads (OpenCV pool, stereo reader)
     todo = [(lay, disc, seed, _cached_match(cfg, lay, disc, seed))
             for lay, disc, seed in _e2e_matches(cfg)]
-    rows, bias = [], []
+    rows, bias, extra = [], [], []
     for layout, discipline, seed, ws in todo:
         if ws is None:
             continue
@@ -602,6 +602,7 @@ def run_end_to_end(quick: bool, cfg: EndToEndConfig | None = None) -> pd.DataFra
         rows.append(_score_e2e(ws, mdir).assign(layout=layout, discipline=discipline,
                                                 seed=seed))
         bias.append(centroid_offsets(ws, mdir).assign(layout=layout, seed=seed))
+        extra.append(rallies_of_nothing(ws, mdir).assign(layout=layout, seed=seed))
     if not rows:
         print("\nend to end: no match could be simulated")
         return None
@@ -613,7 +614,39 @@ def run_end_to_end(quick: bool, cfg: EndToEndConfig | None = None) -> pd.DataFra
                           f"@ {cfg.fps:.0f} fps ({part.seed.nunique()} rigs)", part)
     print_figures("end to end, both rigs", s)
     _print_centroid_offsets(pd.concat(bias, ignore_index=True))
+    _print_rallies_of_nothing(pd.concat(extra, ignore_index=True), s)
     return s
+
+
+def rallies_of_nothing(ws: Path, mdir: Path, slack_s: float = 0.5) -> pd.DataFrame:
+    """The report's rallies that are no true rally: none of their hit or landing times
+    within slack_s of a true rally's span (its serve to its landing). Columns rally, status,
+    points (the rally's tracked frames)."""
+    report = ws / "reports" / mdir.name
+    tshots = pd.read_csv(mdir / "truth" / "shots.csv")
+    tland = pd.read_csv(mdir / "truth" / "landings.csv").set_index("rally")
+    spans = []
+    for rally, g in tshots.groupby("rally"):
+        end = tland.time_s.get(rally, g.end_time_s.max())
+        spans.append((g.hit_time_s.min() - slack_s, end + slack_s))
+    est, eshots = pd.read_csv(report / "landings.csv"), pd.read_csv(report / "shots.csv")
+    traj = pd.read_csv(report / "trajectory.csv")
+    rows = []
+    for r in est.itertuples():
+        times = np.append(eshots.hit_time_s[eshots.rally == r.rally].to_numpy(float), r.time_s)
+        times = times[np.isfinite(times)]
+        if not any(((times >= a) & (times <= b)).any() for a, b in spans):
+            rows.append(dict(rally=int(r.rally), status=r.status,
+                             points=int((traj.rally == r.rally).sum())))
+    return pd.DataFrame(rows, columns=["rally", "status", "points"])
+
+
+def _print_rallies_of_nothing(extra: pd.DataFrame, scored: pd.DataFrame) -> None:
+    for layout in scored.layout.unique():
+        e = extra[extra.layout == layout]
+        what = ", ".join(f"{r.status} ({r.points} frames)" for r in e.itertuples())
+        print(f"{layout}: {len(e)} report rallies that are no true rally, over "
+              f"{int((scored.layout == layout).sum())} true ones" + (f": {what}" if what else ""))
 
 
 def centroid_offsets(ws: Path, mdir: Path, below_m: float = 1.0) -> pd.DataFrame:
