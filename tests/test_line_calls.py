@@ -16,6 +16,7 @@ from hawkeye.benchmarks.landing import (
     ShotFlight,
     Sim3DConfig,
     measure_flight,
+    rallies_of_nothing,
     score_3d,
     simulate_match_3d,
 )
@@ -304,6 +305,27 @@ def test_a_short_track_that_never_crosses_the_net_is_not_a_rally():
             assert calls.landings.iloc[0].call == "NONE"
         else:
             assert np.all(calls.track.rally == 0) and len(calls.shots) == 0
+
+
+def test_the_landing_bench_counts_report_rallies_that_are_no_true_rally(tmp_path):
+    """Two true rallies (serve to landing, 1-3 s and 10-12 s); the report has them and one
+    more between them (a lost track at 6 s): that one is counted, with its frames."""
+    truth, report = tmp_path / "matches" / "m" / "truth", tmp_path / "reports" / "m"
+    truth.mkdir(parents=True)
+    report.mkdir(parents=True)
+    pd.DataFrame({"rally": [1, 1, 2], "hit_time_s": [1.0, 2.0, 10.0],
+                  "end_time_s": [2.0, 3.0, 12.0]}).to_csv(truth / "shots.csv", index=False)
+    pd.DataFrame({"rally": [1, 2], "time_s": [3.0, 12.0]}).to_csv(truth / "landings.csv",
+                                                                  index=False)
+    pd.DataFrame({"rally": [1, 2, 3], "time_s": [3.01, np.nan, 11.98],
+                  "status": ["landed", "lost", "landed"]}).to_csv(report / "landings.csv",
+                                                                  index=False)
+    pd.DataFrame({"rally": [1, 2, 3], "hit_time_s": [1.02, 6.0, 10.01]}).to_csv(
+        report / "shots.csv", index=False)
+    pd.DataFrame({"rally": [1] * 5 + [2] * 3 + [3] * 4}).to_csv(report / "trajectory.csv",
+                                                                 index=False)
+    extra = rallies_of_nothing(tmp_path, tmp_path / "matches" / "m")
+    assert extra.to_dict("records") == [{"rally": 2, "status": "lost", "points": 3}]
 
 
 def test_polynomial_fallback_is_labelled_in_the_output(rig):

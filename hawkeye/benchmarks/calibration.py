@@ -483,11 +483,17 @@ def _simulated(seeds) -> None:
                     _score(_opencv_calibrate(xyz, uv_b, truth.image_size), brown, pts))
                 stats.setdefault((layout, "centre sigma"), []).append(
                     1e3 * float(np.linalg.norm(r.centre_sigma_m)))
-    _print_scores({k: v for k, v in stats.items() if k[1] != "centre sigma"})
+                stats.setdefault((layout, "centre z"), []).append(
+                    (r.camera.centre_m - truth.centre_m) / r.centre_sigma_m)
+    _print_scores({k: v for k, v in stats.items() if not k[1].startswith("centre ")})
     for layout in ("wide", "binocular"):
         s = np.array(stats[layout, "centre sigma"])
+        z = np.array(stats[layout, "centre z"])
+        rms = ", ".join(f"{v:.2f}" for v in np.sqrt(np.mean(z**2, axis=0)))
         print(f"{layout}: the fit's own 1-sigma of the camera centre: median {np.median(s):.1f} "
-              f"mm, range {s.min():.1f}-{s.max():.1f} mm")
+              f"mm, range {s.min():.1f}-{s.max():.1f} mm; the centre's error in those sigmas, "
+              f"RMS per axis (x, y, z) {rms} (1 if the sigma is right), "
+              f"{np.mean(np.abs(z) < 1.96):.0%} within 1.96 (95 %)")
     print(f"planted {OUTLIER_PX:.0f} px outlier named and excluded: {named}/{total} cameras "
           "(pass = median <= 0.5 px, max <= 1.5 px, centre <= 30 mm)")
 
