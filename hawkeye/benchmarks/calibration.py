@@ -67,6 +67,7 @@ REF_F_PX = 535.91573396163199  # reference/left_intrinsics.yml
 REF_BASELINE_MM = 3.3449 * 25.0  # PROVENANCE: |T| = 3.3449 squares, 25 mm squares
 REF_REL_ROT_DEG = float(np.degrees(np.linalg.norm([0.00029, 0.00352, -0.00413])))
 OPENCV_K1_ONLY = cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3
+OPENCV_K1_K2 = cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3
 
 
 def run(quick: bool = False) -> None:
@@ -259,19 +260,7 @@ def read_cube_points(folder: Path = CUBE) -> tuple[np.ndarray, np.ndarray, np.nd
 
 def _opencv_cube_camera(xyz: np.ndarray, uv: np.ndarray, k2: bool) -> _OpenCVCam | None:
     """calibrateCamera (k1, or k1 and k2; square pixels) seeded with f = width, centre."""
-    if not k2:
-        return _opencv_calibrate(xyz, uv, CUBE_IMAGE)
-    w, h = CUBE_IMAGE
-    K0 = np.array([[float(w), 0, (w - 1) / 2], [0, float(w), (h - 1) / 2], [0, 0, 1]])
-    flags = (cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3 | cv2.CALIB_USE_INTRINSIC_GUESS
-             | cv2.CALIB_FIX_ASPECT_RATIO)
-    try:
-        _, K, d, rv, tv = cv2.calibrateCamera([xyz.astype(np.float32)],
-                                              [uv.astype(np.float32)], CUBE_IMAGE, K0, None,
-                                              flags=flags)
-    except cv2.error:
-        return None
-    return _OpenCVCam(K, d, rv[0], tv[0])
+    return _opencv_calibrate(xyz, uv, CUBE_IMAGE, OPENCV_K1_K2 if k2 else OPENCV_K1_ONLY)
 
 
 def _triangulate_opencv(cams: dict, uv_l: np.ndarray, uv_r: np.ndarray) -> np.ndarray:
@@ -367,10 +356,12 @@ class _OpenCVCam:
         return cv2.projectPoints(xyz, self.rv, self.tv, self.K, self.dist)[0].reshape(-1, 2)
 
 
-def _opencv_calibrate(xyz, uv, size):
+def _opencv_calibrate(xyz, uv, size, distortion_flags: int = OPENCV_K1_ONLY):
+    """calibrateCamera on one view, square pixels, seeded with f = image width and the
+    image centre; the lens terms as distortion_flags allow."""
     w, h = size
     K0 = np.array([[float(w), 0, (w - 1) / 2], [0, float(w), (h - 1) / 2], [0, 0, 1]])
-    flags = OPENCV_K1_ONLY | cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_ASPECT_RATIO
+    flags = distortion_flags | cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_ASPECT_RATIO
     try:
         _, K, d, rv, tv = cv2.calibrateCamera([xyz.astype(np.float32)],
                                               [uv.astype(np.float32)], size, K0, None,
