@@ -68,6 +68,11 @@ class FitConfig:
     still_height_m: float = 0.12  # the shuttle at rest on the floor lies below this
     still_speed_mps: float = 1.0  # ... and moves slower than this
     still_run_points: int = 6  # ... or stays that low for this many points
+    # ... or, a point that low, the lowest of a bounce: none of the next bounce_points is
+    # lower and they rise at least bounce_rise_m (a cork bounces off the floor; a flight
+    # does not turn up there unless it was hit, which ends it too)
+    bounce_points: int = 6
+    bounce_rise_m: float = 0.05
     cut_after_contact: bool = True  # drop points after the fitted floor contact
     contact_horizon_s: float = 3.0  # how far past the last point to look for the floor
     floor_z_m: float = CORK_RADIUS_M  # cork centre height at contact
@@ -427,7 +432,9 @@ def _still_points(t: np.ndarray, xyz: np.ndarray, config: FitConfig) -> np.ndarr
     """(N,) bool: provisionally the shuttle at rest on the floor, and everything after the
     first such point: low and slow (speed from the displacement over up to 4 frames, to be
     robust to noise), or the start of a run of ``still_run_points`` low points (a flight
-    spends only a frame or two that low; with noisy depth the speed test fails)."""
+    spends only a frame or two that low; with noisy depth the speed test fails), or the
+    lowest point of a bounce (:func:`_bounces`). The fit takes back the points before its
+    own floor contact."""
     n = len(t)
     still = np.zeros(n, bool)
     low = xyz[:, 2] < config.still_height_m
@@ -437,10 +444,19 @@ def _still_points(t: np.ndarray, xyz: np.ndarray, config: FitConfig) -> np.ndarr
         if j == i:
             break
         speed = np.linalg.norm(xyz[j] - xyz[i]) / max(t[j] - t[i], 1e-9)
-        if speed < config.still_speed_mps or (i + run <= n and low[i:i + run].all()):
+        if (speed < config.still_speed_mps or (i + run <= n and low[i:i + run].all())
+                or _bounces(xyz[:, 2], i, config)):
             still[i:] = True
             break
     return still
+
+
+def _bounces(z_m: np.ndarray, i: int, config: FitConfig) -> bool:
+    """Point i is the lowest of a bounce: none of the next ``bounce_points`` heights is
+    lower, and they rise at least ``bounce_rise_m`` above it."""
+    after = z_m[i + 1:i + 1 + config.bounce_points]
+    return bool(len(after) == config.bounce_points and after.min() >= z_m[i]
+                and after.max() - z_m[i] >= config.bounce_rise_m)
 
 
 def _mahalanobis(problem: _Problem, x: np.ndarray, idx: np.ndarray) -> np.ndarray:

@@ -191,6 +191,30 @@ def test_non_physical_path_falls_back_to_polynomial():
     assert fit.rms_m < 0.003
 
 
+def test_a_bounce_off_the_floor_is_cut_from_the_flight():
+    """A real cork bounces (the NYCU rallies: down to 6-8 cm, up to 25 cm within a tenth of
+    a second, moving on at ~1 m/s: neither still nor a run of low points). Behind a flight
+    the drag model does not explain (falling at 1.5 g, as a bent calibration makes real
+    flights look), the bounce took the polynomial down too: no fit at all. Cut at the
+    bounce's lowest point, the polynomial fits the flight and meets the floor where it
+    does."""
+    rng = np.random.default_rng(5)
+    t1 = np.arange(60) / FPS
+    xyz1 = np.column_stack([np.zeros(60), 2.0 + 4.0 * t1, 1.3 + 0.1 * t1 - 7.35 * t1**2])
+    t1, xyz1 = t1[xyz1[:, 2] > 0.05], xyz1[xyz1[:, 2] > 0.05]
+    s = np.arange(1, 91) / FPS  # the bounce: up at 2.2 m/s to 0.31 m, then about there
+    zb = np.where(s < 2.2 / 9.81, 0.06 + 2.2 * s - 4.9 * s**2, 0.06 + 2.2**2 / 19.62)
+    xyzb = np.column_stack([np.zeros(90), xyz1[-1, 1] + 0.7 * np.minimum(s, 0.2), zb])
+    t, xyz = np.r_[t1, t1[-1] + s], np.r_[xyz1, xyzb] + rng.normal(0, 0.003, (len(t1) + 90, 3))
+    cov = np.broadcast_to(np.eye(3) * 0.003**2, (len(t), 3, 3))
+    assert not fit_flight(t, xyz, cov, FitConfig(bounce_rise_m=np.inf)).ok  # the old rule
+    fit = fit_flight(t, xyz, cov)
+    assert fit.ok and fit.model == "poly" and fit.after_contact[len(t1):].all()
+    t_floor = (0.1 + np.sqrt(0.01 + 4 * 7.35 * (1.3 - CORK_RADIUS_M))) / (2 * 7.35)
+    c = contact(fit, FPS)
+    assert c.ok and abs(c.xy_m[1] - (2.0 + 4.0 * t_floor)) < 0.03 and abs(c.xy_m[0]) < 0.01
+
+
 def test_long_rest_on_the_floor_with_noisy_depth_is_cut():
     """Binocular rig (depth sigma of decimetres: the speed test for 'still' fails) and the
     shuttle lying for 1.5-2 s: the rest points are cut, the landing stays unbiased."""
