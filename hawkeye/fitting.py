@@ -20,10 +20,10 @@ Models (``FlightFit.model``):
 Fit: residuals whitened by each point's covariance (``r = L^-1 (meas - pred)``,
 ``cov = L L^T``), so they are in units of sigma. A robust pass (soft-L1 loss, Triggs et al.
 2000 / scipy ``least_squares``) on the points before any that may be the shuttle at rest
-(low and slow, or a long low run), then points farther than ``reject_sigma``
-(Mahalanobis) and points after the fitted floor contact are dropped (the rest points
-are taken back where they fit before the contact) and the fit repeated with a plain
-quadratic loss until the inlier set is stable. Parameter covariance
+(low and slow, a long low run, or the bottom of a bounce), then points farther than
+``reject_sigma`` (Mahalanobis) and points after the fitted floor contact are dropped
+(the rest points are taken back where they fit before the contact) and the fit repeated
+with a plain quadratic loss until the inlier set is stable. Parameter covariance
 ``(J^T J)^-1 * max(1, chi2 / dof)`` (Gauss-Newton). The contact point's covariance is that
 covariance pushed through the numerical Jacobian of the map parameters -> contact (x, y)
 (kept as ``Contact.jac_xy``). Errors the fit cannot see (a calibration error moves every

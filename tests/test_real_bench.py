@@ -56,3 +56,27 @@ def test_both_visible_share_counts_measured_frames_only():
     assert real.both_visible_share(traj, labels, 0) == pytest.approx(2 / 8)
     # offset 1: left i with right i + 1, both visible for i in 1..8; measured: 1, 2, 4
     assert real.both_visible_share(traj, labels, 1) == pytest.approx(3 / 8)
+
+
+def test_the_labels_landing_is_their_lowest_point_before_the_bounce():
+    """Labels of a shuttle falling to the floor at frame 40 and bouncing 20 cm: the labels'
+    landing is that frame's point; our landed row 2 frames later, 3 cm off, is matched to
+    it with both calls; a label track that stays in the air gives none."""
+    cams = make_rig("wide", (1280, 720), np.random.default_rng(4))
+    frames = np.arange(80)
+    s = np.maximum(frames - 40, 0) / FPS
+    xyz = np.column_stack([np.full(80, 2.0), 3.0 + 0.02 * frames,
+                           np.where(frames <= 40, 0.06 + 0.03 * (40 - frames),
+                                    0.06 + 2.0 * s - 4.9 * s**2)])
+    labels = {cam: pd.DataFrame(cams[cam].project(xyz), index=frames, columns=["X", "Y"])
+              for cam in ("left", "right")}
+    found = real.label_landing(cams, labels, 0)
+    assert found["frame"] == 40 and abs(found["y_m"] - 3.8) < 1e-3
+    land = pd.DataFrame({"status": ["landed"], "frame": [42.0], "x_m": [2.0],
+                         "y_m": [3.83], "call": ["IN"], "margin_m": [0.59]})
+    row = real.landing_vs_labels("r", found, land, "singles")
+    assert abs(row["error_m"] - 0.03) < 1e-3 and row["call"] == row["label_call"] == "IN"
+    xyz[:, 2] += 1.0
+    high = {cam: pd.DataFrame(cams[cam].project(xyz), index=frames, columns=["X", "Y"])
+            for cam in ("left", "right")}
+    assert real.label_landing(cams, high, 0) is None

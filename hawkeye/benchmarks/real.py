@@ -59,6 +59,8 @@ NEAR_COURT_M = 0.5
 OTHER_GATES = {"3px": {"max_epipolar_px": 3.0, "max_reproj_px": 2.5},
                "5px": {"max_epipolar_px": 5.0, "max_reproj_px": 2.5}}
 SUBFRAME_SHIFTS = np.round(np.arange(-2.0, 2.001, 0.1), 2)
+LABEL_FLOOR_M = 0.15  # the labelled shuttle's triangulated height at the floor is below this
+LABEL_LANDING_FRAMES = 12  # our landing this close in time is the labels' landing
 
 
 def build_workspace(ws: Path = WORKSPACE) -> Rig:
@@ -251,14 +253,63 @@ def process_row(match: Match, n_frames: int | None) -> tuple[dict, pd.DataFrame,
     return row, r.trajectory, r.landings
 
 
+def label_landing(cams: dict[str, CameraModel], labels: dict, offset: int) -> dict | None:
+    """Where the labelled shuttle first comes down to the floor: the label pairs (right
+    shifted by ``offset``) triangulated through ``cams``, the first point below
+    LABEL_FLOOR_M that none of the next 6 is below and after which the shuttle bounces
+    (rises 5 cm) or stays that low (lies still). That frame's point, not the contact itself
+    (at 119 fps a falling shuttle moves ~5 cm a frame). None where it never comes down."""
+    from hawkeye.stereo import refine_points, triangulate_linear
+
+    p = label_pairs(labels, offset)
+    if not len(p.frame):
+        return None
+    xyz = refine_points(cams, p.uv_left, p.uv_right,
+                        triangulate_linear(cams, p.uv_left, p.uv_right))[0]
+    z = xyz[:, 2]
+    for i in np.flatnonzero(z < LABEL_FLOOR_M):
+        after = z[i + 1:i + 7]
+        if len(after) == 6 and after.min() >= z[i] and (
+                after.max() - z[i] >= 0.05 or bool((after < LABEL_FLOOR_M).all())):
+            return {"frame": float(p.frame[i]), "x_m": float(xyz[i, 0]),
+                    "y_m": float(xyz[i, 1]), "z_m": float(z[i])}
+    return None
+
+
+def landing_vs_labels(name: str, label: dict | None, land: pd.DataFrame,
+                      discipline: str) -> dict | None:
+    """Our landed row nearest in time to the labels' landing (within LABEL_LANDING_FRAMES):
+    its distance from the labels' point and both calls."""
+    if label is None:
+        return None
+    from hawkeye import court
+
+    area = court.rally_area(discipline)
+    row = {"rally": name, "label_frame": label["frame"], "label_x_m": label["x_m"],
+           "label_y_m": label["y_m"], "label_call": str(court.call_for(court.margin_m(
+               label["x_m"], label["y_m"], area))), "frame": np.nan, "error_m": np.nan,
+           "call": "NONE", "margin_m": np.nan}
+    landed = land[(land.status == "landed") & np.isfinite(land.frame)]
+    if len(landed):
+        k = int(np.argmin(np.abs(landed.frame.to_numpy(float) - label["frame"])))
+        e = landed.iloc[k]
+        if abs(e.frame - label["frame"]) <= LABEL_LANDING_FRAMES:
+            row.update(frame=float(e.frame), call=e.call, margin_m=float(e.margin_m),
+                       error_m=float(np.hypot(e.x_m - label["x_m"], e.y_m - label["y_m"])))
+    return row
+
+
 def height_landing_row(traj: pd.DataFrame, land: pd.DataFrame) -> dict:
     """z range of the measured frames (5th-95th percentile and extremes) and the landings
     on or near the court (within NEAR_COURT_M of the doubles court)."""
+    from hawkeye import court
+
     z = traj.z.to_numpy(float)[traj.measured.to_numpy(int) == 1]
     near = 0
     if len(land):
-        near = int(np.count_nonzero((np.abs(land.x_m) <= 3.05 + NEAR_COURT_M)
-                                    & (np.abs(land.y_m) <= 6.70 + NEAR_COURT_M)))
+        near = int(np.count_nonzero(
+            (np.abs(land.x_m) <= court.HALF_WIDTH_DOUBLES_M + NEAR_COURT_M)
+            & (np.abs(land.y_m) <= court.HALF_LENGTH_M + NEAR_COURT_M)))
     q = np.percentile(z, [0, 5, 95, 100]) if len(z) else np.full(4, np.nan)
     return {"z_min": q[0], "z_p5": q[1], "z_p95": q[2], "z_max": q[3],
             "landings": len(land), "near_court": near}
@@ -335,7 +386,7 @@ def run(quick: bool = False) -> None:
         matches = [m for m in matches if m.name.removeprefix("nycu-") in QUICK_RALLIES]
     n_frames = QUICK_FRAMES if quick else None
     print(f"frames per rally: {f'the first {n_frames}' if quick else 'all'}", flush=True)
-    epi, det_rows, proc_rows, landings = [], [], [], []
+    epi, det_rows, proc_rows, landings, label_rows = [], [], [], [], []
     for path in matches:
         match = Match(path)
         labels = label_tables(match)
@@ -359,6 +410,10 @@ def run(quick: bool = False) -> None:
         row.update(tracked_row(traj, labels, n_read, offset))
         row.update(gate_rows(ours, det, labels, fps, n_read, offset))
         proc_rows.append({"rally": match.name[-8:], "offset": offset} | proc)
+        vs = landing_vs_labels(match.name[-8:], label_landing(ours, labels, offset), land,
+                               info.discipline)
+        if vs is not None:
+            label_rows.append(vs)
         for lr in land.itertuples():
             landings.append(f"  {match.name[-8:]} rally {lr.rally}: ({lr.x_m:+.2f},"
                             f" {lr.y_m:+.2f}) m {lr.call} status {getattr(lr, 'status', '')}")
@@ -366,6 +421,24 @@ def run(quick: bool = False) -> None:
         print(f"{match.name}: done ({time.perf_counter() - t0:.0f} s)", epi[-1], row,
               proc_rows[-1], flush=True)
     _print_tables(epi, det_rows, proc_rows, landings)
+    _print_label_landings(label_rows, len(matches))
+
+
+def _print_label_landings(rows: list[dict], n_rallies: int) -> None:
+    print(f"\n4. Landings against the labels: the labelled shuttle comes down to the floor in "
+          f"{len(rows)} of {n_rallies} rallies (its lowest labelled point before a bounce or a"
+          f" rest, triangulated through our rig):")
+    if not rows:
+        return
+    t = pd.DataFrame(rows)
+    print(t.to_string(index=False, float_format="%.3f"))
+    found = t[np.isfinite(t.error_m)]
+    err = 100 * found.error_m.to_numpy()
+    print(f"   ours landed within {LABEL_LANDING_FRAMES} frames of it in {len(found)} of "
+          f"{len(t)}" + (f": {err.min():.0f}-{err.max():.0f} cm from the labels' point "
+                         f"(median {np.median(err):.0f}); calls agree with the call at the "
+                         f"labels' point {int((found.call == found.label_call).sum())}/"
+                         f"{len(found)}" if len(found) else ""))
 
 
 def _print_tables(epi: list, det_rows: list, proc_rows: list, landings: list) -> None:
