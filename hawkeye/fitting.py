@@ -15,7 +15,10 @@ Models (``FlightFit.model``):
   velocities (4th-order accurate). The Jacobian is a forward difference over a batch of
   perturbed parameter vectors integrated together; a shot fits in a few tenths of a second.
 - ``poly``: the fallback where physics cannot fit (too few points, or a flight the drag
-  model does not explain): the cork as a polynomial in ``t - t_ref_s`` per axis.
+  model does not explain): the cork as a polynomial in ``t - t_ref_s`` per axis. Before
+  it, where the drag model does not explain a whole flight, it is fitted to the flight's
+  last ``tail_s`` (the descent decides the landing; a real shuttle's drag is not one
+  constant Vt from a fast clear to its fall).
 
 Fit: residuals whitened by each point's covariance (``r = L^-1 (meas - pred)``,
 ``cov = L L^T``), so they are in units of sigma. A robust pass (soft-L1 loss, Triggs et al.
@@ -34,7 +37,7 @@ to a displacement of the measured points.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numba
 import numpy as np
@@ -63,6 +66,10 @@ class FitConfig:
     min_sigma_m: float = 5e-4  # floor on each point's sigma (guards singular covariances)
     max_rms_sigma: float = 3.0  # normalised RMS above which the drag model is rejected
     min_inlier_fraction: float = 0.5
+    # where the drag model does not explain a whole flight (a real shuttle's drag is not
+    # one constant Vt from a 25 m/s clear to its fall), it is fitted to the last tail_s of
+    # it before the polynomial is tried: the descent is what decides the landing
+    tail_s: float = 0.5
     vt_init_mps: float = flight.TERMINAL_SPEED_MPS
     vt_bounds_mps: tuple[float, float] = flight.TERMINAL_SPEED_BOUNDS_MPS
     still_height_m: float = 0.12  # the shuttle at rest on the floor lies below this
@@ -489,15 +496,26 @@ def fit_flight(time_s: np.ndarray, xyz_m: np.ndarray, cov_m2: np.ndarray | None 
     n_use = int(first.sum())
     if n_use < config.min_points_poly:
         return _failure(f"too few points ({n_use} < {config.min_points_poly})", n)
-    models = ["drag", "poly"] if n_use >= config.min_points_drag else ["poly"]
+    models = ["drag", "tail", "poly"] if n_use >= config.min_points_drag else ["poly"]
     reasons = []
     for model in models:
+        use, candidates = first, ok_rows
+        if model == "tail":  # the drag model on the flight's last tail_s
+            use = first & (ts >= ts[first].max() - config.tail_s)
+            if use.sum() < config.min_points_drag or use.sum() == first.sum():
+                continue
+            candidates = ok_rows & (ts >= ts[use].min())
+        elif model == "poly":  # a polynomial would bend to follow provisionally still points
+            candidates = first
         # the physics may take provisionally still points back where they fit before
-        # its floor contact; a polynomial would bend to follow them
-        candidates = ok_rows if model == "drag" else first
-        fit = _fit_model(model, ts, ps, W, first, candidates, still, config)
+        # its floor contact
+        fit = _fit_model("poly" if model == "poly" else "drag", ts, ps, W, use, candidates,
+                         still, config)
         if fit.ok:
-            if reasons:
+            if model == "tail":
+                fit = replace(fit, reason=f"drag on the last {config.tail_s:g} s only, after "
+                                          f"{'; '.join(reasons)}")
+            elif reasons:
                 fit = _replace_reason(fit, "; ".join(reasons))
             return _reorder(fit, order)
         reasons.append(f"{model}: {fit.reason}")
@@ -510,14 +528,10 @@ def _failure(reason: str, n: int) -> FlightFit:
 
 
 def _replace_reason(fit: FlightFit, reason: str) -> FlightFit:
-    from dataclasses import replace
-
     return replace(fit, reason=f"fallback after {reason}")
 
 
 def _reorder(fit: FlightFit, order: np.ndarray) -> FlightFit:
-    from dataclasses import replace
-
     inl, after = np.zeros_like(fit.inliers), np.zeros_like(fit.after_contact)
     inl[order], after[order] = fit.inliers, fit.after_contact
     return replace(fit, inliers=inl, after_contact=after)
@@ -740,8 +754,6 @@ def fit_response(fit: FlightFit, time_s: np.ndarray, xyz_m: np.ndarray,
 
     time_s, xyz_m, cov_m2 : (N,), (N, 3), (N, 3, 3) as given to :func:`fit_flight`.
     """
-    from dataclasses import replace
-
     t = np.asarray(time_s, dtype=float).ravel()
     xyz = np.asarray(xyz_m, dtype=float).reshape(-1, 3)
     delta = np.asarray(delta_m, dtype=float).reshape(-1, len(t), 3)

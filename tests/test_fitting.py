@@ -215,6 +215,29 @@ def test_a_bounce_off_the_floor_is_cut_from_the_flight():
     assert c.ok and abs(c.xy_m[1] - (2.0 + 4.0 * t_floor)) < 0.03 and abs(c.xy_m[0]) < 0.01
 
 
+def test_a_flight_the_drag_model_explains_only_at_its_end_lands_from_its_tail():
+    """A clear whose first 0.8 s fly with less drag (Vt 8.5 m/s, a shuttle not yet turned
+    over) and the rest at Vt 6.5 m/s: no single drag flight or cubic explains it all (the
+    real NYCU clears do the same), the drag model on its last tail_s does, and lands it."""
+    rng = np.random.default_rng(2)
+    p0, v0 = np.array([-0.4, 5.5, 2.4]), np.array([0.5, -22.0, 12.0])
+    ta = np.arange(96) / FPS
+    pa, va = flight.integrate(p0, v0, ta, vt_mps=8.5, max_step_s=1e-4)
+    _, ps, _, tc = flight.integrate_until_floor(pa[-1], va[-1], vt_mps=6.5)
+    tb = np.arange(1, int(tc * FPS) + 1) / FPS
+    pb, vb = flight.integrate(pa[-1], va[-1], tb, vt_mps=6.5, max_step_s=1e-4)
+    t, p, v = np.r_[ta, ta[-1] + tb], np.r_[pa, pb], np.r_[va, vb]
+    xyz = p - D * v / np.linalg.norm(v, axis=1, keepdims=True) + rng.normal(0, 0.004, p.shape)
+    cov = np.broadcast_to(np.eye(3) * 0.004**2, (len(t), 3, 3))
+    assert not fit_flight(t, xyz, cov, FitConfig(tail_s=0.0)).ok
+    fit = fit_flight(t, xyz, cov)
+    assert fit.ok and fit.model == "drag" and "last 0.5 s" in fit.reason
+    assert fit.t_first_s >= t[-1] - 0.5 - 1e-9
+    c = contact(fit, FPS)
+    e = c.xy_m - ps[-1, :2]
+    assert e @ np.linalg.solve(c.cov_xy_m2, e) < chi2.ppf(0.999, 2)
+
+
 def test_long_rest_on_the_floor_with_noisy_depth_is_cut():
     """Binocular rig (depth sigma of decimetres: the speed test for 'still' fails) and the
     shuttle lying for 1.5-2 s: the rest points are cut, the landing stays unbiased."""
