@@ -607,8 +607,8 @@ def test_real_broadcast_landings_are_called_as_the_umpires_did():
     uv = rows[["u_px", "v_px"]].to_numpy()
     xy = cam.floor_points(uv)[:, :2]
     area = court.rally_area("singles")
-    margin = np.array([court.margin_m(x, y, area) for x, y in xy])
-    calls = np.array([judge_landing(p, np.zeros((2, 2)), area).call for p in xy])
+    margin = court.margin_m(xy[:, 0], xy[:, 1], area)
+    calls = court.call_for(margin)
     wrong = calls != rows["outcome"].to_numpy()
     assert wrong.sum() <= 1 and np.all(np.abs(margin[wrong]) < 0.15), rows[wrong]
     assert np.all(np.linalg.norm(xy - homography_floor_m(BROADCAST, uv), axis=1) < 0.1)

@@ -12,11 +12,11 @@ tests the calibration of a real court and the line call, not the landing's conta
 2. Every rally whose outcome is a landing: out (出界) or landed in (對手落地致勝). The
    annotated landing pixel is put on the floor through our camera
    (``CameraModel.floor_points``) and called against the singles rally in-area
-   (``line_calls.judge_landing`` on ``court.rally_area``); the same pixel through the
-   dataset's own image-to-court homography (match id 29) beside it. Printed: the calls that
-   agree with the annotated outcome, each landing's margin, how far a 1 px error of the
-   annotation moves the margin there, and the distance between our floor point and the
-   homography's.
+   (``court.margin_m`` and ``court.call_for`` on ``court.rally_area``: lines are in);
+   the same pixel through the dataset's own image-to-court homography (match id 29) beside
+   it. Printed: the calls that agree with the annotated outcome, each landing's margin, how
+   far a 1 px error of the annotation moves the margin there, and the distance between our
+   floor point and the homography's.
 3. Detection on the two clips' video (``ShuttleDetector`` with our camera, every frame)
    against the dataset's shuttle track, which is TrackNetV2's output (a learned detector's,
    not hand labels): the share of its visible frames with one of our candidates within
@@ -101,8 +101,6 @@ def margin_per_px_mm(cam: CameraModel, uv_px: np.ndarray, area: court.Area) -> n
 
 
 def run(quick: bool = False) -> None:
-    from hawkeye.line_calls import judge_landing
-
     if not DATA.is_dir():
         print(f"broadcast bench: data folder not found: {DATA}")
         return
@@ -120,12 +118,11 @@ def run(quick: bool = False) -> None:
     area = court.rally_area("singles")
     ours = cam.floor_points(uv)[:, :2]
     theirs = homography_floor_m(DATA, uv)
-    rows["ours"] = [judge_landing(p, np.zeros((2, 2)), area).call for p in ours]
-    rows["margin_mm"] = 1e3 * np.array([court.margin_m(x, y, area) for x, y in ours])
+    margin, their_margin = (court.margin_m(p[:, 0], p[:, 1], area) for p in (ours, theirs))
+    rows["ours"], rows["margin_mm"] = court.call_for(margin), 1e3 * margin
     rows["mm_per_px"] = margin_per_px_mm(cam, uv, area)
-    rows["homography"] = [judge_landing(p, np.zeros((2, 2)), area).call for p in theirs]
-    rows["homography_margin_mm"] = 1e3 * np.array([court.margin_m(x, y, area)
-                                                   for x, y in theirs])
+    rows["homography"] = court.call_for(their_margin)
+    rows["homography_margin_mm"] = 1e3 * their_margin
     rows["apart_mm"] = 1e3 * np.linalg.norm(ours - theirs, axis=1)
     print(rows.drop(columns=["u_px", "v_px"]).to_string(index=False, float_format="%.0f"))
     for col, margin in (("ours", "margin_mm"), ("homography", "homography_margin_mm")):
