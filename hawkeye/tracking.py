@@ -1177,8 +1177,11 @@ class ShuttleTracker:
         frame0 run backwards, in the first of the init_gap_frames + 1 frames before it that
         has one: (frame, point id, predicted x, predicted P), or None."""
         for back in range(1, self.cfg.init_gap_frames + 2):
-            x_b, P_b = _predicted(x, P, -self.dt * back, self.cfg)
-            if not np.all(np.isfinite(x_b)):
+            # run backwards, quadratic drag makes the speed grow without bound: a track
+            # started with a wild velocity can overflow within a few frames (no point then)
+            with np.errstate(over="ignore", invalid="ignore"):
+                x_b, P_b = _predicted(x, P, -self.dt * back, self.cfg)
+            if not (np.all(np.isfinite(x_b)) and np.all(np.isfinite(P_b))):
                 return None
             best, best_d2 = -1, self.cfg.gate_chi2
             ids = [i for i in self._free_by_frame.get(frame0 - back, []) if i not in self._taken]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from types import SimpleNamespace
 
 import numpy as np
@@ -887,3 +888,21 @@ def test_a_diverged_filter_ends_its_track_instead_of_breaking_the_gate():
         tracker.update(int(f), pts.select(pts.frame == f))
     result = tracker.finish()
     assert len(result.track) > 0 and np.all(np.isfinite(result.track.xyz_m))
+
+
+def test_a_wild_start_run_backwards_finds_no_earlier_point_and_raises_no_warning():
+    """Run backwards, quadratic drag makes a wild start's speed grow without bound (a 5 km/s
+    first estimate overflows within two frames, as on a 360p binocular rally): the search
+    for an earlier point gives up instead of gating with an infinite covariance."""
+    rng = np.random.default_rng(4)
+    frames = np.arange(7, 10)
+    _, pts = _points_of_flight(np.array([0.0, 0.0, 2.0]), np.array([0.0, 5.0, 0.0]),
+                               frames, rng)
+    tracker = tracking.ShuttleTracker(FPS)
+    for f in frames:  # free points in the frames the backward search looks at
+        tracker.update(int(f), pts.select(pts.frame == f))
+    assert not tracker.tracks and all(tracker._free_by_frame.get(int(f)) for f in frames)
+    x, P = np.array([0.0, 0.0, 2.0, 0.0, 5000.0, 0.0]), np.eye(6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert tracker._point_before(10, x, P) is None
