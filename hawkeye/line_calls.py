@@ -127,6 +127,7 @@ class CallConfig:
     # that says what was tracked only if its flights have at least this many points: a few
     # points that never cross the net are a player's arm or racket followed between
     # rallies more often than a rally, and a rally seen so little cannot be called anyway
+    # (points after a flight's fitted floor contact, a shuttle lying there, do not count)
     unplayed_min_points: int = 20
 
 
@@ -233,7 +234,7 @@ def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps
             if played:
                 rallies.append((played, landing, land_contact, landing_s))
         whole = [sf for g in groups for sf in g]
-        if not rallies and sum(sf.n_points for sf in whole) >= config.unplayed_min_points:
+        if not rallies and sum(_flight_points(sf) for sf in whole) >= config.unplayed_min_points:
             # nothing in play: one row that says what was tracked
             landing, land_contact = _landing_row(0, whole, discipline, fps, frame0, config,
                                                  calibration)
@@ -252,6 +253,13 @@ def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps
     shot_df = pd.DataFrame(shot_rows, columns=SHOT_COLUMNS)
     return MatchCalls(landings=landings, shots=shot_df, fits=fits,
                       track=_renumbered(track, renumber), call_seconds=call_s)
+
+
+def _flight_points(sf: _ShotFit) -> int:
+    """The shot's points before its fitted floor contact: a shuttle lying on the floor after
+    it is not flight (a hand followed for 12 frames onto the last rally's shuttle at rest
+    had 53 points, 41 of them the shuttle lying there)."""
+    return sf.n_points - int(np.count_nonzero(sf.fit.after_contact))
 
 
 def _renumbered(track: records.Track, renumber: dict) -> records.Track:
@@ -320,18 +328,19 @@ def _in_play(group: list[_ShotFit], landed: bool, config: CallConfig) -> list[_S
 
 
 def _over_the_net(sf: _ShotFit, config: CallConfig) -> bool:
-    """A physical flight of at least ``serve_min_points`` points that crosses the net
-    plane within its data; or, with twice as many points, one first seen leaving the net
-    at ``serve_min_speed_mps`` within ``first_seen_from_net_m`` of it (a flight whose start
-    the tracker missed; a racket swung away from the net is shorter or farther back)."""
-    fit = sf.fit
-    if not (fit.ok and fit.model == "drag" and sf.n_points >= config.serve_min_points):
+    """A physical flight of at least ``serve_min_points`` points (before its fitted floor
+    contact: not the shuttle lying there after it) that crosses the net plane within its
+    data; or, with twice as many points, one first seen leaving the net at
+    ``serve_min_speed_mps`` within ``first_seen_from_net_m`` of it (a flight whose start the
+    tracker missed; a racket swung away from the net is shorter or farther back)."""
+    fit, n_flight = sf.fit, _flight_points(sf)
+    if not (fit.ok and fit.model == "drag" and n_flight >= config.serve_min_points):
         return False
     if _crosses_net_plane(fit):
         return True
     y0 = _measured_span(fit)[0, 1]
     v0 = fit.velocity(np.array([fit.t_first_s]))[0]
-    return bool(sf.n_points >= 2 * config.serve_min_points
+    return bool(n_flight >= 2 * config.serve_min_points
                 and abs(y0) <= config.first_seen_from_net_m and v0[1] * np.sign(y0) > 0
                 and np.linalg.norm(v0) >= config.serve_min_speed_mps)
 

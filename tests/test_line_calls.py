@@ -612,3 +612,28 @@ def test_real_broadcast_landings_are_called_as_the_umpires_did():
     wrong = calls != rows["outcome"].to_numpy()
     assert wrong.sum() <= 1 and np.all(np.abs(margin[wrong]) < 0.15), rows[wrong]
     assert np.all(np.linalg.norm(xy - homography_floor_m(BROADCAST, uv), axis=1) < 0.1)
+
+
+def test_a_shuttle_lying_on_the_floor_does_not_count_as_a_rally_of_nothing_s_flight():
+    """A hand followed for 12 frames, falling, then lost; later the last rally's shuttle lying
+    where it landed joins the same track (as on a 360p wide rig), moving away from the net.
+    The points at rest come after the flight's fitted floor contact and only the 12 count:
+    too few for a flight first seen leaving the net, or for a row of nothing in play."""
+    t_fly = np.arange(12) / FPS
+    pos, _ = flight.integrate(np.array([1.2, 2.4, 0.9]), np.array([5.0, 0.0, 0.0]), t_fly)
+    t_rest = (70 + np.arange(40)) / FPS
+    rest = np.tile([[3.4, 2.4, 0.03]], (40, 1))  # its blob's centroid, 3 cm up
+    t = np.r_[t_fly, t_rest] + 10.0
+    xyz = np.vstack([pos, rest])
+    n = len(t)
+    cov = np.tile(np.eye(3) * 0.005**2, (n, 1, 1))
+    nan2 = np.full((n, 2), np.nan)
+    frames = np.round(t * FPS).astype(int)
+    track = records.Track(frames, t, xyz, np.zeros((n, 3)), np.ones(n, bool), nan2, nan2,
+                          xyz, cov, np.ones(n, int), np.ones(n, int))
+    shots = records.Shots(np.array([1]), np.array([1]), np.array([frames[0]]),
+                          np.array([frames[-1]]), np.array([frames[0] - 0.5]),
+                          xyz[:1].copy(), np.array(["still"], dtype=object))
+    assert n >= CallConfig().unplayed_min_points > 12
+    calls = judge_match(track, shots, "singles", FPS)
+    assert len(calls.landings) == 0 and np.all(calls.track.rally == 0)
