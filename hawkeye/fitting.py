@@ -176,8 +176,10 @@ def cork_from_centroid(xyz_m: np.ndarray, vel_mps: np.ndarray,
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    speed = np.linalg.norm(v, axis=-1, keepdims=True)
-    with np.errstate(invalid="ignore"):  # a diverged trial state (NaN) stays NaN, quietly
+    # a diverged trial state of a fit (a speed past 1e154 m/s, or NaN) stays inf or NaN,
+    # quietly: the solver rejects the step
+    with np.errstate(invalid="ignore", over="ignore"):
+        speed = np.linalg.norm(v, axis=-1, keepdims=True)
         return np.where(speed > 1e-6, v / np.maximum(speed, 1e-12), 0.0)
 
 
