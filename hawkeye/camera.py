@@ -173,6 +173,7 @@ class CameraModel:
     def from_dict(cls, d: dict) -> CameraModel:
         known = {"image_size", "f_px", "kappa1", "kappa2", "cx", "cy", "sx", "R", "T", "rms_px"}
         rms = d.get("rms_px")
+        _check_camera_dict(d)
         return cls(
             image_size=tuple(d["image_size"]),
             f_px=float(d["f_px"]),
@@ -186,6 +187,31 @@ class CameraModel:
             rms_px=float("nan") if rms is None else float(rms),
             extra={k: v for k, v in d.items() if k not in known},
         )
+
+
+def _check_camera_dict(d: dict) -> None:
+    """ValueError naming the first entry of a camera's dict that cannot be a camera: a
+    non-finite number, a focal length or scale not above 0, an image size not two positive
+    integers, an R that is not a rotation (R^T R = I to 1e-3, det +1: the precision of
+    another tool's rounded matrix), a T that is not 3 finite numbers. KeyError if one is
+    missing."""
+    size = np.asarray(d["image_size"], dtype=float).ravel()
+    if size.shape != (2,) or not np.all(np.isfinite(size)) or np.any(size < 1) \
+            or np.any(size != np.round(size)):
+        raise ValueError(f"image_size must be two positive integers, not {d['image_size']}")
+    for key in ("f_px", "cx", "cy", "sx", "kappa1", "kappa2"):
+        if key in d and not np.isfinite(float(d[key])):
+            raise ValueError(f"{key} is not a finite number")
+    for key in ("f_px", "sx"):
+        if key in d and not float(d[key]) > 0:
+            raise ValueError(f"{key} must be positive, not {d[key]}")
+    R, T = np.asarray(d["R"], dtype=float), np.asarray(d["T"], dtype=float).ravel()
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        raise ValueError("R must be a 3x3 matrix of finite numbers")
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) < 0:
+        raise ValueError("R is not a rotation matrix (R^T R must be I and det(R) +1)")
+    if T.shape != (3,) or not np.all(np.isfinite(T)):
+        raise ValueError("T must be 3 finite numbers")
 
 
 def look_at(centre_m: np.ndarray, target_m: np.ndarray, roll_rad: float = 0.0) -> np.ndarray:

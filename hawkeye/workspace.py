@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from hawkeye.camera import CameraModel
-from hawkeye.court import check_discipline
+from hawkeye.court import check_discipline, landmark_array
 from hawkeye.errors import InputError
 
 CAMERAS = ("left", "right")
@@ -192,6 +192,8 @@ def read_cameras(path: Path) -> dict[str, CameraModel]:
             out[name] = CameraModel.from_dict(cams[name])
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(path, f"camera '{name}' is incomplete or malformed ({e})") from None
+        if not np.any(out[name].depth_m(landmark_array()[1]) > 0):
+            raise InputError(path, f"camera '{name}' has the whole court behind it (R, T)")
     return out
 
 
@@ -298,6 +300,8 @@ class Match:
             offset = float(data.get("right_offset_frames", 0))
         except (TypeError, ValueError):
             raise InputError(path, "right_offset_frames must be a number") from None
+        if not np.isfinite(offset):
+            raise InputError(path, "right_offset_frames must be a finite number")
         return MatchInfo((self.path / data["rig"]).resolve(), discipline, offset)
 
     def write_info(self, rig_cameras_path: Path, discipline: str, offset: float = 0) -> None:

@@ -87,6 +87,40 @@ def test_bad_match_json(tmp_path):
         match.read_info()
 
 
+    match.match_json_path.write_text('{"rig": "x.json", "right_offset_frames": NaN}')
+    with pytest.raises(InputError, match="finite"):
+        match.read_info()
+
+
+def _flipped(d):
+    """The camera turned to face away from the court, about its own centre."""
+    R, T = np.array(d["R"]), np.array(d["T"])
+    turn = np.diag([-1.0, 1.0, -1.0]) @ R
+    return {"R": turn.tolist(), "T": (turn @ (R.T @ T)).tolist()}
+
+
+@pytest.mark.parametrize("change, problem", [
+    ({"f_px": float("nan")}, "f_px is not a finite number"),
+    ({"f_px": -500.0}, "f_px must be positive"),
+    ({"image_size": [640.5, 360]}, "image_size must be two positive integers"),
+    ({"R": [[1, 0, 0], [0, 1, 0], [0, 0, 2]]}, "R is not a rotation"),
+    ({"R": [[1, 0, 0], [0, 1, 0], [0, 0, -1]]}, "R is not a rotation"),
+    ({"T": [1.0, 2.0]}, "T must be 3 finite numbers"),
+    (_flipped, "whole court behind it"),
+])
+def test_a_camera_file_that_cannot_be_a_camera_names_the_camera_and_the_problem(
+        tmp_path, change, problem):
+    rig = Rig(tmp_path / "calibration" / "r")
+    rig.write_cameras({"left": _camera(), "right": _camera()})
+    data = json.loads(rig.cameras_path.read_text())
+    right = data["cameras"]["right"]
+    right.update(change(right) if callable(change) else change)
+    rig.cameras_path.write_text(json.dumps(data))
+    with pytest.raises(InputError, match=f"camera 'right'.*{problem}") as e:
+        rig.read_cameras()
+    assert str(rig.cameras_path) in str(e.value)
+
+
 def test_atomic_file_leaves_nothing_on_failure(tmp_path):
     target = tmp_path / "out.csv"
     with pytest.raises(RuntimeError), atomic_file(target) as tmp:
