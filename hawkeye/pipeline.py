@@ -22,7 +22,7 @@ from hawkeye.camera import CameraModel
 from hawkeye.errors import InputError
 from hawkeye.records import Points3D, Rays, Track
 from hawkeye.timing import add_time as _stage
-from hawkeye.workspace import Match, atomic_dir, write_csv
+from hawkeye.workspace import Match, atomic_dir, check_writable, write_csv
 
 TRAJECTORY_COLUMNS = [
     "frame", "time_s", "x", "y", "z", "measured",
@@ -255,6 +255,7 @@ def process_match(
         raise InputError(match.path, "match folder not found")
     info = match.read_info()
     cams = match.read_cameras()
+    check_writable(match.report_dir)
     timings: dict = {}
     used: dict = {}
     feed: list[tracking.TrackerFeed] = []

@@ -31,11 +31,37 @@ LANDMARK_COLUMNS = ["name", "X", "Y", "Z", "u", "v"]
 
 
 @contextlib.contextmanager
+def _writable(path: Path) -> Iterator[None]:
+    """InputError(path, ...) where the folder for ``path`` cannot be made or written."""
+    try:
+        yield
+    except OSError as e:
+        raise InputError(path, f"cannot write here ({e.strerror or e})") from None
+
+
+def check_writable(path: Path) -> None:
+    """InputError(path, ...) now, rather than after the work, where ``path`` could not be
+    written by :func:`atomic_dir` or :func:`atomic_file`. Leaves nothing behind: parent
+    folders made for the test are removed again."""
+    path = Path(path).absolute()
+    missing = [p for p in path.parents if not p.exists()]
+    with _writable(path):
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tempfile.TemporaryDirectory(prefix=f".{path.name}.", dir=path.parent).cleanup()
+        finally:
+            for folder in missing:  # innermost first
+                with contextlib.suppress(OSError):
+                    folder.rmdir()
+
+
+@contextlib.contextmanager
 def atomic_file(path: Path) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it to ``path`` only on success."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    with _writable(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -51,8 +77,10 @@ def atomic_file(path: Path) -> Iterator[Path]:
 def atomic_dir(path: Path) -> Iterator[Path]:
     """Yield a temporary folder beside ``path``; it replaces ``path`` only on success."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
+    with _writable(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial",
+                                    dir=path.parent))
     try:
         yield tmp
         os.chmod(tmp, 0o777 & ~_UMASK)  # mkdtemp makes 0700; give the usual mode

@@ -82,6 +82,18 @@ def test_calibration_for_another_image_size_is_refused(workspace, tmp_path):
     assert not (ws / "reports").exists()
 
 
+def test_a_report_folder_that_cannot_be_written_is_refused_before_the_work(workspace,
+                                                                            tmp_path):
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("a file where the report's parent folder would be")
+    out = blocker / "report"
+    result = runner.invoke(app, ["process", str(workspace / "matches" / "sim"), "--out",
+                                 str(out)])
+    assert result.exit_code == 2 and "cannot write here" in result.output
+    assert str(out) in result.output and len(result.output.strip().splitlines()) == 1
+    assert "frames" not in result.output  # refused before any frame was processed
+
+
 def test_start_frame_keeps_video_frame_numbers(processed, workspace, tmp_path):
     """--start-frame/--max-frames: only that span is tracked, numbered from the video's start,
     and its points are as near the truth at those frame numbers as the whole run's."""
