@@ -90,6 +90,11 @@ class TrackerConfig:
         pixels, the diagonal of their bounding box) in one camera's image: a track that
         stays put in both images is a fixed thing (the net tape, a logo) whose depth wanders
         along the line of sight, metres on a short baseline, and so seems to fly.
+    min_image_motion_each_px : and at least this far in each camera's image: a track that
+        stays put in one image only is a fixed thing there (the last rally's shuttle lying
+        on the floor) paired with something moving in the other image along its epipolar
+        line, so it runs along the first camera's ray; a flight stays within a few pixels
+        of one camera's ray for its whole track only if it flies straight at that camera.
     min_flight_s, slow_flight_speed_mps, min_slow_flight_s : a track that no other flight
         adjoins (within max_coast_s) needs measured points over at least min_flight_s
         (min_slow_flight_s if never faster than slow_flight_speed_mps), and must not lie on
@@ -149,6 +154,7 @@ class TrackerConfig:
     max_skim_s: float = 0.08
     flight_check_s: float = 0.25
     min_image_motion_px: float = 10.0
+    min_image_motion_each_px: float = 3.0
     min_flight_s: float = 0.06
     meet_slack_m: float = 0.3
     slow_flight_speed_mps: float = 5.0
@@ -1443,7 +1449,11 @@ def _is_flight(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bo
     The first point or two may belong to the flight before a hit: then they are dropped."""
     if _max_speed(seg) < cfg.min_flight_speed_mps:
         return False
-    if _image_motion_px(seg.rows, store) < cfg.min_image_motion_px:
+    moved = _image_motion_px(seg.rows, store)  # [left, right], NaN where not known
+    known = moved[np.isfinite(moved)]
+    if len(known) and known.max() < cfg.min_image_motion_px:
+        return False
+    if len(known) == 2 and known.min() < cfg.min_image_motion_each_px:
         return False
     # a single camera's sightings carry a flight on, they do not make one: only the
     # triangulated points decide which tracks are flights (also in _solid, _drop_lone_glimpses)
@@ -1506,16 +1516,17 @@ def _line_normal_equations(tau: np.ndarray, W: np.ndarray, y: np.ndarray
     return np.block([[n_pp, n_pv], [n_pv, n_vv]]), b
 
 
-def _image_motion_px(rows: list[_Row], store: dict) -> float:
-    """How far a track's triangulated points move in the images: the larger camera's
-    diagonal of their pixels' bounding box (inf where neither camera's pixels are known)."""
+def _image_motion_px(rows: list[_Row], store: dict) -> np.ndarray:
+    """How far a track's triangulated points move in each camera's image: the diagonal of
+    their pixels' bounding box, (2,) [left, right] (NaN where a camera's pixels are not
+    known)."""
     ids = [r.point for r in rows if r.point >= 0 and not r.sighting]
-    moved = []
-    for column in (3, 4):  # the store's uv_left, uv_right
+    moved = np.full(2, np.nan)
+    for k, column in enumerate((3, 4)):  # the store's uv_left, uv_right
         uv = np.array([store[i][column] for i in ids], float).reshape(-1, 2)
         if len(uv) and np.isfinite(uv).all():
-            moved.append(float(np.hypot(*np.ptp(uv, axis=0))))
-    return max(moved) if moved else float("inf")
+            moved[k] = float(np.hypot(*np.ptp(uv, axis=0)))
+    return moved
 
 
 def _measured_frames(seg: _Segment) -> set[int]:

@@ -588,9 +588,10 @@ def test_a_fixed_thing_whose_depth_wanders_is_not_a_flight(monkeypatch):
     assert slide > 1.0  # metres along the line of sight in 0.11 s: "fast"
     res = tracking.track_points(pts, fps, 60)
     assert len(res.track) == 0 and len(res.shots) == 0
-    # the straight-line rule (_solid) catches it too; without both, its physics let it pass
+    # the straight-line rule (_solid) catches it too, and so does the rule for a thing fixed
+    # in one image (the left); without all three, its physics let it pass
     monkeypatch.setattr(tracking, "_slow_motion_fits", lambda *args: False)
-    blind = tracking.TrackerConfig(min_image_motion_px=0.0)
+    blind = tracking.TrackerConfig(min_image_motion_px=0.0, min_image_motion_each_px=0.0)
     assert len(tracking.track_points(pts, fps, 60, blind).shots) == 1
 
 
@@ -906,3 +907,29 @@ def test_a_wild_start_run_backwards_finds_no_earlier_point_and_raises_no_warning
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert tracker._point_before(10, x, P) is None
+
+
+def test_a_thing_fixed_in_one_image_paired_with_motion_in_the_other_is_not_a_flight():
+    """After a landing the shuttle lies still in the left image while, in the right one,
+    something moves along its epipolar line (a player's foot; seen on a 360p 60 fps wide
+    rig): the pairs triangulate along the left camera's ray, 7 m/s and falling like a
+    flight, and called a landing. Fixed in one image: no flight."""
+    rng = np.random.default_rng(0)
+    cams = make_rig("wide", (640, 360), rng)
+    fps, n = 60.0, 13
+    rest = np.array([1.97, 6.6, 0.02])
+    centre = cams["left"].centre_m
+    ray = (rest - centre) / np.linalg.norm(rest - centre)
+    depth = np.linalg.norm(rest - centre) - 6.0 + 7.0 * np.arange(n) / fps
+    along_ray = centre + depth[:, None] * ray
+    frames = np.arange(20, 20 + n)
+    uv_l = cams["left"].project(np.repeat(rest[None], n, 0)) + rng.normal(0, 0.2, (n, 2))
+    uv_r = cams["right"].project(along_ray) + rng.normal(0, 0.2, (n, 2))
+    area, ones = np.full(n, 4.0), np.ones(n)
+    left = Detections(frames, uv_l, area, ones, 0 * ones, 30 * ones)
+    right = Detections(frames, uv_r, area, ones, 0 * ones, 30 * ones)
+    pts = stereo.match_frames(cams, left, right)
+    assert len(pts) == n
+    assert len(tracking.track_points(pts, fps, 60).shots) == 0
+    blind = tracking.TrackerConfig(min_image_motion_each_px=0.0)
+    assert len(tracking.track_points(pts, fps, 60, blind).shots) == 1
