@@ -8,7 +8,9 @@ them in what a user's footage may differ in, one simulated match (4 rallies) per
 - ``360p-binocular``: 640x360 at 120 fps, the 0.7 m binocular rig;
 - ``720p100-offset3-lowbitrate-flicker``: 100 fps, the right stream 3 frames late (found
   by ``hawkeye sync``), 0.1 bit a pixel (strong compression), 5 % light flicker;
-- ``720p50``: 50 fps.
+- ``720p50``: 50 fps;
+- ``360p60``: 640x360 at 60 fps (a phone's slow setting, the size of small test videos);
+- ``180p``: 320x180 at 120 fps (the shuttle under a pixel across at the far court).
 
 Each: ``hawkeye landmarks --merge`` on both videos (from the simulated clicks), ``hawkeye
 calibrate``, ``hawkeye sync --write`` where the streams are offset, ``hawkeye process``;
@@ -35,6 +37,8 @@ MATCHES = {
                                                right_offset_frames=3, video_bits_per_px=0.1,
                                                flicker_fraction=0.05, seed=11),
     "720p50": dict(image_size=(1280, 720), fps=50.0, seed=5),
+    "360p60": dict(image_size=(640, 360), fps=60.0, seed=31),
+    "180p": dict(image_size=(320, 180), fps=120.0, seed=32),
 }
 RALLIES = 4
 
