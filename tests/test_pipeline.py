@@ -152,13 +152,14 @@ def test_landmarks_from_the_match_videos(workspace, tmp_path):
 
 def test_worker_processes_and_threads_give_the_same_report(processed, workspace, tmp_path):
     """Each camera's detection runs in its own worker; processes (the default, as the CLI
-    ran above) and threads see the same frames in the same order: the same trajectory."""
-    from hawkeye.pipeline import PipelineConfig, process_match
+    ran above) and threads see the same frames in the same order: the same trajectory.
+    (Through ``hawkeye.process_match``, the function a notebook calls.)"""
+    import hawkeye
 
     report, _ = processed
-    config = PipelineConfig(write_report=False, replay_video=False, workers="threads")
-    result = process_match(workspace / "matches" / "sim", out=tmp_path / "threads",
-                           config=config)
+    config = hawkeye.PipelineConfig(write_report=False, replay_video=False, workers="threads")
+    result = hawkeye.process_match(workspace / "matches" / "sim", out=tmp_path / "threads",
+                                   config=config)
     by_cli = pd.read_csv(report / "trajectory.csv")
     by_threads = pd.read_csv(tmp_path / "threads" / "trajectory.csv")
     pd.testing.assert_frame_equal(by_cli, by_threads)
