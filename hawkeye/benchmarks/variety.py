@@ -12,7 +12,8 @@ them in what a user's footage may differ in, one simulated match (4 rallies) per
 - ``360p60``: 640x360 at 60 fps (a phone's slow setting, the size of small test videos);
 - ``180p``: 320x180 at 120 fps (the shuttle under a pixel across at the far court).
 
-Each: ``hawkeye landmarks --merge`` on both videos (from the simulated clicks), ``hawkeye
+Each: ``hawkeye landmarks --merge`` on both videos (from the simulated clicks; where the
+court lines are not found, as at 180p, the clicks alone, as a user would), ``hawkeye
 calibrate``, ``hawkeye sync --write`` where the streams are offset, ``hawkeye process``;
 scored as ``bench landing`` scores its matches (``landing._score_e2e``), with the report's
 rallies that are no true rally. Renders are cached under ``$HAWKEYE_BENCH_CACHE``
@@ -21,12 +22,15 @@ rallies that are no true rally. Renders are cached under ``$HAWKEYE_BENCH_CACHE`
 
 from __future__ import annotations
 
+import shutil
 import time
 from pathlib import Path
 
 import numpy as np
 
 from hawkeye.benchmarks.landing import CACHE, _score_e2e, rallies_of_nothing
+from hawkeye.errors import InputError
+from hawkeye.workspace import Rig
 
 MATCHES = {
     "1080p60-doubles-brown-jpeg": dict(image_size=(1920, 1080), fps=60.0, discipline="doubles",
@@ -61,7 +65,15 @@ def _process(name: str, ws: Path) -> tuple[float, int]:
     from hawkeye.landmarks import landmarks_from_match
 
     rig_dir, mdir = ws / "calibration" / "bench", ws / "matches" / "bench"
-    landmarks_from_match(rig_dir, mdir)
+    try:
+        landmarks_from_match(rig_dir, mdir)
+    except InputError as e:  # what a user does then: calibrate from the clicks alone
+        print(f"[{name}] court lines not used ({e}); calibrated from the clicked landmarks",
+              flush=True)
+        rig = Rig(rig_dir)
+        for cam in ("left", "right"):  # a camera not reached still has its clicks
+            if rig.clicks_path(cam).exists():
+                shutil.copyfile(rig.clicks_path(cam), rig.landmarks_path(cam))
     calibration.run_calibration(rig_dir, echo=lambda _line: None)
     if MATCHES[name].get("right_offset_frames"):
         print(f"[{name}] {sync.write_offset_line(mdir, 600, True)}", flush=True)
