@@ -71,6 +71,9 @@ class MatchResult:
     call_seconds: dict = field(default_factory=dict)  # rally -> compute its call needs after
     # the floor contact (line_calls.MatchCalls.call_seconds)
     worker_peak_mb: dict = field(default_factory=dict)  # camera -> its worker's peak memory
+    # (video file name, frames) of a stream that runs on past the other's end (by the
+    # containers' frame counts): those frames have no partner and were not processed
+    unpaired_tail: tuple[str, int] | None = None
 
 
 def _check_cameras(
@@ -135,6 +138,19 @@ def _match_batch(cams: dict[str, CameraModel], batch: tuple[list, list], st_cfg,
     return pts, sightings
 
 
+def _unpaired_tail(reader) -> tuple[str, int] | None:
+    """(file name, frames) of the stream that the containers say runs on for more than a
+    second after the other ends (a second: a stream a few frames longer is normal)."""
+    left, right = reader.left, reader.right
+    if not (left.frame_count and right.frame_count):
+        return None
+    end = reader.first_left + reader.frame_count  # the first left index with no partner
+    tails = {left.path.name: left.frame_count - end,
+             right.path.name: right.frame_count - (end + reader.offset)}
+    name, frames = max(tails.items(), key=lambda kv: kv[1])
+    return (name, int(frames)) if frames > reader.fps else None
+
+
 def _camera_jobs(match: Match, cams: dict[str, CameraModel], det_cfg, fps: float,
                  first_left: int, offset: int, config: PipelineConfig) -> list:
     from hawkeye.workers import CameraJob
@@ -178,6 +194,8 @@ def detect_and_triangulate(
                             start_frame=config.start_frame) as reader:  # the checks only
         _check_cameras(info.rig_cameras_path, match, cams, reader.size)
         fps, first_left, total = reader.fps, reader.first_left, reader.frame_count
+        if used is not None:
+            used["unpaired_tail"] = _unpaired_tail(reader)
     det_cfg = _detector_config(config, cams, fps)
     st_cfg = stereo.with_gate(cams, config.stereo or stereo.StereoConfig(),
                               rig_landmark_epipolar_px(info.rig_cameras_path),
@@ -327,6 +345,7 @@ def process_match(
         epipolar_gate_px=float(used.get("epipolar_gate_px", float("nan"))),
         call_seconds=dict(calls.call_seconds),
         worker_peak_mb={k: e.peak_rss_mb for k, e in used.get("workers", {}).items()},
+        unpaired_tail=used.get("unpaired_tail"),
     )
 
 
@@ -362,6 +381,10 @@ def print_summary(result: MatchResult) -> None:
     )
     if result.stopped_early_at is not None:
         lines.append(f"warning: a video could not be read past frame {result.stopped_early_at}")
+    if result.unpaired_tail is not None:
+        name, frames = result.unpaired_tail
+        lines.append(f"note: {name} runs {frames} frames past the end of the other stream;"
+                     " they have no partner and were not processed")
     for row in result.landings.itertuples():
         if isinstance(row.call, str) and row.call in ("IN", "OUT"):
             lines.append(

@@ -194,3 +194,27 @@ def test_truncated_video_is_processed_as_far_as_it_reads(workspace, tmp_path):
     assert 0.3 * n < stopped < 0.5 * n
     traj = pd.read_csv(ws / "reports" / "sim" / "trajectory.csv")
     assert traj.frame.max() < stopped
+
+
+def test_a_stream_that_runs_on_past_the_other_is_named_in_the_summary(workspace, tmp_path):
+    """A complete right video half as long as the left (not truncated: its container says
+    so): the pairs are processed to its end and the summary says how many left frames had
+    no partner."""
+    import cv2
+
+    ws = tmp_path / "ws"
+    shutil.copytree(workspace / "matches", ws / "matches")
+    shutil.copytree(workspace / "calibration", ws / "calibration")
+    right = ws / "matches" / "sim" / "right.mp4"
+    cap = cv2.VideoCapture(str(right))
+    fps, n = cap.get(cv2.CAP_PROP_FPS), int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    frames = [cap.read()[1] for _ in range(n // 2)]
+    cap.release()
+    writer = cv2.VideoWriter(str(right), cv2.VideoWriter_fourcc(*"mp4v"), fps, (480, 270))
+    for frame in frames:
+        writer.write(frame)
+    writer.release()
+    result = runner.invoke(app, ["process", str(ws / "matches" / "sim"), "--no-replay"])
+    assert result.exit_code == 0, result.output
+    assert f"note: left.mp4 runs {n - n // 2} frames past the end" in result.output
+    assert f"frames: {n // 2} processed" in result.output
