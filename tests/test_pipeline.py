@@ -167,15 +167,20 @@ def test_worker_processes_and_threads_give_the_same_report(processed, workspace,
     assert "detect: opening and components" in result.stage_seconds
 
 
+def _copy_with_right_video(workspace, tmp_path):
+    """A copy of the module's workspace (its matches and calibration) and its right video."""
+    ws = tmp_path / "ws"
+    shutil.copytree(workspace / "matches", ws / "matches")
+    shutil.copytree(workspace / "calibration", ws / "calibration")
+    return ws, ws / "matches" / "sim" / "right.mp4"
+
+
 def test_truncated_video_is_processed_as_far_as_it_reads(workspace, tmp_path):
     """A stream that breaks off (here an AVI cut at 40 %) is processed up to there; the
     summary says where reading stopped, and the report is written."""
     import cv2
 
-    ws = tmp_path / "ws"
-    shutil.copytree(workspace / "matches", ws / "matches")
-    shutil.copytree(workspace / "calibration", ws / "calibration")
-    right = ws / "matches" / "sim" / "right.mp4"
+    ws, right = _copy_with_right_video(workspace, tmp_path)
     cap = cv2.VideoCapture(str(right))
     fps, n = cap.get(cv2.CAP_PROP_FPS), int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     avi = tmp_path / "right.avi"
@@ -202,10 +207,7 @@ def test_a_stream_that_runs_on_past_the_other_is_named_in_the_summary(workspace,
     no partner."""
     import cv2
 
-    ws = tmp_path / "ws"
-    shutil.copytree(workspace / "matches", ws / "matches")
-    shutil.copytree(workspace / "calibration", ws / "calibration")
-    right = ws / "matches" / "sim" / "right.mp4"
+    ws, right = _copy_with_right_video(workspace, tmp_path)
     cap = cv2.VideoCapture(str(right))
     fps, n = cap.get(cv2.CAP_PROP_FPS), int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     frames = [cap.read()[1] for _ in range(n // 2)]
