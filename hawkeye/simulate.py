@@ -35,7 +35,7 @@ from hawkeye import court, flight
 from hawkeye.camera import CameraModel, look_at
 from hawkeye.errors import InputError
 
-LAYOUTS: tuple[str, ...] = ("wide", "binocular")
+LAYOUTS: tuple[str, ...] = ("wide", "binocular", "ends")
 
 # Barrel distortion at the image corner, as a fraction of the corner radius: r_u = r_d (1 + d).
 CORNER_DISTORTION_FRACTION = 0.03
@@ -102,14 +102,16 @@ def make_rig(
     image_size: tuple[int, int] = (1280, 720),
     rng: np.random.Generator | None = None,
 ) -> dict[str, CameraModel]:
-    """A plausible true rig {"left", "right"} behind the near end (y < 0) of the court.
+    """A plausible true rig {"left", "right"}, each camera seeing the whole court.
 
-    layout : ``wide`` -- two cameras 4-6 m high behind the two near corners, each seeing
-    the whole court; ``binocular`` -- a side-by-side pair (baseline about 0.7 m) behind
-    the centre of the near end. image_size : (w, h) pixels. rng : jitters positions,
-    aim, roll, focal length, principal point and distortion (a different rig per seed);
-    None gives the nominal rig. Distortion is Tsai barrel (kappa1 > 0 in the contract's
-    ``x_u = x_d (1 + kappa1 r_d^2)``), scaled so the corner of any image size is a few % in.
+    layout : ``wide`` -- two cameras 4-6 m high behind the two near corners (y < 0);
+    ``binocular`` -- a side-by-side pair (baseline about 0.7 m) behind the centre of the
+    near end; ``ends`` -- one camera behind each end ("left" behind the near end, "right"
+    behind the far end, facing each other across the court). image_size : (w, h) pixels.
+    rng : jitters positions, aim, roll, focal length, principal point and distortion (a
+    different rig per seed); None gives the nominal rig. Distortion is Tsai barrel (kappa1
+    > 0 in the contract's ``x_u = x_d (1 + kappa1 r_d^2)``), scaled so the corner of any
+    image size is a few % in.
     """
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {LAYOUTS}, not {layout!r}")
@@ -123,6 +125,9 @@ def make_rig(
     if layout == "wide":
         base = [np.array([-4.3, -10.6, 5.0]), np.array([4.3, -10.6, 5.0])]
         jitter_pos = np.array([0.4, 0.6, 0.6])
+    elif layout == "ends":
+        base = [np.array([-1.5, -11.0, 5.0]), np.array([1.5, 11.0, 5.0])]
+        jitter_pos = np.array([0.8, 0.6, 0.6])
     else:
         half_b = 0.35 + jit(0.1)
         mid = np.array([0.0, -11.8, 5.3]) + jit(1.0, 3) * np.array([0.3, 0.6, 0.6])
@@ -131,11 +136,12 @@ def make_rig(
     cams = {}
     for name, nominal in zip(("left", "right"), base, strict=True):
         centre = nominal + jit(1.0, 3) * jitter_pos
-        if layout == "wide" or name == "left":
+        if layout != "binocular" or name == "left":
             target = np.array([0.0, 0.0, 0.0]) + jit(1.0, 3) * np.array([0.5, 0.8, 0.3])
             R_shared = _aim(centre, target, np.deg2rad(jit(1.5)))
         # a binocular pair is mounted (nearly) parallel: the right camera shares the aim
-        R = R_shared if name == "left" or layout == "wide" else _small_rotation(jit) @ R_shared
+        R = R_shared if name == "left" or layout != "binocular" \
+            else _small_rotation(jit) @ R_shared
         pp_default = (0.006, -0.004) if name == "left" else (-0.005, 0.005)
         pp = np.array(pp_default) if rng is None else rng.uniform(-0.012, 0.012, 2)
         cx, cy = (w - 1) / 2 + pp[0] * w, (h - 1) / 2 + pp[1] * h

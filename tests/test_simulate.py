@@ -35,7 +35,9 @@ def test_rig_sees_all_landmarks(layout, seed, size):
         r2 = (size[0] / 2) ** 2 + (size[1] / 2) ** 2
         assert 0.005 < cam.kappa1 * r2 < 0.06
         assert abs(cam.cx - size[0] / 2) < 0.03 * size[0]
-        assert 4.0 <= cam.centre_m[2] <= 6.5 and cam.centre_m[1] < -court.HALF_LENGTH_M
+        assert 4.0 <= cam.centre_m[2] <= 6.5 and abs(cam.centre_m[1]) > court.HALF_LENGTH_M
+    far_end = [name for name, cam in rig.items() if cam.centre_m[1] > 0]
+    assert far_end == (["right"] if layout == "ends" else [])
 
 
 def test_rig_layouts_and_jitter():
@@ -45,6 +47,10 @@ def test_rig_layouts_and_jitter():
     base_bino = np.linalg.norm(bino["left"].centre_m - bino["right"].centre_m)
     assert base_wide > 6.0 and 0.5 <= base_bino <= 1.0
     assert wide["left"].centre_m[0] < 0 < wide["right"].centre_m[0]
+    ends = make_rig("ends")
+    assert np.linalg.norm(ends["left"].centre_m - ends["right"].centre_m) > 20.0
+    # facing each other: the optical axes (third rows of R) point opposite ways along y
+    assert ends["left"].R[2, 1] > 0.5 and ends["right"].R[2, 1] < -0.5
     a = make_rig("wide", rng=np.random.default_rng(1))["left"]
     b = make_rig("wide", rng=np.random.default_rng(1))["left"]
     c = make_rig("wide", rng=np.random.default_rng(2))["left"]
@@ -119,14 +125,14 @@ def _crossing_errors_px(lens, bg) -> np.ndarray:
     return np.array(errors)
 
 
-@pytest.mark.parametrize(
-    ("layout", "model", "seed"), [("wide", "tsai", 5), ("binocular", "brown", 6)]
-)
-def test_rendered_line_crossings_fall_on_projected_landmarks(layout, model, seed):
+@pytest.mark.parametrize(("layout", "model", "seed", "camera"),
+                         [("wide", "tsai", 5, "left"), ("binocular", "brown", 6, "left"),
+                          ("ends", "tsai", 7, "right")])
+def test_rendered_line_crossings_fall_on_projected_landmarks(layout, model, seed, camera):
     rng = np.random.default_rng(seed)
     # 800x450: the rig frames the air above the court too, so at 640x360 the far crossings
     # are too close together to measure in enough places
-    cam = make_rig(layout, (800, 450), rng)["left"]
+    cam = make_rig(layout, (800, 450), rng)[camera]
     lens = render.Lens(cam, model, render.brown_for_camera(cam, rng))
     # a flat floor so that only the geometry of the lines is measured
     style = dataclasses.replace(render.make_style(rng), texture=np.zeros((8, 8)))

@@ -10,7 +10,8 @@ them in what a user's footage may differ in, one simulated match (4 rallies) per
   by ``hawkeye sync``), 0.1 bit a pixel (strong compression), 5 % light flicker;
 - ``720p50``: 50 fps;
 - ``360p60``: 640x360 at 60 fps (a phone's slow setting, the size of small test videos);
-- ``180p``: 320x180 at 120 fps (the shuttle under a pixel across at the far court).
+- ``180p``: 320x180 at 120 fps (the shuttle under a pixel across at the far court);
+- ``720p-ends``: one camera behind each end, facing each other (``make_rig("ends")``).
 
 Each: ``hawkeye landmarks --merge`` on both videos (from the simulated clicks; where the
 court lines are not found, as at 180p, the clicks alone, as a user would), ``hawkeye
@@ -43,6 +44,7 @@ MATCHES = {
     "720p50": dict(image_size=(1280, 720), fps=50.0, seed=5),
     "360p60": dict(image_size=(640, 360), fps=60.0, seed=31),
     "180p": dict(image_size=(320, 180), fps=120.0, seed=32),
+    "720p-ends": dict(image_size=(1280, 720), layout="ends", seed=35),
 }
 RALLIES = 4
 
