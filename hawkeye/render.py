@@ -148,7 +148,7 @@ def best_tsai_fit(lens: Lens, grid: int = 40) -> tuple[CameraModel, float]:
 # --- background ---------------------------------------------------------------------------
 
 HALL_X_M = 8.5  # side walls at |x| = HALL_X_M
-HALL_FAR_Y_M = 11.5  # the wall behind the far end
+HALL_FAR_Y_M = 11.5  # the walls behind the ends, at |y| = HALL_FAR_Y_M
 HALL_CEILING_M = 9.0
 COURT_MAT_MARGIN_M = (0.9, 1.6)  # the court-coloured floor beyond the outer lines (x, y)
 POST_RADIUS_M = 0.02
@@ -225,7 +225,10 @@ def _behind_colour(style: SceneStyle, c: np.ndarray, d: np.ndarray) -> tuple[np.
     n = len(d)
     with np.errstate(divide="ignore", invalid="ignore"):
         t_floor = np.where(d[:, 2] < 0, -c[2] / d[:, 2], np.inf)
-        t_far = np.where(d[:, 1] > 0, (HALL_FAR_Y_M - c[1]) / d[:, 1], np.inf)
+        # the end wall each ray runs toward (a camera beyond the far end sees the near one)
+        t_far = np.where(d[:, 1] != 0, (np.sign(d[:, 1]) * HALL_FAR_Y_M - c[1]) / d[:, 1],
+                         np.inf)
+        t_far = np.where(t_far > 0, t_far, np.inf)
         t_side = np.where(d[:, 0] != 0, (np.sign(d[:, 0]) * HALL_X_M - c[0]) / d[:, 0], np.inf)
         t_ceil = np.where(d[:, 2] > 0, (HALL_CEILING_M - c[2]) / d[:, 2], np.inf)
     t_wall = np.minimum(np.minimum(t_far, t_side), t_ceil)
@@ -246,7 +249,8 @@ def _net_layer(style: SceneStyle, c: np.ndarray, d: np.ndarray, t_behind: np.nda
     alpha = np.zeros(n)
     col = np.zeros((n, 3))
     with np.errstate(divide="ignore", invalid="ignore"):
-        t_net = np.where(d[:, 1] > 0, -c[1] / d[:, 1], np.inf)
+        t_net = np.where(d[:, 1] != 0, -c[1] / d[:, 1], np.inf)  # from either end
+        t_net = np.where(t_net > 0, t_net, np.inf)
     p = c + np.where(np.isfinite(t_net), t_net, 0.0)[:, None] * d
     top = court.net_top_height_m(p[:, 0])
     in_net = (np.abs(p[:, 0]) <= court.NET_POST_X_M) & (t_net < t_behind)

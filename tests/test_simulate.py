@@ -143,6 +143,21 @@ def test_rendered_line_crossings_fall_on_projected_landmarks(layout, model, seed
     assert err.max() < 0.2 and err.mean() < 0.06, err
 
 
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_every_camera_sees_the_net_tape(layout):
+    """From either end (the "ends" rig's right camera looks back from beyond the far end)
+    the net is drawn: where the middle of its tape projects, the picture is the tape's
+    white (a pixel or two of rounding may land on the mesh below it)."""
+    for name, cam in make_rig(layout, (640, 360), np.random.default_rng(3)).items():
+        bg = render.render_background(render.Lens(cam, "tsai"), render.make_style(
+            np.random.default_rng(3)), 1)
+        x = np.linspace(-2.5, 2.5, 21)
+        mid = court.net_top_height_m(x) - 0.5 * render.TAPE_VISIBLE_M
+        u, v = np.round(cam.project(np.column_stack([x, 0 * x, mid]))).astype(int).T
+        tape = (bg.net_alpha[v, u] == 1.0) & (bg.image[v, u].min(axis=1) > 200)
+        assert tape.mean() >= 0.8, name
+
+
 def test_brown_lens_round_trip_and_tsai_fit():
     rng = np.random.default_rng(3)
     cam = make_rig("wide", (640, 360), rng)["left"]
