@@ -1090,8 +1090,14 @@ def _shuttle_items(job: CameraJob, times: np.ndarray) -> list:
         (x0, y0), c, _ = cover
         bbox = (x0, y0, x0 + c.shape[1], y0 + c.shape[0])
         depth = float(np.linalg.norm(pos[sl].mean(axis=0) - job.lens.centre_m))
-        items[f] = (depth, bool(pos[sl, 1].mean() > 0), bbox, ("shuttle", cover))
+        items[f] = (depth, _beyond_net(job, pos[sl, 1].mean()), bbox, ("shuttle", cover))
     return items
+
+
+def _beyond_net(job: CameraJob, y_m: float) -> bool:
+    """Whether court position y_m is on the far side of the net from this camera (drawn
+    behind the net and covered by it)."""
+    return bool(np.sign(y_m) == -np.sign(job.lens.centre_m[1]) != 0)
 
 
 def _frame_items(job: CameraJob, times: np.ndarray) -> list[list]:
@@ -1109,7 +1115,8 @@ def _frame_items(job: CameraJob, times: np.ndarray) -> list[list]:
         boxes = fr.bboxes()
         for k in np.flatnonzero(fr.ok):
             box = tuple(boxes[k].tolist())
-            per_frame[k].append((float(fr.depth_m[k]), pl.side > 0, box, ("player", (fr, k))))
+            per_frame[k].append((float(fr.depth_m[k]), _beyond_net(job, pl.side), box,
+                                 ("player", (fr, k))))
     for k, item in enumerate(_shuttle_items(job, times)):
         if item is not None:
             per_frame[k].append(item)

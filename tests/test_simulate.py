@@ -158,6 +158,22 @@ def test_every_camera_sees_the_net_tape(layout):
         assert tape.mean() >= 0.8, name
 
 
+def test_what_is_beyond_the_net_depends_on_the_cameras_end():
+    """Players and the shuttle beyond the net are drawn behind it (covered by the mesh):
+    the far half for a camera behind the near end, the near half for one behind the far
+    end."""
+    from types import SimpleNamespace
+
+    from hawkeye.simulate import _beyond_net
+
+    rig = make_rig("ends")
+    near_cam, far_cam = (SimpleNamespace(lens=SimpleNamespace(centre_m=rig[k].centre_m))
+                         for k in ("left", "right"))
+    assert _beyond_net(near_cam, 3.0) and not _beyond_net(near_cam, -3.0)
+    assert _beyond_net(far_cam, -3.0) and not _beyond_net(far_cam, 3.0)
+    assert not _beyond_net(near_cam, 0.0) and not _beyond_net(far_cam, 0.0)
+
+
 def test_brown_lens_round_trip_and_tsai_fit():
     rng = np.random.default_rng(3)
     cam = make_rig("wide", (640, 360), rng)["left"]
