@@ -77,10 +77,12 @@ class MatchResult:
 
 
 def _check_cameras(
-    rig_path: Path, match: Match, cams: dict[str, CameraModel], size: tuple[int, int]
+    rig_path: Path, match: Match, cams: dict[str, CameraModel], sizes: dict[str, tuple]
 ) -> None:
-    """Both streams have ``size`` (StereoReader checks that); each camera must match it."""
+    """Each camera must be calibrated for its own stream's frame size (``sizes``: camera ->
+    (w, h); the two cameras may differ)."""
     for name, cam in cams.items():
+        size = sizes[name]
         if tuple(cam.image_size) != tuple(size):
             raise InputError(
                 rig_path,
@@ -192,7 +194,7 @@ def detect_and_triangulate(
     timings = {} if timings is None else timings
     with video.StereoReader(match.video_path("left"), match.video_path("right"), offset,
                             start_frame=config.start_frame) as reader:  # the checks only
-        _check_cameras(info.rig_cameras_path, match, cams, reader.size)
+        _check_cameras(info.rig_cameras_path, match, cams, reader.sizes)
         fps, first_left, total = reader.fps, reader.first_left, reader.frame_count
         if used is not None:
             used["unpaired_tail"] = _unpaired_tail(reader)

@@ -302,7 +302,8 @@ class StereoReader:
     ``start_frame`` (left index, default 0): pairing starts there (left frame start_frame with
     right frame start_frame + offset); indices still count from the videos' first frames.
     ``transform`` (optional) is applied to every frame inside the decoding thread
-    (e.g. a grayscale conversion), so that work overlaps too.
+    (e.g. a grayscale conversion), so that work overlaps too. The two streams must share a
+    frame rate, not a frame size (two different cameras): ``sizes`` has each one's (w, h).
     """
 
     def __init__(self, left_path: str | Path, right_path: str | Path,
@@ -327,15 +328,12 @@ class StereoReader:
             self.close()
             raise
         self.fps = self.left.fps
-        self.size = self.left.size
+        self.sizes = {"left": self.left.size, "right": self.right.size}  # (w, h) each
         self.stopped_early_at: int | None = None
         self.frames_yielded = 0
 
     def _check(self) -> None:
-        left, right = self.left, self.right
-        if left.size != right.size:
-            raise InputError(right.path, f"frame size {right.size[0]}x{right.size[1]} differs"
-                             f" from {left.path.name} ({left.size[0]}x{left.size[1]})")
+        left, right = self.left, self.right  # sizes may differ: each camera has its own
         if abs(left.fps - right.fps) > FPS_TOLERANCE * left.fps:
             raise InputError(right.path, f"frame rate {right.fps:.3f} fps differs from"
                              f" {left.path.name} ({left.fps:.3f} fps)")

@@ -1,6 +1,7 @@
 """End to end: simulate a short match, calibrate its rig, process it through the CLI."""
 
 import json
+import math
 import shutil
 
 import pandas as pd
@@ -220,3 +221,41 @@ def test_a_stream_that_runs_on_past_the_other_is_named_in_the_summary(workspace,
     assert result.exit_code == 0, result.output
     assert f"note: left.mp4 runs {n - n // 2} frames past the end" in result.output
     assert f"frames: {n // 2} processed" in result.output
+
+
+def test_two_cameras_of_different_sizes_make_one_rig(processed, workspace, tmp_path):
+    """The right camera films 640x360 beside the left's 480x270 (the same lens and pose: its
+    video upscaled, its intrinsics scaled about the pixel centres). Each camera is checked
+    against its own stream and the landings are those of the same-size rig."""
+    import cv2
+
+    ws, right = _copy_with_right_video(workspace, tmp_path)
+    size, s = (640, 360), 640 / 480
+    cap = cv2.VideoCapture(str(right))
+    fps, n = cap.get(cv2.CAP_PROP_FPS), int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    frames = [cv2.resize(cap.read()[1], size, interpolation=cv2.INTER_LINEAR)
+              for _ in range(n)]
+    cap.release()
+    writer = cv2.VideoWriter(str(right), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+    for frame in frames:
+        writer.write(frame)
+    writer.release()
+    cams_path = ws / "calibration" / "sim" / "cameras.json"
+    data = json.loads(cams_path.read_text())
+    data.pop("uncertainty", None)  # its re-calibrations are of the old right camera
+    cam = data["cameras"]["right"]
+    cam.update(image_size=list(size), f_px=cam["f_px"] * s, cx=(cam["cx"] + 0.5) * s - 0.5,
+               cy=(cam["cy"] + 0.5) * s - 0.5, kappa1=cam["kappa1"] / s**2,
+               kappa2=cam.get("kappa2", 0.0) / s**4)
+    cams_path.write_text(json.dumps(data))
+    result = runner.invoke(app, ["process", str(ws / "matches" / "sim"), "--no-replay"])
+    assert result.exit_code == 0, result.output
+    mixed = pd.read_csv(ws / "reports" / "sim" / "landings.csv")
+    same = pd.read_csv(processed[0] / "landings.csv")
+    landed = same[same.status == "landed"]
+    assert len(landed) >= 1
+    for row in landed.itertuples():
+        near = mixed[(mixed.status == "landed") & (abs(mixed.time_s - row.time_s) < 0.1)]
+        assert len(near) == 1 and near.call.iloc[0] == row.call
+        # 480x270: a pixel is 3-4 cm at mid-court; the same landing within a few of them
+        assert math.hypot(near.x_m.iloc[0] - row.x_m, near.y_m.iloc[0] - row.y_m) < 0.10

@@ -98,13 +98,14 @@ def test_stereo_stops_at_the_shorter_and_reports_a_truncated_stream(tmp_path):
     assert reader.stopped_early_at == n
 
 
-def test_stereo_checks_size_fps_and_offset(tmp_path):
+def test_stereo_checks_fps_and_offset_and_pairs_two_frame_sizes(tmp_path):
     left = write_video(tmp_path / "l.avi", 20)
     small = write_video(tmp_path / "s.avi", 20, size=(W // 2, H // 2))
     slow = write_video(tmp_path / "f.avi", 20, fps=25.0)
-    with pytest.raises(InputError, match="frame size") as e:
-        StereoReader(left, small)
-    assert e.value.path == small
+    with StereoReader(left, small) as reader:  # two different cameras: each its own size
+        assert reader.sizes == {"left": (W, H), "right": (W // 2, H // 2)}
+        shapes = {(a.shape, b.shape) for _, a, b in reader}
+    assert shapes == {((H, W, 3), (H // 2, W // 2, 3))}
     with pytest.raises(InputError, match="frame rate") as e:
         StereoReader(left, slow)
     assert e.value.path == slow
