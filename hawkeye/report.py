@@ -18,7 +18,8 @@ The page embeds every figure as a base64 PNG (no external resource, opens offlin
   both cameras' crops of the last frame before contact with the detected centroids and the
   fitted flight reprojected onto them;
 - a replay video of the left stream with the fitted flight and the landing markers drawn
-  on it (``replay_left.mp4``, MPEG-4 part 2, written frame by frame).
+  on it (``replay_left.mp4``, H.264, written frame by frame), played in the page: each
+  landing has a button that plays its last second slowed down.
 
 This is the only module that imports matplotlib; it uses the Agg canvas directly (no pyplot,
 no global figure state).
@@ -48,6 +49,7 @@ from hawkeye import court
 from hawkeye.camera import CameraModel
 from hawkeye.errors import InputError
 from hawkeye.flight import SHUTTLE
+from hawkeye.video import VideoWriter
 from hawkeye.workspace import Match, atomic_file, read_json
 
 # --- colours (kept distinct so the tests can find the markers by colour) -------------------
@@ -70,6 +72,8 @@ class ReportConfig:
     replay_video : write ``replay_left.mp4`` (slow for long matches: it decodes every frame).
     replay_trail_frames : how many past frames of the flight the replay draws.
     replay_hold_s : how long the landing marker stays in the replay after contact.
+    replay_before_s, replay_after_s, replay_slow_rate : each rally's landing replay in the
+    page: that stretch of the replay video around the floor contact, at this speed.
     review_frames_before : frames before contact whose detections the crops show.
     crop_min_half_px, crop_max_half_px : half-size bounds of the camera crops (raw pixels).
     closeup_half_mm : half-size of the line close-up window around the contact point.
@@ -79,6 +83,9 @@ class ReportConfig:
     replay_video: bool = True
     replay_trail_frames: int = 20
     replay_hold_s: float = 2.0
+    replay_before_s: float = 1.0
+    replay_after_s: float = 0.5
+    replay_slow_rate: float = 0.25
     review_frames_before: int = 8
     crop_min_half_px: int = 32
     crop_max_half_px: int = 120
@@ -869,8 +876,9 @@ def write_replay_video(out_path: Path, video_path: Path, camera: CameraModel,
                        progress: Progress | None = None) -> Path | None:
     """The camera's stream with the fitted flight and the landing markers drawn on it.
 
-    Streams frame by frame (memory flat in the match length) into an MPEG-4 part 2 file
-    ('mp4v'), written under a temporary name and renamed when complete.
+    Streams frame by frame (memory flat in the match length) into an H.264 file that web
+    browsers play (``video.VideoWriter``; MPEG-4 part 2 where PyAV has no libx264), written
+    under a temporary name and renamed when complete.
     Returns the path, or None if the video cannot be read or written.
     """
     cap = cv2.VideoCapture(str(video_path))
@@ -881,16 +889,15 @@ def write_replay_video(out_path: Path, video_path: Path, camera: CameraModel,
     overlay = _ReplayOverlay(camera, trajectory, landings, fps, config)
     tmp = out_path.with_name(f".{out_path.stem}.partial{out_path.suffix}")
     writer = None
+    index = 0
     try:
-        index = 0
         while True:
             ok, image = cap.read()
             if not ok:
                 break
             if writer is None:
-                h, w = image.shape[:2]
-                writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
-                if not writer.isOpened():
+                writer = VideoWriter(tmp, fps, image.shape[1::-1])
+                if not writer.opened:
                     return None
             overlay.draw(image, index)
             writer.write(image)
@@ -900,7 +907,7 @@ def write_replay_video(out_path: Path, video_path: Path, camera: CameraModel,
     finally:
         cap.release()
         if writer is not None:
-            writer.release()
+            writer.close()
     if writer is None or index == 0:
         tmp.unlink(missing_ok=True)
         return None
@@ -979,6 +986,7 @@ h1{margin-bottom:4px} h2{border-bottom:1px solid #ccc;padding-bottom:2px;margin-
 table.data{border-collapse:collapse;font-size:13px;margin:8px 0}
 table.data td,table.data th{border:1px solid #ccc;padding:2px 8px;text-align:right}
 img{max-width:100%;height:auto;display:block;margin:8px 0}
+video{max-width:100%;display:block;margin:8px 0;background:#000}
 .IN{color:#0077aa;font-weight:bold}.OUT{color:#cc0033;font-weight:bold}
 .close{background:#ffd400;padding:0 4px;border-radius:3px}
 .muted{color:#666;font-size:13px}
@@ -995,6 +1003,27 @@ window.addEventListener("load", function () {
   document.body.setAttribute("data-images",
     broken ? "broken " + broken + " of " + imgs.length : "ok " + imgs.length);
 });
+// each landing's replay plays slowed down
+document.querySelectorAll("video.landing-replay").forEach(function (v) {
+  var rate = parseFloat(v.getAttribute("data-rate")) || 1;
+  v.defaultPlaybackRate = rate;
+  v.playbackRate = rate;
+});
+// how far the match's replay video got (a test opens the page and reads this)
+(function () {
+  var v = document.getElementById("replay");
+  if (!v) { return; }
+  function mark(state) {
+    document.body.setAttribute("data-replay", state + " " + v.videoWidth + "x" +
+      v.videoHeight + " " + (v.duration || 0).toFixed(2) + " s");
+  }
+  v.addEventListener("loadedmetadata", function () { mark("metadata"); });
+  v.addEventListener("loadeddata", function () { mark("loaded"); });
+  v.addEventListener("error", function () {
+    document.body.setAttribute("data-replay", "error " + (v.error ? v.error.code : ""));
+  });
+  if (v.readyState >= 2) { mark("loaded"); } else if (v.readyState >= 1) { mark("metadata"); }
+})();
 </script>"""
 
 
@@ -1091,7 +1120,7 @@ def _rally_rows(df: pd.DataFrame, rally) -> pd.DataFrame:
 
 def _rally_section(landing: pd.Series, trajectory: pd.DataFrame, shots: pd.DataFrame,
                    crops: list[CameraCrop] | None, discipline: str,
-                   config: ReportConfig) -> str:
+                   config: ReportConfig, replay_link: str | None = None) -> str:
     rally = landing.get("rally")
     traj = _rally_rows(trajectory, rally)
     if "time_s" in traj.columns:
@@ -1109,8 +1138,25 @@ def _rally_section(landing: pd.Series, trajectory: pd.DataFrame, shots: pd.DataF
         parts.append("<h3>Line-call review</h3>")
         parts.append(_img(render_line_review(landing, discipline, crops or [], config).png,
                           f"rally {rally} line-call review"))
+    parts.append(_landing_replay(landing, replay_link, config))
     parts.append("</section>")
     return "\n".join(parts)
+
+
+def _landing_replay(landing: pd.Series, replay_link: str | None, config: ReportConfig) -> str:
+    """The replay video's stretch around this rally's floor contact (a media fragment
+    ``#t=start,end``, so only that stretch plays), at ``replay_slow_rate``; empty without a
+    replay or a contact time."""
+    t = _num(landing.get("time_s"))
+    if not replay_link or not np.isfinite(t):
+        return ""
+    start, end = max(t - config.replay_before_s, 0.0), t + config.replay_after_s
+    rate = config.replay_slow_rate
+    return (f'<p class="muted">The landing in the replay video, {start:.2f}-{end:.2f} s, at '
+            f"{rate:g}x speed:</p>"
+            f'<video class="landing-replay" controls muted preload="none" '
+            f'data-rate="{rate:g}" src="{html.escape(replay_link)}#t={start:.3f},{end:.3f}">'
+            "</video>")
 
 
 def _call_line(landing: pd.Series, call: str | None) -> str:
@@ -1209,7 +1255,7 @@ def build_page(match_name: str, landings: pd.DataFrame, trajectory: pd.DataFrame
     steps("camera crops", 1, 1)
     for k, (_, landing) in enumerate(chosen.iterrows()):
         body.append(_rally_section(landing, trajectory, shots, crops.get(k), discipline,
-                                   config))
+                                   config, replay_link))
         steps("rally pages", k + 1, len(chosen))
     body.append(_footer(summary))
     return _page(title, body)
@@ -1232,8 +1278,12 @@ def _map_sections(landings: pd.DataFrame, discipline: str, config: ReportConfig,
                          for r in landings["rally"])
         out.append(f"<p>Coaching replay and line-call review of rally: {links}</p>")
     if replay_link:
-        out.append(f'<p>Replay video (left camera, flight and landings drawn): '
-                   f'<a href="{html.escape(replay_link)}">{html.escape(replay_link)}</a></p>')
+        out += ["<h2>Replay video</h2>",
+                f'<p class="muted">The left camera with the fitted flight and the landings drawn'
+                f' (<a href="{html.escape(replay_link)}">{html.escape(replay_link)}</a>); each'
+                " rally below replays its landing slowed down.</p>",
+                f'<video id="replay" controls preload="metadata" '
+                f'src="{html.escape(replay_link)}"></video>']
     return out
 
 
@@ -1357,7 +1407,8 @@ def write_report_from_folder(match: Match, *, rally: int | None = None,
     if rally not in known:
         span = f"rallies {min(known)}..{max(known)}" if known else "no rallies"
         raise InputError(landings_path, f"no rally {rally} ({span})")
+    replay = REPLAY_FILE if match.report_path(REPLAY_FILE).is_file() else None
     page = build_page(match.name, landings, trajectory, shots, cameras, info, videos,
-                      rallies=[rally], config=config, progress=progress)
+                      rallies=[rally], replay_link=replay, config=config, progress=progress)
     return _write_text(match.report_path(f"review_rally_{rally}.html"), page)
 

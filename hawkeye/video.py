@@ -405,3 +405,89 @@ def decode_only_rate(left: str | Path, right: str | Path, max_frames: int = 600,
                 break
         elapsed = time.perf_counter() - start
     return n / elapsed if elapsed > 0 else float("nan")
+
+
+# --- writing ------------------------------------------------------------------------------
+
+H264_CRF = 23  # x264's constant-quality scale (0 lossless .. 51): its default, visually clean
+H264_PRESET = "ultrafast"  # about 3x x264's "medium" speed for ~10 % more bits
+
+
+class VideoWriter:
+    """Write BGR frames to an .mp4 file that web browsers play: H.264 (yuv420p, the moov
+    atom first so playback starts before the whole file is read) through PyAV's libx264
+    when it is there, else OpenCV's MPEG-4 part 2 ('mp4v', which browsers do not play).
+
+    size : (w, h) of the frames given to ``write``; H.264's 4:2:0 chroma needs even sides,
+    so an odd last column or row is dropped.   ``codec``: "h264" or "mp4v", what is used.
+    Use as a context manager, or call ``close``; ``opened`` says whether it could start.
+    """
+
+    def __init__(self, path: str | Path, fps: float, size: tuple[int, int],
+                 prefer_h264: bool = True) -> None:
+        self.path = Path(path)
+        w, h = (int(v) for v in size)
+        self._container = self._stream = self._cv = None
+        self.codec = "h264" if prefer_h264 and _h264_available() else "mp4v"
+        if self.codec == "h264":
+            self._open_h264(fps, w - w % 2, h - h % 2)
+        else:
+            self._cv = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"),
+                                       float(fps), (w, h))
+        self.frames = 0
+
+    @property
+    def opened(self) -> bool:
+        return self._stream is not None or (self._cv is not None and self._cv.isOpened())
+
+    def _open_h264(self, fps: float, w: int, h: int) -> None:
+        from fractions import Fraction
+
+        self._container = av.open(str(self.path), "w", format="mp4",
+                                  options={"movflags": "+faststart"})
+        stream = self._container.add_stream("libx264", rate=Fraction(fps).limit_denominator(
+            1001))
+        stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
+        stream.options = {"crf": str(H264_CRF), "preset": H264_PRESET}
+        self._stream = stream
+
+    def write(self, frame_bgr: np.ndarray) -> None:
+        """Append one (h, w, 3) uint8 BGR frame of the writer's size."""
+        if self._stream is not None:
+            h, w = self._stream.height, self._stream.width
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame_bgr[:h, :w]),
+                                               format="bgr24")
+            frame.pts = self.frames
+            for packet in self._stream.encode(frame):
+                self._container.mux(packet)
+        else:
+            self._cv.write(frame_bgr)
+        self.frames += 1
+
+    def close(self) -> None:
+        if self._stream is not None:
+            for packet in self._stream.encode():  # flush the encoder's delayed frames
+                self._container.mux(packet)
+            self._stream = None
+        if self._container is not None:
+            self._container.close()
+            self._container = None
+        if self._cv is not None:
+            self._cv.release()
+            self._cv = None
+
+    def __enter__(self) -> VideoWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _h264_available() -> bool:
+    if av is None:
+        return False
+    try:
+        av.codec.Codec("libx264", "w")
+    except Exception:  # noqa: BLE001 - PyAV raises its own error types per version
+        return False
+    return True

@@ -365,6 +365,15 @@ def test_review_cli(workspace):
     assert page.is_file() and str(page.name) in result.output
     margin = report.format_margin_mm(float(workspace["landings"].iloc[1]["margin_m"]))
     assert margin in page.read_text()
+    # the review page plays its landing from the match's replay video when there is one
+    player = '<video class="landing-replay"'
+    assert not match.report_path(report.REPLAY_FILE).exists() and player not in page.read_text()
+    match.report_path(report.REPLAY_FILE).touch()
+    try:
+        assert runner.invoke(app, ["review", str(match.path), "--rally", "2"]).exit_code == 0
+        assert page.read_text().count(player) == 1
+    finally:
+        match.report_path(report.REPLAY_FILE).unlink()
     bad = runner.invoke(app, ["review", str(match.path), "--rally", "9"])
     assert bad.exit_code == 2 and "no rally 9" in bad.output
 
@@ -440,11 +449,18 @@ def test_page_opens_in_chromium_with_every_image_decoded(tmp_path, workspace, ca
     assert "9.9.9-test" in text and "0.42 px" in text and "frames with a 3D point" in text
     assert not re.search(r'(src|href)="(https?:)?//', text)  # nothing external
     _check_replay(report_dir / report.REPLAY_FILE, w)
+    _check_landing_replays(text, w["landings"])
 
     dom = _open_in_chromium(page, tmp_path / "profile", "--dump-dom")
     assert dom.returncode == 0, dom.stderr[-2000:]
     assert _image_state(dom.stdout) == f"ok {text.count('<img ')}"
     assert _console_messages(dom.stderr) == []
+    # the browser decodes the replay (it could not play the MPEG-4 part 2 one: error 4)
+    state = re.search(r'<body[^>]*data-replay="([^"]*)"', dom.stdout)
+    assert state is not None, "the page has no replay video"
+    w_px, h_px = w["cams"]["left"].image_size
+    assert re.fullmatch(rf"(metadata|loaded) {w_px}x{h_px} {w['n_frames'] / FPS:.2f} s",
+                        state.group(1)), state.group(1)
     shot = report_dir / "screenshot.png"
     snap = _open_in_chromium(page, tmp_path / "profile2", f"--screenshot={shot}",
                              "--window-size=1280,2000")
@@ -466,6 +482,19 @@ def test_chromium_check_catches_a_broken_page(tmp_path):
     dom = _open_in_chromium(bad, tmp_path / "profile", "--dump-dom")
     assert _image_state(dom.stdout) == "broken 1 of 2"
     assert any("undefinedFunction" in m for m in _console_messages(dom.stderr))
+
+
+def _check_landing_replays(text: str, landings: pd.DataFrame):
+    """Each landed rally's section plays the replay's stretch around its contact, slowed."""
+    stretches = re.findall(r'<video class="landing-replay"[^>]*data-rate="([^"]+)"[^>]*'
+                           r'src="replay_left\.mp4#t=([0-9.]+),([0-9.]+)"', text)
+    contacts = landings["time_s"].dropna().to_numpy(float)
+    assert len(stretches) == len(contacts) > 0
+    cfg = report.ReportConfig()
+    for (rate, start, end), t in zip(stretches, contacts, strict=True):
+        assert float(rate) == cfg.replay_slow_rate
+        assert float(start) == pytest.approx(max(t - cfg.replay_before_s, 0.0), abs=1e-3)
+        assert float(end) == pytest.approx(t + cfg.replay_after_s, abs=1e-3)
 
 
 def _check_replay(path: Path, w):

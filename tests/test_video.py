@@ -8,8 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
+from hawkeye import video
 from hawkeye.errors import InputError
-from hawkeye.video import StereoReader, decode_only_rate, open_video
+from hawkeye.video import StereoReader, VideoWriter, decode_only_rate, open_video
 
 W, H, FPS = 160, 96, 30.0
 
@@ -192,3 +193,31 @@ def test_one_decoding_thread_gives_the_same_frames(tmp_path):
     single = [f for _, f in open_video(path, decode_threads=1)]
     assert len(single) == len(default) == 40
     assert all(np.array_equal(a, b) for a, b in zip(single, default, strict=True))
+
+
+@pytest.mark.parametrize("fps", [120.0, 30000 / 1001])
+def test_video_writer_makes_h264_the_readers_decode_frame_for_frame(tmp_path, fps):
+    """VideoWriter: H.264 (what browsers play) when PyAV has libx264; every frame comes back,
+    in order, at the frame rate given (NTSC's 29.97 too), within x264's loss; an odd width or
+    height loses its last column or row (4:2:0 chroma)."""
+    path = tmp_path / "w.mp4"
+    size = (W + 1, H + 1)
+    y, x = np.mgrid[0:size[1], 0:size[0]]
+    frames = [np.dstack([(x + 4 * i) % 256, (y + 2 * i) % 256, (x + y) % 256]).astype(np.uint8)
+              for i in range(24)]
+    for k, f in enumerate(frames):  # a bright square that moves: frame order shows
+        f[10:20, 10 + 3 * k:20 + 3 * k] = 255
+    with VideoWriter(path, fps, size) as writer:
+        for f in frames:
+            writer.write(f)
+    assert writer.codec == ("h264" if video._h264_available() else "mp4v")
+    stream = open_video(path)
+    assert stream.fps == pytest.approx(fps, rel=1e-4)
+    back = [f for _, f in stream]
+    assert len(back) == len(frames)
+    even = (W + 1 - (W + 1) % 2, H + 1 - (H + 1) % 2) if writer.codec == "h264" else size
+    for k, (got, sent) in enumerate(zip(back, frames, strict=True)):
+        assert got.shape == (even[1], even[0], 3)
+        err = np.abs(got.astype(int) - sent[:even[1], :even[0]]).mean()
+        assert err < 6.0, f"frame {k}: mean error {err:.1f} levels"
+        assert got[15, 15 + 3 * k].min() > 200  # the square where frame k put it
