@@ -410,7 +410,9 @@ def decode_only_rate(left: str | Path, right: str | Path, max_frames: int = 600,
 # --- writing ------------------------------------------------------------------------------
 
 H264_CRF = 23  # x264's constant-quality scale (0 lossless .. 51): its default, visually clean
-H264_PRESET = "ultrafast"  # about 3x x264's "medium" speed for ~10 % more bits
+# 600 frames of the 720p demo (2 busy cores): ultrafast 156 fps, 1.9 MB; veryfast 68 fps,
+# 1.2 MB; OpenCV's mp4v 237 fps, 6.8 MB. The replay is a by-product: speed first.
+H264_PRESET = "ultrafast"
 
 
 class VideoWriter:
