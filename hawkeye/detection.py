@@ -25,8 +25,9 @@ whole image is needed, on an 8-bit grey image at a working resolution (``downsca
    brightness. Blobs far bigger, wider or longer than a (motion-blurred) shuttle at that
    position are players and are rejected; a candidate must also stand
    ``min_contrast_sigma`` above the local noise (hysteresis).
-5. Selective background update (Wren et al. 1997 running average, masked): background
-   pixels follow the frame (lighting drift); pixels of objects only at a very slow rate,
+5. Selective background update (Wren et al. 1997 running average, masked) of the frame
+   divided by its gain (the background keeps one lighting level; the gain carries flicker
+   and drift): background pixels follow it; pixels of objects only at a very slow rate,
    so a player standing still does not burn in; small blobs that stay put (a shuttle
    lying on the floor) are blended into the background after ``absorb_still_s``; big blobs
    whose rim has edges in the background but not in the frame are ghosts (something that
@@ -114,6 +115,7 @@ class DetectorConfig:
     ghost_check_s: float = 0.25  # how often big blobs are tested for being ghosts
     ghost_edge_ratio: float = 0.9  # ghost if the frame's edges on its rim < this x the bg's
     gain_limits: tuple[float, float] = (0.5, 2.0)
+    gain_rescale_frac: float = 0.05  # rescale the background when the mean gain moves this far
 
 
 # --- expected shuttle size from the calibration ---------------------------------------
@@ -738,6 +740,7 @@ class ShuttleDetector:
         self.frames_seen = 0
         self.sigma = float("nan")  # tracked global noise sigma, grey levels (working res)
         self.gain = 1.0
+        self.level = 1.0  # running mean of the gain (see _track_level)
         self.bg: np.ndarray | None = None
         self.still: list[_StillBlob] = []
         # seconds spent in each part of detect() (difference and threshold; opening and
@@ -1007,23 +1010,53 @@ class ShuttleDetector:
 
     def _update(self, gray: np.ndarray, diff: np.ndarray, busy: np.ndarray) -> None:
         """Selective running average: background pixels at ``bg_time_constant_s``; pixels
-        of objects only at ``fg_time_constant_s`` (a still player stays out)."""
+        of objects only at ``fg_time_constant_s`` (a still player stays out).
+
+        The background learns the frame divided by its gain: it holds the scene at one
+        lighting level, and the gain carries the flicker and the drift. (Learning the raw
+        frame, a region an object kept from learning stayed at the level of the frame it
+        was last learnt in; under a 20 % flicker the whole region then differed from every
+        later frame, became one big foreground blob, and so was never learnt again.)"""
         c = self.config
         self.update_mask = cv2.bitwise_not(busy)
+        self._track_level()
+        every = self.slow_every
+        fast = self.frames_seen % self.BG_UPDATE_EVERY == 0
+        slow = self.frames_seen % every == 0
+        if not (fast or slow):
+            return
+        level = self._in_background_units(gray)
         # every other frame at twice the weight: the same time constant (a small fraction
         # of bg_time_constant_s apart) for half the float work
-        if self.frames_seen % self.BG_UPDATE_EVERY == 0:
-            cv2.accumulateWeighted(gray, self.bg,
+        if fast:
+            cv2.accumulateWeighted(level, self.bg,
                                    self._alpha(c.bg_time_constant_s, self.BG_UPDATE_EVERY),
                                    mask=self.update_mask)
-        every = self.slow_every
-        if self.frames_seen % every == 0:
-            cv2.accumulateWeighted(gray, self.bg, self._alpha(c.fg_time_constant_s, every),
+        if slow:
+            cv2.accumulateWeighted(level, self.bg, self._alpha(c.fg_time_constant_s, every),
                                    mask=busy)
             # mean squared difference: rare large spikes (compression) weigh in
             cv2.accumulateWeighted(cv2.multiply(diff, diff, dtype=cv2.CV_32F), self.noise,
                                    self._alpha(c.noise_time_constant_s, every),
                                    mask=self.update_mask)
+
+    def _in_background_units(self, gray: np.ndarray) -> np.ndarray:
+        """The frame at the background's lighting level (frame / gain; float32)."""
+        if self.gain == 1.0:
+            return gray
+        return cv2.multiply(gray, 1.0 / self.gain, dtype=cv2.CV_32F)
+
+    def _track_level(self) -> None:
+        """Keep the background near the scene's mean lighting: when the gain's running
+        mean (over ``bg_time_constant_s``) drifts more than ``gain_rescale_frac`` from 1,
+        the whole background is rescaled by it (every pixel alike, objects' too), so the
+        gain stays near 1 and inside ``gain_limits`` however far the lights drift."""
+        c = self.config
+        self.level += self._alpha(c.bg_time_constant_s) * (self.gain - self.level)
+        if abs(self.level - 1.0) > c.gain_rescale_frac:
+            cv2.multiply(self.bg, self.level, dst=self.bg)
+            self.gain /= self.level
+            self.level = 1.0
 
     def _absorb_still(self, gray: np.ndarray, blobs: list[_Blob]) -> None:
         """Blend small blobs that stayed put ``absorb_still_s`` (a shuttle lying on the
@@ -1049,7 +1082,7 @@ class ShuttleDetector:
             elif anchor.frames + 1 >= self.absorb_frames:
                 x0, y0, x1, y1 = b.box
                 x0, y0, x1, y1 = max(x0 - 2, 0), max(y0 - 2, 0), min(x1 + 2, wid), min(y1 + 2, hgt)
-                self.bg[y0:y1, x0:x1] = gray[y0:y1, x0:x1]
+                self.bg[y0:y1, x0:x1] = gray[y0:y1, x0:x1] / self.gain
             else:
                 self.still.append(_StillBlob(anchor.u, anchor.v, b.box, anchor.frames + 1))
 
@@ -1073,7 +1106,7 @@ class ShuttleDetector:
             bg_edges = _gradient(self.bg[y0:y1, x0:x1] * self.gain)[rim].mean()
             if frame_edges < self.config.ghost_edge_ratio * bg_edges:
                 region = cv2.dilate(own, np.ones((5, 5), np.uint8)) > 0
-                self.bg[y0:y1, x0:x1][region] = gray[y0:y1, x0:x1][region]
+                self.bg[y0:y1, x0:x1][region] = gray[y0:y1, x0:x1][region] / self.gain
 
 
 # --- the MOG2 baseline -------------------------------------------------------------------

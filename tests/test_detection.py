@@ -218,6 +218,32 @@ def test_flicker_and_lighting_drift_give_no_false_detections():
     assert total / 240 < 0.05
 
 
+def test_under_strong_flicker_a_place_a_player_left_is_background_again():
+    """A player stands (swaying) at one place for 1.5 s under a 20 % flicker, then walks
+    off. The background learns the frame divided by its gain, so the place he left matches
+    the floor at every flicker phase and a shuttle crossing it is found. (Learning the raw
+    frame, the place kept the lighting of the frames before he came, differed from every
+    later frame by up to 20 %, became one foreground blob with him, and took him into the
+    background: 45 grey levels off the floor, 103 of 120 shuttle frames found.)"""
+    rng = np.random.default_rng(9)
+    scene = Scene(rng, flicker=0.2)
+    det = ShuttleDetector(None, FPS, CONFIG)
+    stood = (100, 90)
+    place = (slice(62, 118), slice(90, 111))
+    hits = 0
+    for i in range(1, 400):  # (frame 1: a bright phase)
+        x = 300 if i < 5 else stood[0] + 4 * np.sin(i / 6) if i < 180 else \
+            min(stood[0] + 6 * (i - 180), 280)
+        p = np.array([70.0 + 2.0 * (i % 30), 80.0])  # through the place, from frame 280
+        shuttle = (p, (2.0, 0.0)) if i >= 280 else None
+        out = det.detect(scene.render(i, shuttle=shuttle, player=(x, stood[1])), i)
+        hits += shuttle is not None and nearest(out, p)[0] < 2.0
+    flicker = 1.0 + scene.flicker * np.sin(2 * np.pi * 0.37 * 399)
+    off = np.abs(det.bg[place] * det.gain - scene.floor[place] * flicker).mean()
+    assert off < 3 * NOISE_SIGMA
+    assert hits >= 114
+
+
 def test_threshold_follows_the_noise():
     for sigma in (1.5, 6.0):
         rng = np.random.default_rng(8)
