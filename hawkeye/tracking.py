@@ -334,6 +334,20 @@ def sighting_cov(dir_unit: np.ndarray, across_sigma_m: np.ndarray, along_sigma_m
     return across * (np.eye(3) - dd) + along_sigma_m**2 * dd
 
 
+def _sighting_d2(p: np.ndarray, P: np.ndarray, rays: Rays, k: np.ndarray,
+                 cfg: TrackerConfig) -> tuple[np.ndarray, ...]:
+    """Rays k (M,) as sightings of a prediction p (3,), P (3, 3): each ray's point nearest
+    p, z (M, 3), its covariance (long along the ray, mono_along_sigma_m) and measurement
+    covariance R (M, 3, 3), and the squared Mahalanobis distance d2 (M,). Returns
+    (d2, z, cov, R)."""
+    d = rays.dir_unit[k]
+    r = np.einsum("ij,ij->i", p - rays.origin_m[k], d)
+    z = rays.origin_m[k] + r[:, None] * d
+    cov = sighting_cov(d, rays.sigma_rad[k] * r, cfg.mono_along_sigma_m)
+    R = measurement_cov(cov, cfg)
+    return _mahalanobis2(z - p, P[None] + R), z, cov, R
+
+
 @functools.lru_cache(maxsize=64)
 def _model_with_terminal_speed(cfg: TrackerConfig, terminal_speed_mps: float) -> np.ndarray:
     """:func:`_model` of cfg with another terminal speed (m/s)."""
@@ -988,11 +1002,7 @@ class ShuttleTracker:
         if not ok.any():
             return -1
         k_ok = np.flatnonzero(ok)
-        d, r = rays.dir_unit[k_ok], depth[k_ok]
-        z = rays.origin_m[k_ok] + r[:, None] * d
-        cov = sighting_cov(d, rays.sigma_rad[k_ok] * r, cfg.mono_along_sigma_m)
-        R = measurement_cov(cov, cfg)
-        d2 = _mahalanobis2(z - p, P[None] + R)
+        d2, z, cov, R = _sighting_d2(p, P, rays, k_ok, cfg)
         best = int(np.argmin(d2))
         if not d2[best] <= cfg.mono_gate_chi2:
             return -1
@@ -1114,10 +1124,51 @@ class ShuttleTracker:
                               & (chains.last_frames() == frame))
         for c in done[:5]:  # _grow_chains sorted them best first
             chain = chains.chain(c)
-            if self._fits_one_flight(chain):
+            if self._fits_one_flight(chain) and not self._mispaired_continuation(chain):
                 self._chains = self._no_chains()
                 return chain
         return None
+
+    def _mispaired_continuation(self, chain: list[int]) -> bool:
+        """The chain is a coasting track's own flight, seen by one camera and paired in the
+        other with something that stays put there (a spot on the player whose blob the
+        shuttle's merged with): in one camera its every pixel's ray passes that track's
+        prediction for its frame within mono_gate_chi2 (2 dof, as a sighting), and in the
+        other its pixels stay within min_image_motion_each_px. Started, such a chain is a
+        flight along the first camera's rays at the wrong depth, taken for a hit that ends
+        the true flight; left alone, the coasting track is carried on by its sightings."""
+        coasting = [s for s in self.tracks if s.rows[-1].point < 0]
+        if not coasting:
+            return False
+        frames = [self._store[i][0] for i in chain]
+        uv = np.array([[self._store[i][3], self._store[i][4]] for i in chain])  # (K, 2, 2)
+        rays_at = dict(self._rays)
+        for cam in (0, 1):
+            still = uv[:, 1 - cam]
+            if not (np.isfinite(still).all() and np.hypot(*np.ptp(still, axis=0))
+                    < self.cfg.min_image_motion_each_px):
+                continue
+            if any(self._follows(seg, frames, uv[:, cam], cam, rays_at) for seg in coasting):
+                return True
+        return False
+
+    def _follows(self, seg: _Segment, frames: list[int], uv: np.ndarray, cam: int,
+                 rays_at: dict) -> bool:
+        """Camera cam's pixels uv (K, 2) of frames (K,) are sightings of seg's predicted
+        flight (its rows hold the prediction of every frame it has coasted through)."""
+        first = seg.rows[0].frame
+        for frame, pixel in zip(frames, uv, strict=True):
+            k = frame - first
+            rays = rays_at.get(frame)
+            if not (0 <= k < len(seg.rows)) or rays is None:
+                return False
+            mine = np.flatnonzero((rays.camera == cam)
+                                  & (np.abs(rays.uv_px - pixel).max(axis=1) < 1e-6))
+            row = seg.rows[k]
+            if not len(mine) or not (_sighting_d2(row.x[:3], row.P[:3, :3], rays, mine,
+                                                  self.cfg)[0].min() <= self.cfg.mono_gate_chi2):
+                return False
+        return True
 
     def _fits_one_flight(self, chain: list[int]) -> bool:
         """The chain's points lie on one drag flight (least squares, terminal speed free among

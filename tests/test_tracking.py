@@ -565,6 +565,74 @@ def test_sightings_do_not_carry_on_a_flight_that_was_hit():
     assert set(frames_b[4:].tolist()) <= set(tr.frame[mine & tr.measured].tolist())
 
 
+def _merged_in_one_camera(seed, merged_frames=24):
+    """A flight onto the far court that both cameras see, but for its last merged_frames
+    frames but two the right camera's blob of it merges with a player: there,
+    right, only a fixed spot on the player where the shuttle went in, which the stereo
+    matcher pairs with the left camera's shuttle (a point on the left ray at the wrong
+    depth). Returns what the tracker gets and the flight's contact point."""
+    rng = np.random.default_rng(seed)
+    cams = make_rig("wide", (1280, 720), rng)
+    fps, noise_px = 120.0, 0.3
+    p0 = np.array([rng.uniform(-1, 1), -4.0, 2.2])
+    v0 = np.array([rng.uniform(-2, 2), rng.uniform(15, 19), rng.uniform(4, 8)])
+    _, _, _, t_land = flight.integrate_until_floor(p0, v0)
+    frames = np.arange(int(t_land * fps))
+    cork, vel = flight.integrate(p0, v0, frames / fps)
+    truth = cork - flight.blob_offset_m() * vel / np.linalg.norm(vel, axis=1, keepdims=True)
+    start = frames[-1] - 2 - merged_frames
+    merged = (frames >= start) & (frames < start + merged_frames)
+    uv = {k: c.project(truth) + rng.normal(0, noise_px, (len(frames), 2))
+          for k, c in cams.items()}
+    spot = uv["right"][start - 1] + [-1.5, 0.5]  # where the blob went into the player
+    uv_spot = spot + rng.normal(0, noise_px, (merged.sum(), 2))
+    dets = {}
+    for name, cam in cams.items():
+        seen = ~merged if name == "right" else np.ones(len(frames), bool)
+        area = np.pi / 4 * (0.08 * cam.f_px / cam.depth_m(truth)) ** 2
+        f, xy, a = frames[seen], uv[name][seen], area[seen]
+        if name == "right":
+            f, xy, a = np.r_[f, frames[merged]], np.vstack([xy, uv_spot]), np.r_[a, area[merged]]
+        o = np.argsort(f, kind="stable")
+        dets[name] = Detections(f[o], xy[o], a[o], np.ones(len(f)), np.zeros(len(f)),
+                                np.full(len(f), 30.0))
+    pts = stereo.match_frames(cams, dets["left"], dets["right"])
+    # the pairs of the left shuttle with the spot (the matcher's epipolar gate is what a
+    # real rig's calibration allows; here they are made outright)
+    xyz0 = stereo.triangulate_linear(cams, uv["left"][merged], uv_spot)
+    xyz, cov, reproj = stereo.refine_points(cams, uv["left"][merged], uv_spot, xyz0)
+    wrong = Points3D(frames[merged], xyz, cov, uv["left"][merged], uv_spot, reproj)
+    pts = Points3D.concat([pts.select(~np.isin(pts.frame, frames[merged])), wrong])
+    pts = pts.select(np.argsort(pts.frame, kind="stable"))
+    rays = stereo.detection_rays(cams, dets["left"], dets["right"])
+    contact_xy = flight.integrate(p0, v0, [t_land])[0][0, :2]
+    return SimpleNamespace(pts=pts, rays=rays, fps=fps, n=len(frames) + 10, wrong=wrong,
+                           truth=truth, frames=frames, merged=merged, contact_xy=contact_xy)
+
+
+@pytest.mark.parametrize("seed", [60, 61, 62])
+def test_a_shuttle_merged_with_a_player_in_one_camera_is_no_hit(seed):
+    """The left shuttle paired with a fixed spot in the right image runs along the left
+    camera's rays at the wrong depth (0.5-0.7 m off at the end), like a new flight off the
+    player. It is the old flight seen by one camera (its left pixels are that flight's
+    sightings) paired with something that stays put: no new track; the left camera's
+    sightings carry the flight on to the floor and the landing is called where it is.
+    (Started, the wrong track blocked the sightings: no landing, "lost", on 8 of 8 seeds;
+    the 2026-12-15 sweep's 30 % drift match called a landing 0.8 m off this way.)"""
+    m = _merged_in_one_camera(seed)
+    assert np.linalg.norm(m.wrong.xyz_m - m.truth[m.merged], axis=1).max() > 0.5
+    res = tracking.track_points(m.pts, m.fps, m.n, rays=m.rays)
+    assert len(res.shots) == 1  # one flight, no hit
+    tr = res.track
+    during = np.isin(tr.frame, m.frames[m.merged])
+    assert during.sum() >= 0.9 * m.merged.sum()
+    assert np.linalg.norm(tr.xyz_m[during] - m.truth[tr.frame[during]], axis=1).max() < 0.2
+    call = line_calls.judge_match(res.track, res.shots, "singles", m.fps).landings.iloc[-1]
+    assert call.status == "landed"
+    # the sightings' depth comes from the flight: the contact within a centimetre
+    assert np.hypot(*(np.array([call.x_m, call.y_m]) - m.contact_xy)) < 0.01
+
+
 def test_a_fixed_thing_whose_depth_wanders_is_not_a_flight(monkeypatch):
     """The net tape seen by a binocular rig: its pixels stay put in the left image and
     drift 6 px in the right one (a changing disparity, as a flickering edge gives), so
