@@ -1610,6 +1610,7 @@ def _select_flights(segments: list[_Segment], store: dict, fps: float,
     kept.sort(key=lambda s: s.rows[0].frame)
     solid = {id(s) for s in kept if _solid(s, store, fps, cfg)}  # judged once, kept after
     flights = _absorb_flight_starts(kept, solid, store, fps, cfg)
+    flights = _absorb_flight_ends(flights, solid, store, fps, cfg)
     return _drop_lone_glimpses(flights, solid, store, fps, cfg), stills
 
 
@@ -1636,6 +1637,52 @@ def _absorb_flight_starts(flights: list[_Segment], solid: set[int], store: dict,
         nxt.rows[:0] = [r for r in seg.rows if first <= r.frame < nxt.rows[0].frame]
         nxt.n_measured = sum(r.point >= 0 for r in nxt.rows)
     return out
+
+
+def _absorb_flight_ends(flights: list[_Segment], solid: set[int], store: dict, fps: float,
+                        cfg: TrackerConfig) -> list[_Segment]:
+    """A glimpse (too short to stand alone) that starts within max_coast_s after a solid
+    flight's last point, and whose points from its first few on lie on one drag flight
+    with that flight's last flight_check_s, is that flight's end (its first points left
+    out): on a short baseline the shuttle passing a player pairs, for a few frames, with
+    something at a depth a metre off; the track takes them, is lost, and a new track starts
+    from them and finds the shuttle again (the landing bench's binocular rally lost that
+    way 1.47 m up, once the background learnt the frame over its gain)."""
+    out: list[_Segment] = []
+    for seg in flights:
+        start = seg.rows[0].frame
+        before = [o for o in out if id(o) in solid
+                  and 0 < start - _last_triangulated(o).frame <= cfg.max_coast_s * fps]
+        prev = max(before, key=lambda o: o.rows[-1].frame, default=None)
+        first = None if prev is None or id(seg) in solid else _end_of(prev, seg, store, fps,
+                                                                       cfg)
+        if first is None:
+            out.append(seg)
+            continue
+        prev.rows += [r for r in seg.rows if r.frame >= first and r.frame > prev.rows[-1].frame]
+        prev.n_measured = sum(r.point >= 0 for r in prev.rows)
+    return out
+
+
+def _end_of(flight_seg: _Segment, glimpse: _Segment, store: dict, fps: float,
+            cfg: TrackerConfig, max_skipped: int = 6) -> int | None:
+    """The frame from which the glimpse's triangulated points (over flight_check_s) and the
+    flight's last flight_check_s lie on one drag flight (up to max_skipped of the glimpse's
+    first points left out), or None."""
+    tf, xf, cf = _measured(flight_seg.rows, store, sightings=False)
+    tg, xg, cg = _measured(glimpse.rows, store, sightings=False)
+    span = cfg.flight_check_s * fps
+    near = tf >= tf[-1] - span
+    if near.sum() < cfg.init_frames:
+        return None
+    state0 = next(r.x for r in flight_seg.rows if r.frame == int(tf[near][0]))
+    for k0 in range(min(max_skipped + 1, len(tg) - cfg.init_frames + 1)):
+        part = (tg >= tg[k0]) & (tg <= tg[k0] + span)
+        t = np.concatenate([tf[near], tg[part]])
+        if _one_flight(t, np.concatenate([xf[near], xg[part]]),
+                       np.concatenate([cf[near], cg[part]]), state0, fps, cfg):
+            return int(tg[k0])
+    return None
 
 
 def _start_of(glimpse: _Segment, flight_seg: _Segment, store: dict, fps: float,

@@ -633,6 +633,48 @@ def test_a_shuttle_merged_with_a_player_in_one_camera_is_no_hit(seed):
     assert np.hypot(*(np.array([call.x_m, call.y_m]) - m.contact_xy)) < 0.01
 
 
+def _segments_of(pts, fps, first_id):
+    """The ended tracks (segments) and point store of a tracker fed pts alone."""
+    tracker = tracking.ShuttleTracker(fps)
+    tracker._next_point = first_id  # ids apart from another tracker's
+    for f in range(int(pts.frame.min()), int(pts.frame.max()) + 1):
+        tracker.update(f, pts.select(pts.frame == f))
+    for seg in list(tracker.tracks):
+        tracker._end(seg, "lost")
+    return tracker.segments, tracker._store
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_flight_found_again_after_points_at_a_wrong_depth_is_one_flight(seed):
+    """Short baseline, the last 0.28 s of a flight: for 5 frames the shuttle pairs with
+    something 1.4 m further along the line of sight (passing a player); the track is lost
+    there, and a new one starts from those points and finds the shuttle again, falling at
+    5 m/s to the floor (too slow and straight to stand alone as a flight). Its points after
+    the wrong ones are the first flight's end: one flight to the floor (before, the rest
+    was dropped as a glimpse, or kept as a second flight: a hit that never was)."""
+    rng = np.random.default_rng(seed)
+    fps, camera = 120.0, np.array([0.0, -16.0, 1.5])
+    p0, v0 = np.array([-2.0, -4.0, 1.0]), np.array([-1.0, 13.0, 9.0])
+    frames = np.arange(int(flight.integrate_until_floor(p0, v0)[3] * fps))
+    pos, _ = flight.integrate(p0, v0, frames / fps)
+    lost = len(frames) - 34
+    pts = _line_of_sight_points(frames, pos, rng, camera, 0.08)
+    los = pos - camera
+    los /= np.linalg.norm(los, axis=1, keepdims=True)
+    wrong = (frames > lost) & (frames <= lost + 5)
+    xyz = pts.xyz_m.copy()
+    xyz[wrong] += 1.4 * los[wrong]
+    pts = Points3D(pts.frame, xyz, pts.cov_m2, pts.uv_left, pts.uv_right, pts.reproj_px)
+    # the track lost there, and the new one (what the landing bench's binocular rig gave)
+    first, store_a = _segments_of(pts.select(frames <= lost), fps, 0)
+    again, store_b = _segments_of(pts.select(frames > lost), fps, 10**6)
+    store, cfg = {**store_a, **store_b}, tracking.TrackerConfig()
+    assert len(first) == 1 and not any(tracking._solid(s, store, fps, cfg) for s in again)
+    flights, _ = tracking._select_flights(first + again, store, fps, cfg)
+    assert len(flights) == 1
+    assert flights[0].rows[0].frame == 0 and flights[0].rows[-1].frame == frames[-1]
+
+
 def test_a_fixed_thing_whose_depth_wanders_is_not_a_flight(monkeypatch):
     """The net tape seen by a binocular rig: its pixels stay put in the left image and
     drift 6 px in the right one (a changing disparity, as a flickering edge gives), so
