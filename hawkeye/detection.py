@@ -116,6 +116,17 @@ class DetectorConfig:
     ghost_edge_ratio: float = 0.9  # ghost if the frame's edges on its rim < this x the bg's
     gain_limits: tuple[float, float] = (0.5, 2.0)
     gain_rescale_frac: float = 0.05  # rescale the background when the mean gain moves this far
+    # camera movement (CameraWatch): the background every check_s against the first one,
+    # reference_s in, on a copy this many pixels wide; a shift of at least compensate_px
+    # (full-resolution px) found twice in a row is taken out of the detections' pixels
+    # (when the correlation peak's response reaches min_response). On 12 simulated
+    # cameras that did not move (720p and 1080p, 2 and 4 players, flicker, drift) the
+    # checks found at most 0.36 px at 640 px wide (1.04 px at 320).
+    watch_check_s: float = 0.5
+    watch_reference_s: float = 1.0
+    watch_width_px: int = 640
+    watch_compensate_px: float = 1.0
+    watch_min_response: float = 0.2
 
 
 # --- expected shuttle size from the calibration ---------------------------------------
@@ -680,13 +691,18 @@ def _to_full(uv_work: np.ndarray, downscale: int) -> np.ndarray:
     return (uv_work + 0.5) * downscale - 0.5
 
 
-def _detections(blobs: list[_Blob], frame_index: int, downscale: int) -> Detections:
+def _detections(blobs: list[_Blob], frame_index: int, downscale: int,
+                shift_px: np.ndarray | None = None) -> Detections:
+    """The blobs as Detections in full-resolution raw pixels, less the camera's measured
+    shift (``shift_px`` (2,); see CameraWatch)."""
     if not blobs:
         return Detections.empty()
-    uv = np.array([[b.u, b.v] for b in blobs], float)
+    uv = _to_full(np.array([[b.u, b.v] for b in blobs], float), downscale)
+    if shift_px is not None and shift_px.any():
+        uv -= shift_px
     return Detections(
         frame=np.full(len(blobs), frame_index, int),
-        uv_px=_to_full(uv, downscale),
+        uv_px=uv,
         area_px=np.array([b.area for b in blobs]) * downscale**2,
         elongation=np.array([b.elongation for b in blobs]),
         angle_rad=np.array([b.angle for b in blobs]),
@@ -697,6 +713,68 @@ def _detections(blobs: list[_Blob], frame_index: int, downscale: int) -> Detecti
 def to_gray(frame: np.ndarray, downscale: int = 1) -> np.ndarray:
     """BGR (or already grey) uint8 frame -> grey uint8 at 1/downscale (area averaging)."""
     return reduce_grey(frame, downscale)
+
+
+# --- camera movement -----------------------------------------------------------------------
+
+
+class CameraWatch:
+    """Did the camera move since the start (a knock on the stand, a head that slipped)?
+
+    Every ``watch_check_s`` the detector's background model (the scene without its moving
+    players) is compared with the first settled one, ``watch_reference_s`` into the video,
+    by phase correlation (Kuglin & Hines 1975; ``cv2.phaseCorrelate``, Hanning window,
+    sub-pixel peak) on a copy ``watch_width_px`` wide. A small pan or tilt moves the whole
+    image by nearly one shift, so the calibration holds again once the detections' pixels
+    are shifted back: ``shift_px`` (2,), full-resolution px, the latest shift of at least
+    ``watch_compensate_px`` found twice in a row (:meth:`_decide`), or zero.
+    ``seen`` lists every check: (frame, dx_px, dy_px, response, and the shift applied from
+    then on, x and y). The shift lags a move by up to two checks and the background's
+    settling (``bg_time_constant_s``)."""
+
+    def __init__(self, work_size: tuple[int, int], full_size: tuple[int, int], fps: float,
+                 config: DetectorConfig) -> None:
+        ww, wh = work_size
+        w = int(min(config.watch_width_px, ww))
+        self.size = (w, max(int(round(w * wh / ww)), 8))
+        self.scale = np.array([full_size[0] / self.size[0], full_size[1] / self.size[1]])
+        self.every = max(int(round(config.watch_check_s * fps)), 1)
+        self.reference_at = max(int(round(config.watch_reference_s * fps)), 1)
+        self.config = config
+        self.reference: np.ndarray | None = None
+        self.window = cv2.createHanningWindow(self.size, cv2.CV_32F)
+        self.shift_px = np.zeros(2)
+        self.seen: list[tuple[int, float, float, float]] = []
+
+    def look(self, background: np.ndarray, frame_index: int, frames_seen: int) -> None:
+        """Check the background of frame ``frame_index`` (the detector's frames_seen-th)."""
+        if frames_seen < self.reference_at or (frames_seen - self.reference_at) % self.every:
+            return
+        small = cv2.resize(background, self.size, interpolation=cv2.INTER_AREA)
+        if self.reference is None:
+            self.reference = small
+            return
+        (dx, dy), response = cv2.phaseCorrelate(self.reference, small, self.window)
+        shift = np.array([dx, dy]) * self.scale
+        self.seen.append((int(frame_index), float(shift[0]), float(shift[1]), float(response)))
+        self._decide()
+        self.seen[-1] += (float(self.shift_px[0]), float(self.shift_px[1]))
+
+    def _decide(self) -> None:
+        """Compensate when two checks in a row find the same shift of at least
+        watch_compensate_px (within half of it), stop when two find none; else keep what
+        is applied. A single check can be off (a background still settling after a
+        player left, a flash)."""
+        c = self.config
+        good = [s[:4] for s in self.seen[-2:] if s[3] >= c.watch_min_response]
+        if len(good) < 2:
+            return
+        (_, x0, y0, _), (_, x1, y1, _) = good
+        big = [np.hypot(x0, y0) >= c.watch_compensate_px, np.hypot(x1, y1) >= c.watch_compensate_px]
+        if all(big) and np.hypot(x1 - x0, y1 - y0) <= 0.5 * c.watch_compensate_px:
+            self.shift_px = np.array([x1, y1])
+        elif not any(big):
+            self.shift_px = np.zeros(2)
 
 
 # --- the detector ------------------------------------------------------------------------
@@ -743,6 +821,7 @@ class ShuttleDetector:
         self.level = 1.0  # running mean of the gain (see _track_level)
         self.bg: np.ndarray | None = None
         self.still: list[_StillBlob] = []
+        self.watch: CameraWatch | None = None  # made with the background (first frame)
         # seconds spent in each part of detect() (difference and threshold; opening and
         # components; candidates; background update), for the speed benchmark
         self.timings: dict[str, float] = {}
@@ -780,6 +859,7 @@ class ShuttleDetector:
         self.ratios = np.empty(len(range(step // 2, h, step)) * len(range(step // 2, w, step)),
                                np.float32)
         self.threshold = None
+        self.watch = CameraWatch((w, h), full_size, self.fps, c)
 
     def _setup_opening(self, w: int, h: int) -> None:
         """Per-region opening kernels (working px) from the smallest expected size."""
@@ -861,9 +941,11 @@ class ShuttleDetector:
         if big and self.frames_seen % self.ghost_every == 0:
             self._absorb_ghosts(gray, fg, labels, stats, big)
         clear_labels(labels, stats)
+        self.watch.look(self.bg, frame_index, self.frames_seen)
         add_time(self.timings, "background update", t0)
         blobs.sort(key=lambda b: -b.brightness)
-        return _detections(blobs[: self.config.max_candidates], frame_index, self.d)
+        return _detections(blobs[: self.config.max_candidates], frame_index, self.d,
+                           self.watch.shift_px)
 
     def _is_reduced(self, frame: np.ndarray) -> bool:
         """A grey frame already at the working resolution of the calibrated size."""

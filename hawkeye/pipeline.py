@@ -74,6 +74,27 @@ class MatchResult:
     # (video file name, frames) of a stream that runs on past the other's end (by the
     # containers' frame counts): those frames have no partner and were not processed
     unpaired_tail: tuple[str, int] | None = None
+    # camera -> its movement since the start (see camera_movement), where it moved at all
+    camera_movement: dict = field(default_factory=dict)
+
+
+def camera_movement(ends: dict, fps: float) -> dict:
+    """Per camera that moved (its ``detection.CameraWatch`` shifted its detections back):
+    the largest shift applied (px), the frame and time it was first applied, and the text
+    for the summary. ``ends``: camera -> workers.WorkerEnd."""
+    moved = {}
+    for name, end in ends.items():
+        seen = np.array(end.camera_shifts, float).reshape(-1, 6)
+        applied = np.hypot(seen[:, 4], seen[:, 5])
+        on = np.flatnonzero(applied > 0)
+        if not len(on):
+            continue
+        frame = int(seen[on[0], 0])
+        moved[name] = {"max_px": float(applied.max()), "frame": frame, "time_s": frame / fps,
+                       "text": f"the {name} camera moved {applied[on[0]]:.1f} px by"
+                               f" {frame / fps:.2f} s (at most {applied.max():.1f} px); its"
+                               " detections are shifted back from then on"}
+    return moved
 
 
 def _check_cameras(
@@ -305,6 +326,7 @@ def process_match(
     cork = stereo.cork_from_blob(cams, track.xyz_m, track.vel_mps)
     trajectory = trajectory_table(track, cork)
     frames_with_point = int(np.count_nonzero(track.measured))
+    moved = camera_movement(used.get("workers", {}), fps)
 
     with atomic_dir(match.report_dir) as tmp:
         write_csv(tmp / "trajectory.csv", trajectory)
@@ -329,6 +351,8 @@ def process_match(
                     "frames_with_point": frames_with_point,
                     "right_offset_frames": int(round(info.right_offset_frames)),
                     "stopped_early_at": stopped,
+                    "camera movement": "; ".join(m["text"] for m in moved.values())
+                    or "none found",
                 },
                 video_paths={k: match.video_path(k) for k in cams},
                 config=report.ReportConfig(replay_video=config.replay_video),
@@ -348,6 +372,7 @@ def process_match(
         call_seconds=dict(calls.call_seconds),
         worker_peak_mb={k: e.peak_rss_mb for k, e in used.get("workers", {}).items()},
         unpaired_tail=used.get("unpaired_tail"),
+        camera_movement=moved,
     )
 
 
@@ -387,6 +412,8 @@ def print_summary(result: MatchResult) -> None:
         name, frames = result.unpaired_tail
         lines.append(f"note: {name} runs {frames} frames past the end of the other stream;"
                      " they have no partner and were not processed")
+    for moved in result.camera_movement.values():
+        lines.append(f"warning: {moved['text']}")
     for row in result.landings.itertuples():
         if isinstance(row.call, str) and row.call in ("IN", "OUT"):
             lines.append(

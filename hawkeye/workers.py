@@ -66,6 +66,9 @@ class WorkerEnd:
     stopped_early: bool = False
     timings: dict = field(default_factory=dict)  # seconds per stage in this worker
     peak_rss_mb: float = float("nan")  # the worker process's peak (threads: this process)
+    # the camera's movement checks (detection.CameraWatch.seen): (frame, dx_px, dy_px,
+    # response), frame numbers as the detections carry them
+    camera_shifts: list = field(default_factory=list)
 
 
 def _put(out, item, stop) -> bool:
@@ -120,6 +123,8 @@ def run_camera(job: CameraJob, out, stop, single_threaded_cv: bool = False) -> N
         end.stopped_early = stream.stopped_early
         end.timings.update({f"detect: {k}": v for k, v in detector.timings.items()})
         end.peak_rss_mb = peak_rss_mb()
+        if detector.watch is not None:
+            end.camera_shifts = list(detector.watch.seen)
         # the end is never dropped while the consumer reads on (it may be busy for seconds:
         # segmenting a long rally); after a stop it is collected while the queue drains
         if not _put(out, ("end", end), stop):

@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import shutil
 
 import pandas as pd
@@ -259,3 +260,48 @@ def test_two_cameras_of_different_sizes_make_one_rig(processed, workspace, tmp_p
         assert len(near) == 1 and near.call.iloc[0] == row.call
         # 480x270: a pixel is 3-4 cm at mid-court; the same landing within a few of them
         assert math.hypot(near.x_m.iloc[0] - row.x_m, near.y_m.iloc[0] - row.y_m) < 0.10
+
+
+def test_a_camera_knocked_mid_match_is_found_and_its_detections_shifted_back(
+        processed, workspace, tmp_path):
+    """At 3.5 s (the landing is at 6.8 s) the right camera's picture moves by (3, -2) px for
+    good: a knock on its stand. The camera watch finds the 3.6 px, the summary says so, and
+    the landing is where the steady rig puts it, within a pixel's worth (3-4 cm at
+    480x270); without the shift taken back it is further off than that."""
+    import cv2
+    import numpy as np
+
+    import hawkeye
+    from hawkeye.detection import DetectorConfig
+
+    ws, right = _copy_with_right_video(workspace, tmp_path)
+    cap = cv2.VideoCapture(str(right))
+    fps, n = cap.get(cv2.CAP_PROP_FPS), int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    frames = [cap.read()[1] for _ in range(n)]
+    cap.release()
+    knock = np.float32([[1, 0, 3.0], [0, 1, -2.0]])
+    writer = cv2.VideoWriter(str(right), cv2.VideoWriter_fourcc(*"mp4v"), fps, (480, 270))
+    for i, frame in enumerate(frames):
+        writer.write(cv2.warpAffine(frame, knock, (480, 270), borderMode=cv2.BORDER_REPLICATE)
+                     if i >= int(3.5 * fps) else frame)
+    writer.release()
+    result = runner.invoke(app, ["process", str(ws / "matches" / "sim"), "--no-replay"])
+    assert result.exit_code == 0, result.output
+    found = re.search(r"warning: the right camera moved ([0-9.]+) px by ([0-9.]+) s",
+                      result.output)
+    assert found is not None, result.output
+    assert float(found.group(1)) == pytest.approx(np.hypot(3.0, 2.0), abs=0.3)
+    assert 3.5 < float(found.group(2)) < 6.0  # two checks 0.5 s apart once it settles
+    assert "left camera moved" not in result.output
+
+    def landing(folder):
+        rows = pd.read_csv(folder / "landings.csv")
+        row = rows[rows.status == "landed"].iloc[0]
+        return np.array([row.x_m, row.y_m])
+
+    steady = landing(processed[0])
+    assert np.linalg.norm(landing(ws / "reports" / "sim") - steady) < 0.03
+    blind = hawkeye.PipelineConfig(replay_video=False, write_report=False,
+                                   detection=DetectorConfig(downscale=0, watch_compensate_px=1e9))
+    hawkeye.process_match(ws / "matches" / "sim", out=tmp_path / "blind", config=blind)
+    assert np.linalg.norm(landing(tmp_path / "blind") - steady) > 0.03
