@@ -975,12 +975,18 @@ class ShuttleTracker:
     def _hit_after(self, seg: _Segment) -> bool:
         """Another track starts within mono_max_s after seg's last point, away from where
         seg's flight would be then (outside gate_chi2): the shuttle was hit, and sightings in
-        between could belong to either flight."""
+        between could belong to either flight. A track that stays put in either camera's
+        image (within min_image_motion_each_px) is no flight off a racket but a fixed thing
+        there paired with something (in the other image, often the falling shuttle itself):
+        it says nothing about a hit."""
         cfg, last = self.cfg, seg.rows[-1]
         horizon = last.frame + cfg.mono_max_s * self.fps
         for other in self.tracks + self.segments:
             first = other.rows[0]
             if other is seg or not last.frame < first.frame <= horizon or first.point < 0:
+                continue
+            moved = _image_motion_px(other.rows, self._store)
+            if np.any(moved[np.isfinite(moved)] < cfg.min_image_motion_each_px):
                 continue
             x, P = _predicted(last.x, last.P, (first.frame - last.frame) * self.dt, cfg)
             z, R = self._measurement(first.point)

@@ -515,6 +515,34 @@ def test_a_landing_seen_by_one_camera_is_called_from_the_sightings():
         assert err < 3 * got.sigma_m + 0.003, (err, got.sigma_m)
 
 
+def test_a_fixed_thing_starting_a_track_is_no_hit_that_stops_the_sightings():
+    """While only the right camera sees the falling shuttle, something fixed (a head, a
+    post) pairs in both images and starts a track 1.5 m from the flight: it stays put in
+    both images, so it is no new flight off a racket, and the right camera's sightings
+    still carry the flight to the floor. (Taken for a hit, it stopped them: no landing.)"""
+    m = _one_camera_at_the_end(45)
+    frames = m.frames[m.hidden]
+    spot = m.truth[m.hidden][0] + np.array([1.0, 1.0, 0.5])
+    rng = np.random.default_rng(1)
+    xyz = spot + rng.normal(0, 0.005, (len(frames), 3))
+    uv = {k: np.repeat(c.project(spot[None]), len(frames), axis=0) for k, c in m.cams.items()}
+    fixed = Points3D(frames, xyz, np.repeat(0.005**2 * np.eye(3)[None], len(frames), axis=0),
+                     uv["left"], uv["right"], np.zeros(len(frames)))
+    pts = Points3D.concat([m.pts, fixed])
+    pts = pts.select(np.argsort(pts.frame, kind="stable"))
+    rows = {}
+    for name, cfg in (("rule", tracking.TrackerConfig()),
+                      ("blind", tracking.TrackerConfig(min_image_motion_each_px=0.0))):
+        res = tracking.track_points(pts, m.fps, len(m.frames) + 10, cfg, rays=m.rays)
+        rows[name] = line_calls.judge_match(res.track, res.shots, "singles",
+                                            m.fps).landings.iloc[0]
+    assert rows["blind"].status != "landed"  # the fixed thing's track taken for a hit
+    got = rows["rule"]
+    assert got.status == "landed"
+    err = np.hypot(*(np.array([got.x_m, got.y_m]) - m.contact_xy))
+    assert err < 3 * got.sigma_m + 0.003, (err, got.sigma_m)
+
+
 def test_sightings_do_not_start_or_feed_a_short_track():
     m = _one_camera_at_the_end(43)
     few = m.pts.select(m.pts.frame >= m.frames[~m.hidden][-1] - 5)  # 6 triangulated points
