@@ -484,6 +484,27 @@ def contact_cov(c: Contact, sf: _ShotFit, config: CallConfig,
     return c.cov_xy_m2 + sys_cov if np.all(np.isfinite(sys_cov)) else fallback
 
 
+def _falls_back(shot_fits: list[_ShotFit], c: Contact) -> bool:
+    """The last shot's hit was fitted below the floor, which no racket reaches: it is no
+    hit but a change of flight without one (the shuttle touching the net tape, followed
+    only from there). The shuttle then comes down from the shot before, and landing on
+    the side that shot was hit from, it did not cross the net."""
+    if len(shot_fits) < 2:
+        return False
+    last, before = _hit_point(shot_fits[-1]), _hit_point(shot_fits[-2])
+    if not (np.isfinite(last[2]) and last[2] < 0.0 and np.isfinite(before[1])):
+        return False
+    return bool(np.sign(before[1]) == np.sign(c.xy_m[1]) != 0)
+
+
+def _hit_point(sf: _ShotFit) -> np.ndarray:
+    """(3,) where the shot was hit: its fitted flight at the tracker's hit time (what the
+    shots table reports), else the tracker's hit point."""
+    if sf.fit.ok and np.isfinite(sf.hit_t):
+        return sf.fit.position(np.array([sf.hit_t]))[0]
+    return np.asarray(sf.hit_xyz, dtype=float)
+
+
 def _crossed_net(fit: FlightFit, t_contact: float, tolerance_m: float = 0.05) -> bool:
     """True unless the fitted flight shows the shuttle failing to cross the net.
 
@@ -534,6 +555,10 @@ def _landing_row(rally: int, shot_fits: list[_ShotFit], discipline: str, fps: fl
     if not _crossed_net(fit, c.t_s):
         row.update(status="net", reason="the flight does not cross over the net")
         return row, None
+    if _falls_back(shot_fits, c):
+        row.update(status="net", reason="no hit before the last flight (fitted below the"
+                   " floor): it falls on the side the shot before was hit from")
+        return row, None
     if not _near_the_data(c, config):
         row.update(status="lost", reason=f"track ends {c.last_z_m:.2f} m up, "
                                          f"{c.extrapolated_s:.2f} s before the floor")
@@ -576,11 +601,9 @@ def _shot_basics(sf: _ShotFit, land_contact: Contact | None, fps: float, frame0:
     row.update(rally=sf.rally, shot=sf.shot, model=fit.model, n_points=sf.n_points,
                serve_call="", serve_close=False, serve_extrapolated=False,
                status="ok" if fit.ok else fit.reason, rms_m=fit.rms_m)
-    hit_xyz = sf.hit_xyz
+    hit_xyz = _hit_point(sf)
     if fit.ok and np.isfinite(sf.hit_t):
-        p = fit.position(np.array([sf.hit_t]))[0]
         v = fit.velocity(np.array([sf.hit_t]))[0]
-        hit_xyz = p
         row["speed_mps"] = float(np.linalg.norm(v))
         t_to = land_contact.t_s if land_contact is not None else sf.t_end
         row["apex_z_m"] = apex_z_m(fit, sf.hit_t, t_to)

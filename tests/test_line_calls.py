@@ -637,3 +637,39 @@ def test_a_shuttle_lying_on_the_floor_does_not_count_as_a_rally_of_nothing_s_fli
     assert n >= CallConfig().unplayed_min_points > 12
     calls = judge_match(track, shots, "singles", FPS)
     assert len(calls.landings) == 0 and np.all(calls.track.rally == 0)
+
+
+def test_a_flight_followed_only_from_the_net_tape_falls_back_on_the_hitters_side(rig):
+    """A shot from the far half (y > 0) touches the net tape and drops back into that half.
+    The tracker followed the approach, lost the shuttle at the tape, and its next track (the
+    drop from the tape, first seen just past the net plane) was taken for a new shot whose
+    hit the fit puts below the floor. Seen alone, that drop leaves the net: a landing IN.
+    No racket hits below the floor: the drop is the far shot's, and a net fault. (The real
+    rally 11-47-21 of the NYCU rig, as its labels show it.)"""
+    rng = np.random.default_rng(11)
+    approach, _ = _single_shot_rally(rng, rig, [0.3, 4.0, 2.2], [0.0, -10.0, 2.0],
+                                     occluded=(0, 0))
+    approach = approach.select(np.flatnonzero(approach.xyz_meas_m[:, 1] > 0.6))
+    drop, _ = _single_shot_rally(rng, rig, [0.05, 0.03, 1.40], [0.0, 1.2, 2.5],
+                                 occluded=(0, 0))  # bounced up off the tape
+    later = int(approach.frame.max()) + 60 - int(drop.frame.min())
+    drop = records.Track(**{**{f: getattr(drop, f) for f in drop.__dataclass_fields__},
+                            "frame": drop.frame + later, "time_s": drop.time_s + later / FPS,
+                            "shot": np.full(len(drop), 2)})
+    track = records.Track.concat([approach, drop])
+    hits = records.Shots(
+        np.array([1, 1]), np.array([1, 2]),
+        np.array([approach.frame.min(), drop.frame.min()]),
+        np.array([approach.frame.max(), drop.frame.max()]),
+        np.array([FPS, float(drop.frame.min()) - 48.0]),  # where the two fits met
+        np.array([[0.3, 4.0, 2.2], [0.1, -0.4, -0.2]]),
+        np.array(["hit", "still"], dtype=object))
+    calls = judge_match(track, hits, "singles", FPS)
+    assert calls.shots.iloc[1].hit_z_m < 0  # the drop's "hit", fitted below the floor
+    row = calls.landings.iloc[0]
+    assert row.status == "net" and row.call == "NONE", row.reason
+    # a hit that a racket can make (above the floor) leaves the drop a shot of its own
+    raised = records.Shots(hits.rally, hits.shot, hits.first_frame, hits.last_frame,
+                           np.array([FPS, float(drop.frame.min()) - 1.0]), hits.hit_xyz_m,
+                           hits.end)
+    assert judge_match(track, raised, "singles", FPS).landings.iloc[0].status == "landed"
