@@ -434,19 +434,28 @@ def test_chain_predictions_of_chains_on_one_flight():
         assert np.all(np.linalg.eigvalsh(s) > 0)
 
 
-def _one_camera_at_the_end(seed, hide_s=0.2, clutter=6):
-    """A flight onto the far court at 120 fps through a wide rig: both cameras see it but
-    for its last hide_s, which only the right camera sees; shuttle-sized clutter in both."""
+def _far_court_flight(seed):
+    """A random flight onto the far court at 120 fps through a wide rig: (rng, cams, fps,
+    frames, truth (the blob centroid the cameras see, behind the cork along the flight),
+    the contact point (x, y))."""
     rng = np.random.default_rng(seed)
     cams = make_rig("wide", (1280, 720), rng)
-    fps, noise_px = 120.0, 0.3
+    fps = 120.0
     p0 = np.array([rng.uniform(-1, 1), -4.0, 2.2])
     v0 = np.array([rng.uniform(-2, 2), rng.uniform(15, 19), rng.uniform(4, 8)])
     _, _, _, t_land = flight.integrate_until_floor(p0, v0)
     frames = np.arange(int(t_land * fps))
     cork, vel = flight.integrate(p0, v0, frames / fps)
-    # what the cameras see: the blob centroid, behind the cork along the flight
     truth = cork - flight.blob_offset_m() * vel / np.linalg.norm(vel, axis=1, keepdims=True)
+    contact_xy = flight.integrate(p0, v0, [t_land])[0][0, :2]
+    return rng, cams, fps, frames, truth, contact_xy
+
+
+def _one_camera_at_the_end(seed, hide_s=0.2, clutter=6):
+    """A flight onto the far court at 120 fps through a wide rig: both cameras see it but
+    for its last hide_s, which only the right camera sees; shuttle-sized clutter in both."""
+    rng, cams, fps, frames, truth, contact_xy = _far_court_flight(seed)
+    noise_px = 0.3
     hidden = frames >= frames[-1] - hide_s * fps
     dets = {}
     for name, cam in cams.items():
@@ -463,7 +472,6 @@ def _one_camera_at_the_end(seed, hide_s=0.2, clutter=6):
                                 np.zeros(len(f)), np.full(len(f), 30.0))
     pts = stereo.match_frames(cams, dets["left"], dets["right"])
     rays = stereo.detection_rays(cams, dets["left"], dets["right"])
-    contact_xy = flight.integrate(p0, v0, [t_land])[0][0, :2]
     return SimpleNamespace(cams=cams, fps=fps, frames=frames, truth=truth, hidden=hidden,
                            pts=pts, rays=rays, noise_px=noise_px, contact_xy=contact_xy)
 
@@ -599,15 +607,8 @@ def _merged_in_one_camera(seed, merged_frames=24):
     right, only a fixed spot on the player where the shuttle went in, which the stereo
     matcher pairs with the left camera's shuttle (a point on the left ray at the wrong
     depth). Returns what the tracker gets and the flight's contact point."""
-    rng = np.random.default_rng(seed)
-    cams = make_rig("wide", (1280, 720), rng)
-    fps, noise_px = 120.0, 0.3
-    p0 = np.array([rng.uniform(-1, 1), -4.0, 2.2])
-    v0 = np.array([rng.uniform(-2, 2), rng.uniform(15, 19), rng.uniform(4, 8)])
-    _, _, _, t_land = flight.integrate_until_floor(p0, v0)
-    frames = np.arange(int(t_land * fps))
-    cork, vel = flight.integrate(p0, v0, frames / fps)
-    truth = cork - flight.blob_offset_m() * vel / np.linalg.norm(vel, axis=1, keepdims=True)
+    rng, cams, fps, frames, truth, contact_xy = _far_court_flight(seed)
+    noise_px = 0.3
     start = frames[-1] - 2 - merged_frames
     merged = (frames >= start) & (frames < start + merged_frames)
     uv = {k: c.project(truth) + rng.normal(0, noise_px, (len(frames), 2))
@@ -633,7 +634,6 @@ def _merged_in_one_camera(seed, merged_frames=24):
     pts = Points3D.concat([pts.select(~np.isin(pts.frame, frames[merged])), wrong])
     pts = pts.select(np.argsort(pts.frame, kind="stable"))
     rays = stereo.detection_rays(cams, dets["left"], dets["right"])
-    contact_xy = flight.integrate(p0, v0, [t_land])[0][0, :2]
     return SimpleNamespace(pts=pts, rays=rays, fps=fps, n=len(frames) + 10, wrong=wrong,
                            truth=truth, frames=frames, merged=merged, contact_xy=contact_xy)
 
