@@ -987,6 +987,7 @@ table.data{border-collapse:collapse;font-size:13px;margin:8px 0}
 table.data td,table.data th{border:1px solid #ccc;padding:2px 8px;text-align:right}
 img{max-width:100%;height:auto;display:block;margin:8px 0}
 video{max-width:100%;display:block;margin:8px 0;background:#000}
+video.landing-replay{width:640px;aspect-ratio:16/9}
 .IN{color:#0077aa;font-weight:bold}.OUT{color:#cc0033;font-weight:bold}
 .close{background:#ffd400;padding:0 4px;border-radius:3px}
 .muted{color:#666;font-size:13px}
