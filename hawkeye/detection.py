@@ -744,7 +744,7 @@ class CameraWatch:
         self.reference: np.ndarray | None = None
         self.window = cv2.createHanningWindow(self.size, cv2.CV_32F)
         self.shift_px = np.zeros(2)
-        self.seen: list[tuple[int, float, float, float]] = []
+        self.seen: list[tuple[int, float, float, float, float, float]] = []
 
     def look(self, background: np.ndarray, frame_index: int, frames_seen: int) -> None:
         """Check the background of frame ``frame_index`` (the detector's frames_seen-th)."""

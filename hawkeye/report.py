@@ -18,8 +18,9 @@ The page embeds every figure as a base64 PNG (no external resource, opens offlin
   both cameras' crops of the last frame before contact with the detected centroids and the
   fitted flight reprojected onto them;
 - a replay video of the left stream with the fitted flight and the landing markers drawn
-  on it (``replay_left.mp4``, H.264, written frame by frame), played in the page: each
-  landing has a button that plays its last second slowed down.
+  on it (``replay_left.mp4``, H.264, written frame by frame), played in the page, and
+  beside each landing its stretch around the contact slowed down (``replay_before_s``,
+  ``replay_after_s``, ``replay_slow_rate``).
 
 This is the only module that imports matplotlib; it uses the Agg canvas directly (no pyplot,
 no global figure state).

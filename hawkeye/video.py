@@ -445,8 +445,14 @@ class VideoWriter:
     def _open_h264(self, fps: float, w: int, h: int) -> None:
         from fractions import Fraction
 
-        self._container = av.open(str(self.path), "w", format="mp4",
-                                  options={"movflags": "+faststart"})
+        # a file that cannot be made leaves the writer not opened, as OpenCV's does (PyAV
+        # itself would only fail at the first frame)
+        try:
+            self.path.open("wb").close()
+            self._container = av.open(str(self.path), "w", format="mp4",
+                                      options={"movflags": "+faststart"})
+        except (av.FFmpegError, OSError):
+            return
         stream = self._container.add_stream("libx264", rate=Fraction(fps).limit_denominator(
             1001))
         stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"

@@ -221,3 +221,5 @@ def test_video_writer_makes_h264_the_readers_decode_frame_for_frame(tmp_path, fp
         err = np.abs(got.astype(int) - sent[:even[1], :even[0]]).mean()
         assert err < 6.0, f"frame {k}: mean error {err:.1f} levels"
         assert got[15, 15 + 3 * k].min() > 200  # the square where frame k put it
+    # a file that cannot be made: not opened (whichever codec), no exception
+    assert not VideoWriter(tmp_path / "no" / "such" / "w.mp4", fps, size).opened
