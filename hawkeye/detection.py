@@ -76,10 +76,8 @@ class DetectorConfig:
     bg_time_constant_s: float = 0.5  # background follows lighting drift this fast
     fg_time_constant_s: float = 30.0  # foreground pixels burn in this slowly (ghosts fade)
     noise_time_constant_s: float = 1.0  # per-pixel noise and global MAD tracking
-    # the per-pixel noise, the threshold map and the objects' slow background blend are
-    # refreshed this often (their time constants are 1 s and more): 4 frames at 120 fps
-    # (every 8 frames saved ~0.2 ms a 1080p frame but moved one near-line binocular call
-    # of the landing bench the wrong way)
+    # the threshold map is refreshed this often from the per-pixel noise (its time
+    # constant is 1 s): 4 frames at 120 fps
     slow_update_s: float = 0.0333
     threshold_sigma: float = 4.0  # foreground if |diff| > threshold_sigma * noise sigma
     # a candidate's mean |diff| must reach this x the local noise sigma (hysteresis: the
@@ -680,6 +678,37 @@ def _grid_histogram(diff, update_mask, start, step):
     return background if n >= 50 else every
 
 
+@numba.njit(cache=True)
+def _threshold_from_noise(noise, k, floor, out):
+    """``out = max(round(k sqrt(noise)), floor)``, saturated to uint8 (as
+    ``cv2.max(cv2.convertScaleAbs(cv2.sqrt(noise), alpha=k), floor)``: float32, halves
+    rounded to even)."""
+    k32 = np.float32(k)
+    for y in range(noise.shape[0]):
+        for x in range(noise.shape[1]):
+            v = min(np.rint(np.sqrt(noise[y, x]) * k32), np.float32(255.0))
+            out[y, x] = max(np.int32(v), floor)
+    return out
+
+
+@numba.njit(cache=True)
+def _blend_background(gray, diff, update_mask, bg, noise, inv_gain, a_bg, a_object, a_noise):
+    """One pass of step 5's running averages (Wren et al. 1997), float32 as
+    ``cv2.accumulateWeighted``: ``bg += a (gray x inv_gain - bg)`` with ``a = a_bg`` where
+    ``update_mask`` is set (background) and ``a_object`` elsewhere; ``noise += a_noise (diff^2
+    - noise)`` on background pixels only. (Three masked OpenCV passes and two float images
+    made for them cost 5x as much.)"""
+    ig, ab, ao = np.float32(inv_gain), np.float32(a_bg), np.float32(a_object)
+    an, zero = np.float32(a_noise), np.float32(0.0)
+    for y in range(gray.shape[0]):
+        for x in range(gray.shape[1]):
+            is_bg = update_mask[y, x] != 0
+            b = bg[y, x]
+            bg[y, x] = b + (ab if is_bg else ao) * (np.float32(gray[y, x]) * ig - b)
+            d, q = np.float32(diff[y, x]), noise[y, x]
+            noise[y, x] = q + (an if is_bg else zero) * (d * d - q)
+
+
 @functools.cache
 def _disc(k: int) -> np.ndarray:
     """The k x k elliptic structuring element (k odd), made once per size."""
@@ -842,7 +871,8 @@ class ShuttleDetector:
         self.prev_gray = (gray, gray)  # the last two frames
         self.noise = np.zeros((h, w), np.float32)  # mean squared difference, grey^2
         self.labels = np.zeros((h, w), np.int32)
-        self.update_mask = np.full((h, w), 255, np.uint8)
+        self.update_mask = np.full((h, w), 255, np.uint8)  # 0 on objects
+        self.object_boxes: list[tuple[int, int, int, int]] = []  # where it is 0
         self.absorb_frames = max(int(round(c.absorb_still_s * self.fps)), 1)
         self.ghost_every = max(int(round(c.ghost_check_s * self.fps)), 1)
         self.slow_every = max(int(round(c.slow_update_s * self.fps)), 1)
@@ -906,8 +936,9 @@ class ShuttleDetector:
         Refreshed every few frames (noise changes slowly)."""
         if self.threshold is None or self.frames_seen % self.slow_every == 0:
             k = self.config.threshold_sigma
-            local = cv2.convertScaleAbs(cv2.sqrt(self.noise), alpha=k)
-            self.threshold = cv2.max(local, int(np.ceil(k * self.sigma)))
+            floor = min(int(np.ceil(k * self.sigma)), 255)
+            self.threshold = _threshold_from_noise(self.noise, k, floor,
+                                                   np.empty(self.noise.shape, np.uint8))
         return self.threshold
 
     def detect(self, frame: np.ndarray, frame_index: int) -> Detections:
@@ -935,7 +966,8 @@ class ShuttleDetector:
         if self.config.search_in_players:
             blobs = self._with_spots(blobs, big, searched, labels, stats, gray, diff, fg)
         t0 = add_time(self.timings, "candidates", t0)
-        self._update(gray, diff, self._object_mask(blobs, stats, big + list(searched)))
+        self._mark_objects(blobs, stats, big + list(searched))
+        self._update(gray, diff)
         self.prev_gray = (gray, self.prev_gray[0])
         self._absorb_still(gray, blobs)
         if big and self.frames_seen % self.ghost_every == 0:
@@ -1076,23 +1108,25 @@ class ShuttleDetector:
             spots += _blobs(rows, boxes + np.array([x0, y0, x0, y0]))
         return spots
 
-    def _object_mask(self, blobs: list[_Blob], stats: np.ndarray, big: list[int]) -> np.ndarray:
-        """255 where there is an object: the boxes (+2 px) of the candidates and of the
-        blobs too big to be a shuttle or player-sized. Isolated noise specks are not
-        objects: their pixels keep being learnt (else they would never heal) and count in
-        the noise statistics."""
-        busy = np.zeros_like(self.update_mask)
-        for b in blobs:
-            x0, y0, x1, y1 = b.box
-            cv2.rectangle(busy, (x0 - 2, y0 - 2), (x1 + 1, y1 + 1), 255, -1)
-        for label in big:
-            x, y, w, h = (int(v) for v in stats[label, :4])
-            cv2.rectangle(busy, (x - 2, y - 2), (x + w + 1, y + h + 1), 255, -1)
-        return busy
+    def _mark_objects(self, blobs: list[_Blob], stats: np.ndarray, big: list[int]) -> None:
+        """``update_mask``: 0 where there is an object -- the boxes (+2 px) of the
+        candidates and of the blobs too big to be a shuttle or player-sized -- and 255
+        elsewhere. Isolated noise specks are not objects: their pixels keep being learnt
+        (else they would never heal) and count in the noise statistics. Only the last
+        frame's boxes are reset (the rest of the mask is already 255)."""
+        for x0, y0, x1, y1 in self.object_boxes:
+            self.update_mask[y0:y1, x0:x1] = 255
+        boxes = [(b.box[0] - 2, b.box[1] - 2, b.box[2] + 2, b.box[3] + 2) for b in blobs]
+        boxes += [(x - 2, y - 2, x + w + 2, y + h + 2) for x, y, w, h in stats[big, :4].tolist()]
+        self.object_boxes = [(max(x0, 0), max(y0, 0), x1, y1) for x0, y0, x1, y1 in boxes]
+        for x0, y0, x1, y1 in self.object_boxes:
+            self.update_mask[y0:y1, x0:x1] = 0
 
-    def _update(self, gray: np.ndarray, diff: np.ndarray, busy: np.ndarray) -> None:
-        """Selective running average: background pixels at ``bg_time_constant_s``; pixels
-        of objects only at ``fg_time_constant_s`` (a still player stays out).
+    def _update(self, gray: np.ndarray, diff: np.ndarray) -> None:
+        """Selective running average, every ``BG_UPDATE_EVERY`` frames: background pixels
+        at ``bg_time_constant_s``; pixels of objects only at ``fg_time_constant_s`` (a still
+        player stays out); the per-pixel noise (mean squared difference: rare large spikes
+        of compression weigh in) of background pixels at ``noise_time_constant_s``.
 
         The background learns the frame divided by its gain: it holds the scene at one
         lighting level, and the gain carries the flicker and the drift. (Learning the raw
@@ -1100,33 +1134,14 @@ class ShuttleDetector:
         was last learnt in; under a 20 % flicker the whole region then differed from every
         later frame, became one big foreground blob, and so was never learnt again.)"""
         c = self.config
-        self.update_mask = cv2.bitwise_not(busy)
         self._track_level()
-        every = self.slow_every
-        fast = self.frames_seen % self.BG_UPDATE_EVERY == 0
-        slow = self.frames_seen % every == 0
-        if not (fast or slow):
+        every = self.BG_UPDATE_EVERY
+        if self.frames_seen % every:
             return
-        level = self._in_background_units(gray)
-        # every other frame at twice the weight: the same time constant (a small fraction
-        # of bg_time_constant_s apart) for half the float work
-        if fast:
-            cv2.accumulateWeighted(level, self.bg,
-                                   self._alpha(c.bg_time_constant_s, self.BG_UPDATE_EVERY),
-                                   mask=self.update_mask)
-        if slow:
-            cv2.accumulateWeighted(level, self.bg, self._alpha(c.fg_time_constant_s, every),
-                                   mask=busy)
-            # mean squared difference: rare large spikes (compression) weigh in
-            cv2.accumulateWeighted(cv2.multiply(diff, diff, dtype=cv2.CV_32F), self.noise,
-                                   self._alpha(c.noise_time_constant_s, every),
-                                   mask=self.update_mask)
-
-    def _in_background_units(self, gray: np.ndarray) -> np.ndarray:
-        """The frame at the background's lighting level (frame / gain; float32)."""
-        if self.gain == 1.0:
-            return gray
-        return cv2.multiply(gray, 1.0 / self.gain, dtype=cv2.CV_32F)
+        _blend_background(gray, diff, self.update_mask, self.bg, self.noise, 1.0 / self.gain,
+                          self._alpha(c.bg_time_constant_s, every),
+                          self._alpha(c.fg_time_constant_s, every),
+                          self._alpha(c.noise_time_constant_s, every))
 
     def _track_level(self) -> None:
         """Keep the background near the scene's mean lighting: when the gain's running

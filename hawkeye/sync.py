@@ -26,7 +26,13 @@ from hawkeye.records import Detections
 class SyncConfig:
     max_offset_frames: int = 60
     inlier_px: float = 3.0
-    min_motion_px: float = 1.5  # a candidate must move at least this much between frames
+    # a candidate must be at least min_motion_px from every candidate of the frames this
+    # many before it: lines and lamps stay put, a slow or far shuttle moves less than
+    # 1.5 px a frame (against the frame just before, such a shuttle was dropped and only
+    # clutter was left in its frames: on a 640x360 clip the right offset beat the next
+    # by 0.1 % of the cost, with these lags by 12 %)
+    min_motion_px: float = 1.5
+    motion_lag_frames: tuple[int, ...] = (4, 5, 6)
 
 
 @dataclass(frozen=True)
@@ -52,14 +58,17 @@ def _by_frame(det: Detections, cam: CameraModel) -> dict[int, np.ndarray]:
     return {f: np.array(v) for f, v in out.items()}
 
 
-def _moving(frames: dict[int, np.ndarray], min_motion_px: float) -> dict[int, np.ndarray]:
-    """Keep candidates that are not at (almost) the same place in the previous frame."""
+def _moving(frames: dict[int, np.ndarray], min_motion_px: float,
+            lags: tuple[int, ...]) -> dict[int, np.ndarray]:
+    """Keep the candidates at least ``min_motion_px`` from every candidate of the frames
+    ``lags`` before (all of a frame's when none of those frames has one)."""
     kept = {}
     for f, pts in frames.items():
-        prev = frames.get(f - 1)
-        if prev is None:
+        earlier = [frames[f - j] for j in lags if f - j in frames]
+        if not earlier:
             kept[f] = pts
             continue
+        prev = np.vstack(earlier)
         d = np.linalg.norm(pts[:, None, :] - prev[None, :, :], axis=2).min(axis=1)
         if np.any(d >= min_motion_px):
             kept[f] = pts[d >= min_motion_px]
@@ -120,8 +129,10 @@ def estimate_offset(
     det_left, det_right : candidates per frame in each stream's own frame numbers.
     """
     F = fundamental_matrix(cams["left"], cams["right"])
-    left = _moving(_by_frame(det_left, cams["left"]), config.min_motion_px)
-    right = _moving(_by_frame(det_right, cams["right"]), config.min_motion_px)
+    left = _moving(_by_frame(det_left, cams["left"]), config.min_motion_px,
+                   config.motion_lag_frames)
+    right = _moving(_by_frame(det_right, cams["right"]), config.min_motion_px,
+                    config.motion_lag_frames)
     offsets = np.arange(-config.max_offset_frames, config.max_offset_frames + 1)
     if len(left) < 10 or len(right) < 10:
         return SyncResult(False, "fewer than 10 frames with a moving candidate in a stream",
