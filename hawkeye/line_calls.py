@@ -484,11 +484,13 @@ def contact_cov(c: Contact, sf: _ShotFit, config: CallConfig,
     return c.cov_xy_m2 + sys_cov if np.all(np.isfinite(sys_cov)) else fallback
 
 
-def _falls_back(shot_fits: list[_ShotFit], c: Contact) -> bool:
+def _falls_back(shot_fits: list[_ShotFit], c: Contact, config: CallConfig) -> bool:
     """The last shot's hit was fitted below the floor, which no racket reaches: it is no
     hit but a change of flight without one (the shuttle touching the net tape, followed
     only from there). The shuttle then comes down from the shot before, and landing on
-    the side that shot was hit from, it did not cross the net."""
+    the side that shot was hit from, it did not cross the net. The shot before must be in
+    play (:func:`_in_play`): a hand followed before the serve is no shot."""
+    shot_fits = _in_play(shot_fits, True, config)
     if len(shot_fits) < 2:
         return False
     last, before = _hit_point(shot_fits[-1]), _hit_point(shot_fits[-2])
@@ -555,7 +557,7 @@ def _landing_row(rally: int, shot_fits: list[_ShotFit], discipline: str, fps: fl
     if not _crossed_net(fit, c.t_s):
         row.update(status="net", reason="the flight does not cross over the net")
         return row, None
-    if _falls_back(shot_fits, c):
+    if _falls_back(shot_fits, c, config):
         row.update(status="net", reason="no hit before the last flight (fitted below the"
                    " floor): it falls on the side the shot before was hit from")
         return row, None

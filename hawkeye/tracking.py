@@ -2080,6 +2080,12 @@ def _hit_between(
     metric = np.linalg.inv(np.mean(measurement_cov(cov[near], cfg), axis=0))
     hit, xyz_hit, gap_m = _closest_approach(s1, t[0], s2, t2, t1 - 1.5, t2 + 0.5, fps, cfg,
                                             metric)
+    if reach == 0 and not gap_m <= cfg.hit_reach_m:
+        # out of sight in between and the curves never meet: no hit joins them (a hand
+        # followed before the serve, 1 s and 7 m from it). The new flight starts where it
+        # was first seen; the curves' closest approach, run back 30 ms up a serve, had put
+        # its hit 0.3-1.5 m below the floor.
+        return float(tb[0]) - 0.5, xb[0], int(tb[0]), gap_m
     return hit, xyz_hit, int(t2), gap_m
 
 

@@ -673,3 +673,35 @@ def test_a_flight_followed_only_from_the_net_tape_falls_back_on_the_hitters_side
                            np.array([FPS, float(drop.frame.min()) - 1.0]), hits.hit_xyz_m,
                            hits.end)
     assert judge_match(track, raised, "singles", FPS).landings.iloc[0].status == "landed"
+
+
+def test_a_hand_followed_before_the_serve_is_no_shot_the_serve_falls_back_to(rig):
+    """A hand carrying the shuttle in the far half (6 points, 0.8 m up) is followed 1 s
+    before a long serve from the near half. The tracker's hit of the serve is then put
+    below the floor (a rendered match of the landing bench: a serve climbing at 32 m/s,
+    hit fitted 0.28 m under the floor). The serve lands in the far half, on the hand's side:
+    that is no net fault, as the hand's track is not in play (it never crossed the net)."""
+    rng = np.random.default_rng(12)
+    p0, v0 = [0.8, -1.9, 1.0], [-1.5, 13.0, 20.0]
+    serve, _ = _single_shot_rally(rng, rig, p0, v0, occluded=(0, 0))
+    hand, _ = _single_shot_rally(rng, rig, [2.7, 5.4, 0.8], [0.3, 0.2, 0.1], keep=slice(0, 6),
+                                 occluded=(0, 0))
+    earlier = int(serve.frame.min()) - int(hand.frame.max()) - 110
+    hand = records.Track(**{**{f: getattr(hand, f) for f in hand.__dataclass_fields__},
+                            "frame": hand.frame + earlier, "time_s": hand.time_s + earlier / FPS})
+    serve = records.Track(**{**{f: getattr(serve, f) for f in serve.__dataclass_fields__},
+                             "shot": np.full(len(serve), 2)})
+    track = records.Track.concat([hand, serve])
+    first = float(serve.frame.min())
+    hits = records.Shots(
+        np.array([1, 1]), np.array([1, 2]), np.array([hand.frame.min(), serve.frame.min()]),
+        np.array([hand.frame.max(), serve.frame.max()]),
+        np.array([float(hand.frame.min()) - 0.5, first - 8.0]),  # 8 frames early: z < 0
+        np.array([[2.7, 5.4, 0.8], [0.8, -2.3, -0.3]]), np.array(["hit", "lost"], dtype=object))
+    calls = judge_match(track, hits, "singles", FPS)
+    assert calls.shots.iloc[-1].hit_z_m < 0  # the serve's "hit", fitted below the floor
+    _, ps, _, _ = flight.integrate_until_floor(np.asarray(p0, float), np.asarray(v0, float))
+    assert ps[-1, 1] > 0  # the hand's side
+    row = calls.landings.iloc[0]
+    assert row.status == "landed", row.reason
+    assert np.hypot(row.x_m - ps[-1, 0], row.y_m - ps[-1, 1]) < 0.05

@@ -1071,3 +1071,42 @@ def test_a_thing_fixed_in_one_image_paired_with_motion_in_the_other_is_not_a_fli
     assert len(tracking.track_points(pts, fps, 60).shots) == 0
     blind = tracking.TrackerConfig(min_image_motion_each_px=0.0)
     assert len(tracking.track_points(pts, fps, 60, blind).shots) == 1
+
+
+def _flight_rows(xyz: np.ndarray, v: np.ndarray, frames: np.ndarray, store: dict):
+    """A tracking._Flight through points ``xyz`` (K, 3) at ``frames``, stored in ``store``."""
+    rows = []
+    for f, p, vel in zip(frames, xyz, v, strict=True):
+        i = len(store)
+        store[i] = (int(f), p.copy(), np.eye(3) * 0.01**2)
+        rows.append(tracking._Row(int(f), np.r_[p, vel], i, np.eye(6) * 1e-4))
+    return tracking._Flight(rows, "hit")
+
+
+def test_flights_that_never_meet_across_a_gap_have_no_hit_between_them():
+    """A hand carrying the shuttle in the far half, then 110 frames unseen, then a serve
+    climbing at 20 m/s from the near half: no racket joins them (their curves never come
+    within hit_reach_m), so the serve's hit is at its first point, not where the curves
+    come closest (the serve run back 30 ms, 0.3-1.5 m below the floor on a rendered match).
+    Two flights that meet at a hit across a short gap still have it where they meet."""
+    fps, cfg, store = 120.0, tracking.TrackerConfig(), {}
+    hand_f = np.arange(100, 106)
+    hand = _flight_rows(np.array([[2.7, 5.4, 0.8]]) + 0.002 * np.arange(6)[:, None],
+                        np.tile([0.2, 0.2, 0.0], (6, 1)), hand_f, store)
+    t = np.arange(60) / fps
+    p, v = flight.integrate(np.array([0.8, -1.9, 1.0]), np.array([-1.5, 13.0, 20.0]), t)
+    serve = _flight_rows(p, v, 216 + np.arange(60), store)
+    hit, xyz, first, gap_m = tracking._hit_between(hand, serve, store, fps, cfg)
+    assert gap_m > cfg.hit_reach_m
+    assert hit == pytest.approx(215.5) and first == 216
+    np.testing.assert_allclose(xyz, p[0])
+    # a clear hit back at frame 41 from where the approaching flight was last seen (frame
+    # 39), first seen at frame 43
+    pa, va = flight.integrate(np.array([0.5, 4.0, 3.0]), np.array([0.0, -12.0, -2.0]),
+                              np.arange(40) / fps)
+    pb, vb = flight.integrate(pa[-1], np.array([0.0, 14.0, 12.0]), (2 + np.arange(40)) / fps)
+    store = {}
+    a = _flight_rows(pa, va, np.arange(40), store)
+    b = _flight_rows(pb, vb, 43 + np.arange(40), store)
+    hit, _, _, gap_m = tracking._hit_between(a, b, store, fps, cfg)
+    assert 39.0 <= hit <= 43.0 and gap_m < cfg.hit_reach_m

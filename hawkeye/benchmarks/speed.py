@@ -6,7 +6,8 @@ pipeline can beat), both as OpenCV reads them (BGR) and as the pipeline's worker
 at the working resolution, a process per file), and the ratios; busy time per stage (in the
 camera workers and in the main process); peak memory of the processing processes (run in a
 child process, so the simulation does not count; plus the two camera workers) for the first half
-and for the whole match (flat means it does not grow with the length); and the latency from
+and for the whole match (flat means it does not grow with the length), after a short warm-up
+run (which shows the first run's compiler memory: numba compiles on first use); and the latency from
 each rally's floor contact to its call as a live system would see it: the stream time the
 tracker needs after the contact before it ends the shot (the shuttle must be seen at rest)
 plus the compute time of the fit and call.
@@ -29,6 +30,7 @@ CACHE = Path(os.environ.get("HAWKEYE_BENCH_CACHE", Path.home() / ".cache" / "haw
 SIZE = (1920, 1080)
 FPS = 120.0
 SEEDS = (77, 78, 79, 4)  # the first one that simulates is used
+WARM_UP_FRAMES = 240
 
 
 def _match(quick: bool) -> Path:
@@ -175,6 +177,12 @@ def run(quick: bool = False) -> None:
     default = _default_decoder()
     decode_fps = rates[default]
 
+    # numba compiles its kernels on the first run after an install (and writes them to its
+    # cache): that run's peak memory is one-off compiler memory, not the match's
+    t0 = time.perf_counter()
+    warm = _run_child(match_path, WARM_UP_FRAMES)
+    print(f"warm-up ({WARM_UP_FRAMES} pairs; the first run after an install compiles the"
+          f" kernels): {time.perf_counter() - t0:.0f} s, peak {_peak(warm):.0f} MB")
     half = _run_child(match_path, n_total // 2)
     full = _run_child(match_path, None)
     pairs_s = full["frames"] / full["wall_s"]
