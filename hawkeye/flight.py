@@ -15,6 +15,9 @@ G_MPS2 = 9.81
 GRAVITY = np.array([0.0, 0.0, -G_MPS2])
 TERMINAL_SPEED_MPS = 6.7
 TERMINAL_SPEED_BOUNDS_MPS = (5.5, 8.0)
+# no shuttle flies faster: the fastest smash measured, 565 km/h (157 m/s; Guinness World
+# Records, 2023), with a margin
+MAX_SPEED_MPS = 160.0
 
 
 @dataclass(frozen=True)

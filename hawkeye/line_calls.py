@@ -53,7 +53,7 @@ import numpy as np
 import pandas as pd
 from scipy.stats import norm
 
-from hawkeye import court, records
+from hawkeye import court, flight, records
 from hawkeye.calibration import CalibrationSpread
 from hawkeye.fitting import (
     Contact,
@@ -328,13 +328,15 @@ def _in_play(group: list[_ShotFit], landed: bool, config: CallConfig) -> list[_S
 
 
 def _over_the_net(sf: _ShotFit, config: CallConfig) -> bool:
-    """A physical flight of at least ``serve_min_points`` points (before its fitted floor
-    contact: not the shuttle lying there after it) that crosses the net plane within its
-    data; or, with twice as many points, one first seen leaving the net at
+    """A physical flight (no faster than a shuttle flies) of at least ``serve_min_points``
+    points (before its fitted floor contact: not the shuttle lying there after it) that
+    crosses the net plane within its data; or, with twice as many points, one first seen
+    leaving the net at
     ``serve_min_speed_mps`` within ``first_seen_from_net_m`` of it (a flight whose start the
     tracker missed; a racket swung away from the net is shorter or farther back)."""
     fit, n_flight = sf.fit, _flight_points(sf)
-    if not (fit.ok and fit.model == "drag" and n_flight >= config.serve_min_points):
+    if not (fit.ok and fit.model == "drag" and n_flight >= config.serve_min_points
+            and _physical_speed(fit)):
         return False
     if _crosses_net_plane(fit):
         return True
@@ -343,6 +345,14 @@ def _over_the_net(sf: _ShotFit, config: CallConfig) -> bool:
     return bool(n_flight >= 2 * config.serve_min_points
                 and abs(y0) <= config.first_seen_from_net_m and v0[1] * np.sign(y0) > 0
                 and np.linalg.norm(v0) >= config.serve_min_speed_mps)
+
+
+def _physical_speed(fit: FlightFit, step_s: float = 0.004) -> bool:
+    """The fitted flight is no faster than a shuttle flies (``flight.MAX_SPEED_MPS``) over
+    its measured span (a 13-point track of metre-wide depth errors was fitted at 316 m/s)."""
+    t = np.arange(fit.t_first_s, fit.t_last_s + step_s, step_s)
+    speed = np.linalg.norm(fit.velocity(t), axis=1)
+    return bool(np.all(speed <= flight.MAX_SPEED_MPS))
 
 
 def _measured_span(fit: FlightFit, step_s: float = 0.004) -> np.ndarray:

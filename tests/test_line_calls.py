@@ -705,3 +705,19 @@ def test_a_hand_followed_before_the_serve_is_no_shot_the_serve_falls_back_to(rig
     row = calls.landings.iloc[0]
     assert row.status == "landed", row.reason
     assert np.hypot(row.x_m - ps[-1, 0], row.y_m - ps[-1, 1]) < 0.05
+
+
+def test_a_flight_faster_than_any_shuttle_does_not_start_play(rig):
+    """13 points crossing the net plane, first seen at about 200 m/s (faster than the
+    fastest smash measured, 157 m/s), then lost 2 m up: a binocular rig's false pairing at
+    metre-wide depth errors (one was fitted at 316 m/s), not a serve, so no rally. The
+    same 13 points at a shuttle's speed are one (its row says it was lost)."""
+    def rally_rows(y0, v0):
+        part, shots = _single_shot_rally(np.random.default_rng(13), rig, [1.0, y0, 2.4], v0,
+                                         keep=slice(0, 13), occluded=(0, 0))
+        assert part.xyz_meas_m[:, 1].min() < 0 < part.xyz_meas_m[:, 1].max()
+        return judge_match(part, shots, "singles", FPS).landings
+
+    assert len(rally_rows(-3.0, [10.0, 300.0, -5.0])) == 0
+    slower = rally_rows(-0.6, [2.0, 30.0, -1.0])
+    assert len(slower) == 1 and slower.iloc[0].status == "lost"
