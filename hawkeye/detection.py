@@ -76,8 +76,10 @@ class DetectorConfig:
     bg_time_constant_s: float = 0.5  # background follows lighting drift this fast
     fg_time_constant_s: float = 30.0  # foreground pixels burn in this slowly (ghosts fade)
     noise_time_constant_s: float = 1.0  # per-pixel noise and global MAD tracking
-    # the threshold map is refreshed this often from the per-pixel noise (its time
-    # constant is 1 s): 4 frames at 120 fps
+    # the per-pixel noise, the threshold map and the objects' slow background blend are
+    # refreshed this often (their time constants are 1 s and more): 4 frames at 120 fps
+    # (every 8 frames saved ~0.2 ms a 1080p frame but moved one near-line binocular call
+    # of the landing bench the wrong way)
     slow_update_s: float = 0.0333
     threshold_sigma: float = 4.0  # foreground if |diff| > threshold_sigma * noise sigma
     # a candidate's mean |diff| must reach this x the local noise sigma (hysteresis: the
@@ -691,22 +693,29 @@ def _threshold_from_noise(noise, k, floor, out):
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath={"contract"})  # a * b + c as one fused multiply-add
 def _blend_background(gray, diff, update_mask, bg, noise, inv_gain, a_bg, a_object, a_noise):
-    """One pass of step 5's running averages (Wren et al. 1997), float32 as
-    ``cv2.accumulateWeighted``: ``bg += a (gray x inv_gain - bg)`` with ``a = a_bg`` where
-    ``update_mask`` is set (background) and ``a_object`` elsewhere; ``noise += a_noise (diff^2
-    - noise)`` on background pixels only. (Three masked OpenCV passes and two float images
-    made for them cost 5x as much.)"""
-    ig, ab, ao = np.float32(inv_gain), np.float32(a_bg), np.float32(a_object)
-    an, zero = np.float32(a_noise), np.float32(0.0)
+    """One pass of step 5's running averages (Wren et al. 1997): with ``a = a_bg`` where
+    ``update_mask`` is set (background) and ``a_object`` elsewhere, ``bg += a (gray x
+    inv_gain - bg)``; and ``noise += a_noise (diff^2 - noise)`` on background pixels; a
+    weight of 0 leaves a pixel as it is. What ``cv2.multiply(gray, inv_gain,
+    dtype=CV_32F)`` and three masked ``cv2.accumulateWeighted`` give (float32 ``dst + (src -
+    dst) a`` with one rounding: bit for bit where the CPU has fused multiply-add, as OpenCV
+    uses it; else within a unit in the last place), at a fifth of their cost and without
+    the two float images made for them."""
+    ab, ao, an = np.float32(a_bg), np.float32(a_object), np.float32(a_noise)
     for y in range(gray.shape[0]):
         for x in range(gray.shape[1]):
-            is_bg = update_mask[y, x] != 0
+            level = np.float32(np.float64(gray[y, x]) * inv_gain)  # as cv2.multiply rounds
             b = bg[y, x]
-            bg[y, x] = b + (ab if is_bg else ao) * (np.float32(gray[y, x]) * ig - b)
-            d, q = np.float32(diff[y, x]), noise[y, x]
-            noise[y, x] = q + (an if is_bg else zero) * (d * d - q)
+            bg[y, x] = (level - b) * (ab if update_mask[y, x] != 0 else ao) + b
+    if a_noise == 0.0:
+        return
+    for y in range(gray.shape[0]):
+        for x in range(gray.shape[1]):
+            q = noise[y, x]
+            d2 = np.float32(np.int32(diff[y, x]) * np.int32(diff[y, x]))
+            noise[y, x] = (d2 - q) * (an if update_mask[y, x] != 0 else np.float32(0.0)) + q
 
 
 @functools.cache
@@ -1123,10 +1132,10 @@ class ShuttleDetector:
             self.update_mask[y0:y1, x0:x1] = 0
 
     def _update(self, gray: np.ndarray, diff: np.ndarray) -> None:
-        """Selective running average, every ``BG_UPDATE_EVERY`` frames: background pixels
-        at ``bg_time_constant_s``; pixels of objects only at ``fg_time_constant_s`` (a still
-        player stays out); the per-pixel noise (mean squared difference: rare large spikes
-        of compression weigh in) of background pixels at ``noise_time_constant_s``.
+        """Selective running average: background pixels at ``bg_time_constant_s``; pixels
+        of objects only at ``fg_time_constant_s`` (a still player stays out); the per-pixel
+        noise (mean squared difference: rare large spikes of compression weigh in) of
+        background pixels at ``noise_time_constant_s``.
 
         The background learns the frame divided by its gain: it holds the scene at one
         lighting level, and the gain carries the flicker and the drift. (Learning the raw
@@ -1135,13 +1144,17 @@ class ShuttleDetector:
         later frame, became one big foreground blob, and so was never learnt again.)"""
         c = self.config
         self._track_level()
-        every = self.BG_UPDATE_EVERY
-        if self.frames_seen % every:
+        fast = self.frames_seen % self.BG_UPDATE_EVERY == 0
+        slow = self.frames_seen % self.slow_every == 0
+        if not (fast or slow):
             return
+        # background pixels every other frame at twice the weight (the same time constant,
+        # a small fraction of bg_time_constant_s apart, for half the work); objects' pixels
+        # and the noise every slow_update_s
         _blend_background(gray, diff, self.update_mask, self.bg, self.noise, 1.0 / self.gain,
-                          self._alpha(c.bg_time_constant_s, every),
-                          self._alpha(c.fg_time_constant_s, every),
-                          self._alpha(c.noise_time_constant_s, every))
+                          self._alpha(c.bg_time_constant_s, self.BG_UPDATE_EVERY) if fast else 0.0,
+                          self._alpha(c.fg_time_constant_s, self.slow_every) if slow else 0.0,
+                          self._alpha(c.noise_time_constant_s, self.slow_every) if slow else 0.0)
 
     def _track_level(self) -> None:
         """Keep the background near the scene's mean lighting: when the gain's running

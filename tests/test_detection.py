@@ -355,28 +355,29 @@ def test_noise_quantiles_from_the_histogram_equal_numpys():
 
 
 def test_background_blend_equals_opencvs_masked_running_averages():
-    """The one-pass blend is the three masked ``cv2.accumulateWeighted`` of the frame / gain
-    (background and object pixels at their weights) and of diff^2 (background pixels)."""
+    """The one-pass blend is the three masked ``cv2.accumulateWeighted`` of
+    the frame / gain (background and object pixels at their weights) and of diff^2
+    (background pixels); a weight of 0 leaves the pixels as they are."""
     rng = np.random.default_rng(3)
     gray = rng.integers(0, 256, (H, W), dtype=np.uint8)
-    diff = rng.integers(0, 40, (H, W), dtype=np.uint8)
+    diff = rng.integers(0, 256, (H, W), dtype=np.uint8)
     mask = np.full((H, W), 255, np.uint8)
     mask[40:90, 100:160] = 0
     bg0 = rng.uniform(0, 255, (H, W)).astype(np.float32)
     noise0 = rng.uniform(0, 50, (H, W)).astype(np.float32)
-    gain, a_bg, a_obj, a_noise = 1.07, 0.033, 0.0006, 0.017
-    bg, noise = bg0.copy(), noise0.copy()
-    _blend_background(gray, diff, mask, bg, noise, 1.0 / gain, a_bg, a_obj, a_noise)
-    level = cv2.multiply(gray, 1.0 / gain, dtype=cv2.CV_32F)
-    bg_cv, noise_cv = bg0.copy(), noise0.copy()
-    cv2.accumulateWeighted(level, bg_cv, a_bg, mask=mask)
-    cv2.accumulateWeighted(level, bg_cv, a_obj, mask=cv2.bitwise_not(mask))
-    cv2.accumulateWeighted(cv2.multiply(diff, diff, dtype=cv2.CV_32F), noise_cv, a_noise,
-                           mask=mask)
-    # float32 rounding of two ways of writing the same blend
-    np.testing.assert_allclose(bg, bg_cv, rtol=0, atol=1e-4)
-    np.testing.assert_allclose(noise, noise_cv, rtol=1e-5, atol=1e-4)
-    assert np.array_equal(noise[mask == 0], noise0[mask == 0])
+    for gain, a_bg, a_obj, a_noise in ((1.07, 0.033, 0.0006, 0.017), (1.0, 0.033, 0.0, 0.0)):
+        bg, noise = bg0.copy(), noise0.copy()
+        _blend_background(gray, diff, mask, bg, noise, 1.0 / gain, a_bg, a_obj, a_noise)
+        level = cv2.multiply(gray, 1.0 / gain, dtype=cv2.CV_32F)
+        bg_cv, noise_cv = bg0.copy(), noise0.copy()
+        cv2.accumulateWeighted(level, bg_cv, a_bg, mask=mask)
+        if a_obj:
+            cv2.accumulateWeighted(level, bg_cv, a_obj, mask=cv2.bitwise_not(mask))
+            cv2.accumulateWeighted(cv2.multiply(diff, diff, dtype=cv2.CV_32F), noise_cv,
+                                   a_noise, mask=mask)
+        # bit for bit where the CPU has fused multiply-add (as OpenCV uses it)
+        np.testing.assert_array_max_ulp(bg, bg_cv, maxulp=1)
+        np.testing.assert_array_max_ulp(noise, noise_cv, maxulp=1)
 
 
 def test_threshold_from_noise_equals_opencvs():
