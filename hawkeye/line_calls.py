@@ -498,10 +498,12 @@ def _falls_back(shot_fits: list[_ShotFit], c: Contact, config: CallConfig) -> bo
     """The last shot's hit was fitted below the floor, which no racket reaches: it is no
     hit but a change of flight without one (the shuttle touching the net tape, followed
     only from there). The shuttle then comes down from the shot before, and landing on
-    the side that shot was hit from, it did not cross the net. The shot before must be in
-    play (:func:`_in_play`): a hand followed before the serve is no shot."""
-    shot_fits = _in_play(shot_fits, True, config)
+    the side that shot was hit from, it did not cross the net. The shot before must end
+    less than ``unseen_max_s`` before the last flight is first seen: the shuttle comes
+    down from it (a hand followed 1 s before a serve is no such shot)."""
     if len(shot_fits) < 2:
+        return False
+    if shot_fits[-1].fit.t_first_s - shot_fits[-2].t_end > config.unseen_max_s:
         return False
     last, before = _hit_point(shot_fits[-1]), _hit_point(shot_fits[-2])
     if not (np.isfinite(last[2]) and last[2] < 0.0 and np.isfinite(before[1])):

@@ -680,7 +680,8 @@ def test_a_hand_followed_before_the_serve_is_no_shot_the_serve_falls_back_to(rig
     before a long serve from the near half. The tracker's hit of the serve is then put
     below the floor (a rendered match of the landing bench: a serve climbing at 32 m/s,
     hit fitted 0.28 m under the floor). The serve lands in the far half, on the hand's side:
-    that is no net fault, as the hand's track is not in play (it never crossed the net)."""
+    that is no net fault, as the serve does not come down from the hand's track (which
+    ended 0.9 s before the serve was first seen)."""
     rng = np.random.default_rng(12)
     p0, v0 = [0.8, -1.9, 1.0], [-1.5, 13.0, 20.0]
     serve, _ = _single_shot_rally(rng, rig, p0, v0, occluded=(0, 0))
