@@ -331,9 +331,9 @@ def _over_the_net(sf: _ShotFit, config: CallConfig) -> bool:
     """A physical flight (no faster than a shuttle flies) of at least ``serve_min_points``
     points (before its fitted floor contact: not the shuttle lying there after it) that
     crosses the net plane within its data; or, with twice as many points, one first seen
-    leaving the net at
-    ``serve_min_speed_mps`` within ``first_seen_from_net_m`` of it (a flight whose start the
-    tracker missed; a racket swung away from the net is shorter or farther back)."""
+    leaving the net at ``serve_min_speed_mps`` within ``first_seen_from_net_m`` of it (a
+    flight whose start the tracker missed; a racket swung away from the net is shorter or
+    farther back)."""
     fit, n_flight = sf.fit, _flight_points(sf)
     if not (fit.ok and fit.model == "drag" and n_flight >= config.serve_min_points
             and _physical_speed(fit)):
