@@ -347,18 +347,22 @@ def _over_the_net(sf: _ShotFit, config: CallConfig) -> bool:
                 and np.linalg.norm(v0) >= config.serve_min_speed_mps)
 
 
-def _physical_speed(fit: FlightFit, step_s: float = 0.004) -> bool:
+def _physical_speed(fit: FlightFit) -> bool:
     """The fitted flight is no faster than a shuttle flies (``flight.MAX_SPEED_MPS``) over
     its measured span (a 13-point track of metre-wide depth errors was fitted at 316 m/s)."""
-    t = np.arange(fit.t_first_s, fit.t_last_s + step_s, step_s)
-    speed = np.linalg.norm(fit.velocity(t), axis=1)
+    speed = np.linalg.norm(fit.velocity(_measured_times(fit)), axis=1)
     return bool(np.all(speed <= flight.MAX_SPEED_MPS))
+
+
+def _measured_times(fit: FlightFit, step_s: float = 0.004) -> np.ndarray:
+    """Times over the measured span, its ends included, about every step_s."""
+    n = max(3, int((fit.t_last_s - fit.t_first_s) / step_s))
+    return np.linspace(fit.t_first_s, fit.t_last_s, n)
 
 
 def _measured_span(fit: FlightFit, step_s: float = 0.004) -> np.ndarray:
     """(K, 3) fitted positions over the measured span, every step_s."""
-    n = max(3, int((fit.t_last_s - fit.t_first_s) / step_s))
-    return fit.position(np.linspace(fit.t_first_s, fit.t_last_s, n))
+    return fit.position(_measured_times(fit, step_s))
 
 
 def _crosses_net_plane(fit: FlightFit) -> bool:

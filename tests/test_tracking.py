@@ -1074,13 +1074,8 @@ def test_a_thing_fixed_in_one_image_paired_with_motion_in_the_other_is_not_a_fli
 
 
 def _flight_rows(xyz: np.ndarray, v: np.ndarray, frames: np.ndarray, store: dict):
-    """A tracking._Flight through points ``xyz`` (K, 3) at ``frames``, stored in ``store``."""
-    rows = []
-    for f, p, vel in zip(frames, xyz, v, strict=True):
-        i = len(store)
-        store[i] = (int(f), p.copy(), np.eye(3) * 0.01**2)
-        rows.append(tracking._Row(int(f), np.r_[p, vel], i, np.eye(6) * 1e-4))
-    return tracking._Flight(rows, "hit")
+    """A tracking._Flight through points ``xyz`` (K, 3) at ``frames`` (see _segment_of)."""
+    return tracking._Flight(_segment_of(frames, xyz, v, store, 0.01).rows, "hit")
 
 
 def test_flights_that_never_meet_across_a_gap_have_no_hit_between_them():
