@@ -95,7 +95,12 @@ class CallConfig:
     # and camera (hawkeye bench landing prints it); 0.1 px covers that.
     centroid_bias_px: float = 0.1
     max_landing_gap_s: float = 0.15  # a landing may be extrapolated this far past the data
-    max_landing_height_m: float = 0.8  # ... from a last point no higher than this
+    # ... from a last point no higher than this: what a shuttle falling at terminal
+    # speed (7 m/s at most) covers in max_landing_gap_s, so the time is what binds for a
+    # clear or lift coming down steeply; a fast flight lost higher up (a smash at 1.5 m,
+    # which a defender may still return unseen) is not called. (It was 0.8 m: a lift
+    # lost 0.87 m up, 0.14 s before the floor, got no call, in a 360p rig.)
+    max_landing_height_m: float = 1.05
     serve_horizon_s: float = 3.0  # how far a returned serve may be extrapolated
     # a "serve" whose flight meets the floor farther than this outside the doubles court is
     # not one the players played (a segmentation whose first shot is a fragment of another

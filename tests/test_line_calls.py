@@ -373,6 +373,38 @@ def test_track_lost_high_up_gives_no_landing(rig):
     assert row.status == "lost" and row.call == "NONE" and np.isnan(row.x_m)
 
 
+def _lost_from(part, z_m):
+    """The track up to its last point above ``z_m`` (lost from sight there, coming down)."""
+    return part.select(np.arange(0, np.flatnonzero(part.xyz_meas_m[:, 2] > z_m)[-1] + 1))
+
+
+def test_a_lift_lost_a_metre_up_coming_down_steeply_is_called(rig):
+    """A lift falls near terminal speed at the end (6 m/s): lost 0.82-0.87 m up, it meets
+    the floor within max_landing_gap_s of its last point, and the time is what limits the
+    extrapolation: it is called, its contact within 4 sigma of the true one."""
+    p0, v0 = [0.5, -5.0, 1.0], [0.0, 14.0, 14.0]
+    part, shots = _single_shot_rally(np.random.default_rng(5), rig, p0, v0, occluded=(0, 0))
+    part = _lost_from(part, 0.82)
+    calls = judge_match(part, shots, "singles", FPS)
+    row = calls.landings.iloc[0]
+    assert row.status == "landed" and 0.12 < row.extrapolated_s <= 0.15
+    _, ps, _, _ = flight.integrate_until_floor(np.array(p0), np.array(v0))
+    assert np.hypot(row.x_m - ps[-1, 0], row.y_m - ps[-1, 1]) < 4 * row.sigma_m
+
+
+def test_a_smash_lost_higher_than_a_shuttle_falls_in_the_gap_is_not_called(rig):
+    """A steep smash lost 1.1-1.2 m up meets the floor within max_landing_gap_s too, but
+    faster than any shuttle falls on its own: a defender may yet return it unseen. No call."""
+    part, shots = _single_shot_rally(np.random.default_rng(6), rig, [0.0, -1.0, 3.2],
+                                     [0.0, 18.0, -16.0], occluded=(0, 0))
+    part = _lost_from(part, 1.1)
+    calls = judge_match(part, shots, "singles", FPS)
+    row = calls.landings.iloc[0]
+    assert row.status == "lost" and row.call == "NONE"
+    c = contact(fit_flight(part.frame / FPS, part.xyz_meas_m), FPS, 0.0)
+    assert c.ok and c.extrapolated_s <= CallConfig().max_landing_gap_s
+
+
 def test_shuttle_into_the_net_is_not_called(rig):
     part, shots = _single_shot_rally(np.random.default_rng(4), rig, [0.0, -3.0, 1.0],
                                      [0.0, 5.0, 1.0])  # falls short of the net
