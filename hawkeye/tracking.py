@@ -126,6 +126,11 @@ class TrackerConfig:
         the floor came within 0.2-0.93 m of it, one binocular within 2.0 m (depth errors of
         decimetres), and a player's track that had taken a landing was 3.5 m away: 2 m is
         a first choice, not a measured optimum.
+    landed_overlap_z_m : ... unless the next flight, first seen within max_coast_s of that
+        flight's last point and followed at least as long, was higher than this then (its
+        fit run back to that frame): one shuttle cannot be on its way to the floor and
+        metres up at once, and the one followed less is taken for not the shuttle (a
+        player's head followed while a lift was out of view above; 360p binocular rig).
     hit_window_frames : measured points on each side of a hit that fit the two flights
         (those within this many frames plus max_coast_s of the break: a flight often coasts
         unseen, behind the hitter, just before a low hit).
@@ -168,6 +173,7 @@ class TrackerConfig:
     backward_points: int = 3
     landed_min_points: int = 10
     hit_reach_m: float = 2.0
+    landed_overlap_z_m: float = 2.0
     hit_window_frames: int = 10
     hit_search_frames: int = 2
     substep_s: float = 0.01
@@ -1869,7 +1875,8 @@ def _landed_before(a: _Flight, b: _Segment, store: dict, fps: float, cfg: Tracke
     start before that), and the two fitted flights come closest (:func:`_hit_between`)
     more than a frame after that, or never within hit_reach_m of each other (the rally
     ended unseen: the shuttle landed out of sight or lying still too briefly to be seen
-    still, and what followed was not its hit)."""
+    still, and what followed was not its hit). Not when b was high up meanwhile
+    (:func:`_high_up_meanwhile`)."""
     # a few points of a player's hand after a landing also fall to the floor: only an
     # established flight is known to have come down (its own rally row would be a call)
     if len(_measured_frames(a)) < cfg.landed_min_points:
@@ -1883,8 +1890,30 @@ def _landed_before(a: _Flight, b: _Segment, store: dict, fps: float, cfg: Tracke
     below = np.flatnonzero(z <= 0.0)
     if not len(below):
         return False
+    if _high_up_meanwhile(a, b, store, fps, cfg):
+        return False
     hit_frame, _, _, gap_m = _hit_between(a, _Flight(list(b.rows), b.end), store, fps, cfg)
     return bool(hit_frame > grid[below[0]] + 1.0 or gap_m > cfg.hit_reach_m)
+
+
+def _high_up_meanwhile(a: _Flight, b: _Segment, store: dict, fps: float, cfg: TrackerConfig
+                       ) -> bool:
+    """b, first seen within max_coast_s of a's last point and followed at least as long as a,
+    was above ``landed_overlap_z_m`` at that point (its first points' drag flight, run back
+    to that frame): a shuttle coming down to the floor and one metres up at once are not
+    one shuttle, so a (the shorter) is not the shuttle landing."""
+    last = float(a.rows[-1].frame)
+    tb, xb, cb = _measured(b.rows, store, sightings=False)
+    if len(tb) < max(len(_measured_frames(a)), 3) or tb[0] - last > cfg.max_coast_s * fps:
+        return False
+    k = min(len(tb), cfg.hit_window_frames)
+    state0 = next(r.x for r in b.rows if r.frame == tb[0])
+    state, chi2 = fit_flight(tb[:k], xb[:k], cb[:k], tb[0], state0, fps, cfg)
+    if not np.isfinite(chi2):
+        return False
+    with np.errstate(all="ignore"):
+        z = _curve(state, tb[0], np.array([last]), fps, cfg)[0, 0, 2]
+    return bool(z > cfg.landed_overlap_z_m)
 
 
 def _measured(rows: list[_Row], store: dict, sightings: bool = True

@@ -1105,3 +1105,30 @@ def test_flights_that_never_meet_across_a_gap_have_no_hit_between_them():
     b = _flight_rows(pb, vb, 43 + np.arange(40), store)
     hit, _, _, gap_m = tracking._hit_between(a, b, store, fps, cfg)
     assert 39.0 <= hit <= 43.0 and gap_m < cfg.hit_reach_m
+
+
+@pytest.mark.parametrize("seed", [4, 5, 6])
+def test_a_track_landing_while_the_shuttle_is_high_up_does_not_end_the_rally(seed):
+    """Short baseline: a clear climbs out of the top of the picture; meanwhile something
+    tossed on the near court (a player's head or racket, as a 360p binocular rig saw it)
+    is followed as it comes down, lost 0.9 m up, its path reaching the floor in 0.2 s;
+    10 frames later the clear comes back into view 3.5 m up. One shuttle cannot be coming
+    down to the floor and metres up at once: the rally goes on, one rally to the clear's
+    landing, not a landing and a new rally."""
+    rng = np.random.default_rng(seed)
+    fps, camera = 120.0, np.array([0.0, -16.0, 1.5])
+    p0, v0 = np.array([0.5, -5.5, 1.2]), np.array([0.2, 14.0, 16.0])
+    frames = np.arange(int(flight.integrate_until_floor(p0, v0)[3] * fps))
+    pos, _ = flight.integrate(p0, v0, frames / fps)
+    seen = pos[:, 2] < 3.5
+    clear = _line_of_sight_points(frames[seen], pos[seen], rng, camera, along_m=0.1)
+    back = frames[seen][frames[seen] > frames[~seen][0]][0]
+    toss_frames = np.arange(back - 10 - 64, back - 10 + 1)
+    toss_xyz, toss_v = flight.integrate(np.array([0.8, -4.0, 1.2]), np.array([0.5, -1.0, 2.0]),
+                                        (toss_frames - toss_frames[0]) / fps)
+    assert 0.8 < toss_xyz[-1, 2] < 1.0
+    assert flight.integrate_until_floor(toss_xyz[-1], toss_v[-1])[3] < 0.25  # max_coast_s
+    toss = _line_of_sight_points(toss_frames, toss_xyz, rng, camera, along_m=0.1)
+    res = tracking.track_points(Points3D.concat([clear, toss]), fps, len(frames) + 60)
+    assert set(res.shots.rally) == {1}, res.shots
+    assert res.track.frame[res.track.measured].max() >= frames[seen][-1] - 1
