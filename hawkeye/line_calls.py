@@ -113,7 +113,8 @@ class CallConfig:
     # ... and so does a shot lost from sight before the floor (out of view, hidden) whose
     # flight meets it within unseen_max_s of its last point and this long before the next
     # shot: nobody returns a shuttle a second after it has landed. Its rally gets a row
-    # that says the landing was not seen, not the next rally's serve.
+    # that says the landing was not seen, not the next rally's serve. (Nor is what starts
+    # this soon after a landing, with no flight over the net, a rally: _just_after_a_landing)
     unseen_split_s: float = 1.0
     unseen_max_s: float = 0.5
     # a flight over the net starts the play of a rally: a physical fit of at least this many
@@ -227,6 +228,7 @@ def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps
     court.check_discipline(discipline)
     frame0 = _frame0(track, fps)
     landing_rows, shot_rows, fits, renumber, call_s = [], [], {}, {}, {}
+    landed_s = -np.inf  # when the last rally kept landed
     for tracked in _rallies(track, shots):
         shot_fits = _fit_rally(track, shots, tracked, fps, frame0, config)
         rallies, groups = [], _split_at_landings(track, shot_fits, fps, frame0, config)
@@ -236,10 +238,13 @@ def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps
                                                  calibration)
             landing_s = time.perf_counter() - t0 + group[-1].fit_s
             played = _in_play(group, landing["status"] == "landed", config)
-            if played:
+            if played and not _just_after_a_landing(played, landed_s, config):
                 rallies.append((played, landing, land_contact, landing_s))
+                if land_contact is not None and landing["status"] == "landed":
+                    landed_s = max(landed_s, land_contact.t_s)
         whole = [sf for g in groups for sf in g]
-        if not rallies and sum(_flight_points(sf) for sf in whole) >= config.unplayed_min_points:
+        if (not rallies and not _just_after_a_landing(whole, landed_s, config)
+                and sum(_flight_points(sf) for sf in whole) >= config.unplayed_min_points):
             # nothing in play: one row that says what was tracked
             landing, land_contact = _landing_row(0, whole, discipline, fps, frame0, config,
                                                  calibration)
@@ -330,6 +335,18 @@ def _in_play(group: list[_ShotFit], landed: bool, config: CallConfig) -> list[_S
     if first is None:
         return list(group) if landed else []
     return group[first:]
+
+
+def _just_after_a_landing(group: list[_ShotFit], landed_s: float, config: CallConfig
+                          ) -> bool:
+    """No flight of ``group`` goes over the net and it starts less than ``unseen_split_s``
+    after the last landing: nobody serves a second after the shuttle came down, so what
+    was followed then is the shuttle picked up, a player, or a binocular rig's false
+    pairing (an 8-point "flight" landing 1.2 s after a rally's landing had been called)."""
+    if not group or any(_over_the_net(sf, config) for sf in group):
+        return False
+    starts = [t for sf in group for t in (sf.hit_t, sf.fit.t_first_s) if np.isfinite(t)]
+    return bool(starts and min(starts) < landed_s + config.unseen_split_s)
 
 
 def _over_the_net(sf: _ShotFit, config: CallConfig) -> bool:

@@ -754,3 +754,33 @@ def test_a_flight_faster_than_any_shuttle_does_not_start_play(rig):
     assert len(rally_rows(-3.0, [10.0, 300.0, -5.0])) == 0
     slower = rally_rows(-0.6, [2.0, 30.0, -1.0])
     assert len(slower) == 1 and slower.iloc[0].status == "lost"
+
+
+def _glimpse_after(rig, track, shots, rally, after_s):
+    """The last 8 points before the floor of a short drop on the far court (never near the
+    net), as tracked rally ``rally``, starting ``after_s`` after the end of ``track``."""
+    part, _ = _single_shot_rally(np.random.default_rng(7), rig, [-1.0, 4.5, 1.2],
+                                 [0.0, 2.0, -2.0], occluded=(0, 0))
+    airborne = np.flatnonzero(part.xyz_m[:, 2] > 0.05)
+    part = part.select(airborne[-8:])
+    shift = int(track.frame.max() + after_s * FPS) - int(part.frame.min())
+    part = replace(part, frame=part.frame + shift, time_s=part.time_s + shift / FPS,
+                   rally=np.full(len(part), rally), shot=np.ones(len(part), int))
+    glimpse = records.Shots(np.array([rally]), np.array([1]), part.frame[:1].copy(),
+                            part.frame[-1:].copy(), part.frame[:1].astype(float),
+                            part.xyz_meas_m[:1].copy(), np.array(["lost"], dtype=object))
+    return records.Track.concat([track, part]), records.Shots.concat([shots, glimpse])
+
+
+@pytest.mark.parametrize("after_s, rallies", [(0.4, 1), (3.0, 2)])
+def test_a_glimpse_landing_just_after_a_landing_is_no_rally(rig, after_s, rallies):
+    """A rally lands; 0.4 s later 8 points come down to the floor on the far court, never
+    near the net (a false pairing, a player, the shuttle picked up): nobody serves that soon
+    after a landing, so no rally row and no call. 3 s later the same glimpse is a rally
+    seen only at its landing, and is called."""
+    rng = np.random.default_rng(12)
+    track, shots, _ = simulate_match_3d(rng, rig, "singles", 1, Sim3DConfig(max_shots=2))
+    track, shots = _glimpse_after(rig, track, shots, 2, after_s)
+    calls = judge_match(track, shots, "singles", FPS, FIT_ONLY)
+    assert len(calls.landings) == rallies
+    assert list(calls.landings.status) == ["landed"] * rallies
