@@ -101,6 +101,11 @@ class TrackerConfig:
         a straight line travelled at slow_flight_speed_mps or less, to count as a flight;
         adjoining also means the shuttle could have got from one track's end to the other's
         start: within both speeds times the gap plus meet_slack_m.
+    body_height_span_m : ... unless its points' heights span more than this (10th to 90th
+        percentile): no hand, racket or head moves straight up or down that far, but a
+        shuttle falling at terminal speed (6-7 m/s) is a straight line too, which the
+        5 m/s bound fits when the depth is uncertain (a 360p binocular rig, depth sigma
+        1 m: a clear's last 5.8 m down to the floor was dropped as slow motion).
     rally_gap_s : tracks further apart in time than this belong to different rallies.
     (a new track whose first init_frames points the previous track's filter accepts within
         gate_chi2 continues the same shot: the track was lost, not hit.)
@@ -163,6 +168,7 @@ class TrackerConfig:
     min_flight_s: float = 0.06
     meet_slack_m: float = 0.3
     slow_flight_speed_mps: float = 5.0
+    body_height_span_m: float = 2.5
     min_slow_flight_s: float = 0.15
     rally_gap_s: float = 4.0
     mono_min_points: int = 10
@@ -1720,13 +1726,17 @@ def _solid(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bool:
     and no track that a straight line at slow_flight_speed_mps or less explains counts
     (:func:`_slow_motion_fits`): a hand or a racket moving about, which on a short
     baseline's depth noise seems to fly at several m/s; a slow flight long enough to stand
-    alone bends under gravity."""
+    alone bends under gravity. A track whose heights span more than body_height_span_m is
+    no such motion."""
     n = len(_measured_frames(seg))
     if n < cfg.min_flight_s * fps:
         return False
     if n < cfg.min_slow_flight_s * fps and _max_speed(seg) < cfg.slow_flight_speed_mps:
         return False
     t, xyz, cov = _measured(seg.rows, store, sightings=False)
+    low, high = np.quantile(xyz[:, 2], [0.1, 0.9]) if len(xyz) else (0.0, 0.0)
+    if high - low > cfg.body_height_span_m:  # falls (or climbs) farther than a body moves
+        return True
     return not _slow_motion_fits(t / fps, xyz, measurement_cov(cov, cfg),
                                  cfg.slow_flight_speed_mps)
 

@@ -1132,3 +1132,26 @@ def test_a_track_landing_while_the_shuttle_is_high_up_does_not_end_the_rally(see
     res = tracking.track_points(Points3D.concat([clear, toss]), fps, len(frames) + 60)
     assert set(res.shots.rally) == {1}, res.shots
     assert res.track.frame[res.track.measured].max() >= frames[seen][-1] - 1
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_clear_falling_from_out_of_view_is_a_flight_despite_a_metre_of_depth_error(seed):
+    """A 360p binocular rig sees a clear only on its way down at the far end, 15-20 m away:
+    depth sigma 1.3 m, 12 cm across (what its stereo gave). It falls 5.5 m, speeding up to
+    its terminal speed, nearly a straight line, which a 5 m/s bound fits in that noise; but
+    no hand or racket moves 5 m up or down: it is the rally's flight, followed to the
+    floor."""
+    rng = np.random.default_rng(seed)
+    fps, camera = 120.0, np.array([0.5, -11.0, 4.5])
+    p0, v0 = np.array([-0.5, -3.5, 2.6]), np.array([1.0, 24.0, 18.0])
+    frames = np.arange(int(flight.integrate_until_floor(p0, v0)[3] * fps))
+    pos, _ = flight.integrate(p0, v0, frames / fps)
+    apex = np.argmax(pos[:, 2])
+    down = (frames > apex) & (pos[:, 2] < pos[apex, 2] - 0.3)  # out of view above that
+    assert np.ptp(pos[down, 2]) > 5.0
+    pts = _line_of_sight_points(frames[down], pos[down], rng, camera, along_m=1.3,
+                                across_m=0.12)
+    res = tracking.track_points(pts, fps, len(frames) + 60)
+    assert len(res.shots) == 1, res.shots
+    measured = res.track.frame[res.track.measured]
+    assert measured.min() <= frames[down][5] and measured.max() >= frames[down][-3]
