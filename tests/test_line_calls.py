@@ -308,8 +308,9 @@ def test_a_short_track_that_never_crosses_the_net_is_not_a_rally():
 
 
 def test_the_landing_bench_counts_report_rallies_that_are_no_true_rally(tmp_path):
-    """Two true rallies (serve to landing, 1-3 s and 10-12 s); the report has them and one
-    more between them (a lost track at 6 s): that one is counted, with its frames."""
+    """Two true rallies (serve to landing, 1-3 s and 10-12 s); the report has them, one
+    more between them (a lost track at 6 s) and a call 0.9 s after the second landing (a
+    phantom hit within 0.5 s of that rally): those two are counted, with their frames."""
     truth, report = tmp_path / "matches" / "m" / "truth", tmp_path / "reports" / "m"
     truth.mkdir(parents=True)
     report.mkdir(parents=True)
@@ -317,15 +318,16 @@ def test_the_landing_bench_counts_report_rallies_that_are_no_true_rally(tmp_path
                   "end_time_s": [2.0, 3.0, 12.0]}).to_csv(truth / "shots.csv", index=False)
     pd.DataFrame({"rally": [1, 2], "time_s": [3.0, 12.0]}).to_csv(truth / "landings.csv",
                                                                   index=False)
-    pd.DataFrame({"rally": [1, 2, 3], "time_s": [3.01, np.nan, 11.98],
-                  "status": ["landed", "lost", "landed"]}).to_csv(report / "landings.csv",
-                                                                  index=False)
-    pd.DataFrame({"rally": [1, 2, 3], "hit_time_s": [1.02, 6.0, 10.01]}).to_csv(
+    pd.DataFrame({"rally": [1, 2, 3, 4], "time_s": [3.01, np.nan, 11.98, 12.9],
+                  "status": ["landed", "lost", "landed", "landed"]}).to_csv(
+        report / "landings.csv", index=False)
+    pd.DataFrame({"rally": [1, 2, 3, 4], "hit_time_s": [1.02, 6.0, 10.01, 12.4]}).to_csv(
         report / "shots.csv", index=False)
-    pd.DataFrame({"rally": [1] * 5 + [2] * 3 + [3] * 4}).to_csv(report / "trajectory.csv",
-                                                                 index=False)
+    pd.DataFrame({"rally": [1] * 5 + [2] * 3 + [3] * 4 + [4] * 8}).to_csv(
+        report / "trajectory.csv", index=False)
     extra = rallies_of_nothing(tmp_path, tmp_path / "matches" / "m")
-    assert extra.to_dict("records") == [{"rally": 2, "status": "lost", "points": 3}]
+    assert extra.to_dict("records") == [{"rally": 2, "status": "lost", "points": 3},
+                                        {"rally": 4, "status": "landed", "points": 8}]
 
 
 def test_polynomial_fallback_is_labelled_in_the_output(rig):

@@ -620,8 +620,9 @@ def run_end_to_end(quick: bool, cfg: EndToEndConfig | None = None) -> pd.DataFra
 
 def rallies_of_nothing(ws: Path, mdir: Path, slack_s: float = 0.5) -> pd.DataFrame:
     """The report's rallies that are no true rally: none of their hit or landing times
-    within slack_s of a true rally's span (its serve to its landing). Columns rally, status,
-    points (the rally's tracked frames)."""
+    within slack_s of a true rally's span (its serve to its landing), or landed (a call)
+    more than slack_s from every true landing (a phantom just after a true rally's end).
+    Columns rally, status, points (the rally's tracked frames)."""
     report = ws / "reports" / mdir.name
     tshots = pd.read_csv(mdir / "truth" / "shots.csv")
     tland = pd.read_csv(mdir / "truth" / "landings.csv").set_index("rally")
@@ -635,7 +636,9 @@ def rallies_of_nothing(ws: Path, mdir: Path, slack_s: float = 0.5) -> pd.DataFra
     for r in est.itertuples():
         times = np.append(eshots.hit_time_s[eshots.rally == r.rally].to_numpy(float), r.time_s)
         times = times[np.isfinite(times)]
-        if not any(((times >= a) & (times <= b)).any() for a, b in spans):
+        phantom_call = r.status == "landed" and not (
+            np.abs(tland.time_s.to_numpy(float) - r.time_s) <= slack_s).any()
+        if phantom_call or not any(((times >= a) & (times <= b)).any() for a, b in spans):
             rows.append(dict(rally=int(r.rally), status=r.status,
                              points=int((traj.rally == r.rally).sum())))
     return pd.DataFrame(rows, columns=["rally", "status", "points"])
