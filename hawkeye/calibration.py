@@ -34,7 +34,7 @@ Per camera:
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -71,6 +71,13 @@ class TsaiConfig:
     click_sigma_px : the precision assumed for a landmark without its own ``sigma_px`` (a
         click), which sets the weights 1/sigma when some landmarks carry one; the weights of a
         file of clicks alone are equal whatever this is, and their noise is estimated.
+    principal_point_sigma_px : 1-sigma per axis of the starting principal point (rig.json's
+        ``principal_point_sigma_px``, e.g. a chessboard's): the full refinement then holds
+        cx, cy to it as a Gaussian prior, a least-squares term beside the landmarks' (MAP;
+        Hartley-Zisserman A6.4 on priors as extra measurements). Where the landmarks
+        determine the principal point better, they move it; where they do not (court lines,
+        nearly one plane, whose camera centre then wanders tens of mm) it stays near the
+        given one. None: the start only, as Tsai and Willson have it.
     """
 
     outlier_threshold_sigma: float = 5.0
@@ -87,6 +94,7 @@ class TsaiConfig:
     fit_kappa2: str = "auto"  # "auto" (where significant), "always" or "never"
     kappa2_min_sigma: float = 4.0
     click_sigma_px: float = 0.5  # assumed 1-sigma of a click, against landmarks' own sigma_px
+    principal_point_sigma_px: float | None = None
 
 
 @dataclass(frozen=True)
@@ -131,6 +139,8 @@ class CalibrationResult:
     linear : stage 1 + linear f, Tz (kappa1 = 0, cx, cy fixed at the start).
     basic : Willson's basic calibration (f, Tz, kappa1 optimised; R, Tx, Ty from stage 1).
     centre_sigma_m : (3,) 1-sigma of the camera centre (court frame, metres) from the fit.
+    principal_point_prior_px : the (cx, cy) the fit was held to (``TsaiConfig.
+        principal_point_sigma_px``), or None.
     """
 
     success: bool
@@ -143,6 +153,7 @@ class CalibrationResult:
     linear: CameraModel | None = None
     basic: CameraModel | None = None
     centre_sigma_m: np.ndarray | None = None
+    principal_point_prior_px: tuple[float, float] | None = None
 
     @property
     def residual_norm_px(self) -> np.ndarray:
@@ -412,8 +423,9 @@ PENALTY_PX = 1e4  # residual for a parameter vector that puts a landmark behind 
 
 def _refine(p: _Params, xyz: np.ndarray, uv: np.ndarray, free: Sequence[str], r0: float,
             max_nfev: int, with_cov: bool = False, robust_px: float = 0.0,
-            weights: np.ndarray | None = None,
-            var_floor: float = 0.0) -> _Params | tuple[_Params, np.ndarray]:
+            weights: np.ndarray | None = None, var_floor: float = 0.0,
+            pp_prior: tuple[float, float, float] | None = None
+            ) -> _Params | tuple[_Params, np.ndarray]:
     """Least squares on the named parameters (rvec, T, f, kappa1, cx, cy, sx, tz).
 
     weights : (N,) per landmark, click sigma / landmark sigma (None: all 1); residuals are
@@ -422,6 +434,9 @@ def _refine(p: _Params, xyz: np.ndarray, uv: np.ndarray, free: Sequence[str], r0
     s^2 the residual variance (Gauss-Newton approximation at the minimum).
     robust_px : > 0 uses the soft-L1 loss with this scale (pixels), so that a wrongly clicked
     landmark barely pulls the fit while the outliers are being looked for.
+    pp_prior : (cx0, cy0, scale): two more residuals, scale * (cx - cx0) and scale * (cy - cy0)
+    (scale = click sigma / prior sigma, so they count as the landmarks' do), when cx, cy are
+    free.
     """
     rv0 = Rotation.from_matrix(p.R).as_rotvec()
     layout = {"rvec": 3, "T": 3, "tz": 1, "f": 1, "kappa1": 1, "cx": 1, "cy": 1, "sx": 1,
@@ -447,12 +462,18 @@ def _refine(p: _Params, xyz: np.ndarray, uv: np.ndarray, free: Sequence[str], r0
 
     w2 = np.ones(uv.size) if weights is None else np.repeat(np.asarray(weights, float), 2)
 
+    prior = pp_prior if pp_prior is not None and "cx" in free else None
+
     def residuals(x: np.ndarray) -> np.ndarray:
-        uv_hat = unpack(x).project(xyz)
-        return np.full(uv.size, PENALTY_PX) if uv_hat is None else (uv_hat - uv).ravel() * w2
+        q = unpack(x)
+        uv_hat = q.project(xyz)
+        r = np.full(uv.size, PENALTY_PX) if uv_hat is None else (uv_hat - uv).ravel() * w2
+        if prior is None:
+            return r
+        return np.append(r, [prior[2] * (q.cx - prior[0]), prior[2] * (q.cy - prior[1])])
 
     # max_nfev: trf counts residual evaluations only, lm also those of its Jacobian
-    if robust_px > 0 or uv.size <= len(x0):
+    if robust_px > 0 or uv.size + (2 if prior else 0) <= len(x0):
         sol = least_squares(residuals, x0, method="trf", x_scale="jac", max_nfev=max_nfev,
                             loss="soft_l1" if robust_px > 0 else "linear",
                             f_scale=robust_px if robust_px > 0 else 1.0)
@@ -461,7 +482,7 @@ def _refine(p: _Params, xyz: np.ndarray, uv: np.ndarray, free: Sequence[str], r0
                             max_nfev=max_nfev * (len(x0) + 1))
     if not with_cov:
         return unpack(sol.x)
-    dof = max(uv.size - len(x0), 1)
+    dof = max(uv.size + (2 if prior else 0) - len(x0), 1)
     with np.errstate(all="ignore"):
         cov = np.linalg.pinv(sol.jac.T @ sol.jac) * max(2.0 * sol.cost / dof, var_floor)
     return unpack(sol.x), cov
@@ -601,20 +622,41 @@ def _fit_once(xyz: np.ndarray, uv: np.ndarray, start: Intrinsics, fixed: bool,
         free += ["cx", "cy"]
     known_sx = _Params(basic.R, basic.T, basic.f, basic.cx, basic.cy, start.sx, basic.kappa1)
     full, cov = _refine(known_sx, xyz, uv, free, r0, config.max_nfev, True, rob, w, vf)
+    prior = _pp_prior(full, start, xyz, uv, w, len(cov), config) if "cx" in free else None
+    if prior is not None:
+        full, cov = _refine(known_sx, xyz, uv, free, r0, config.max_nfev, True, rob, w, vf,
+                            prior)
     if config.fit_sx and not coplanar:
         with_sx, cov_sx = _refine(basic, xyz, uv, free + ["sx"], r0, config.max_nfev, True,
-                                  rob, w, vf)
+                                  rob, w, vf, prior)
         # fit sx only where the landmarks determine it (a few off-plane points do not)
         if np.sqrt(cov_sx[-1, -1]) <= config.sx_max_sigma:
             full, cov = with_sx, cov_sx
             free = free + ["sx"]
-    full, cov = _maybe_kappa2(full, cov, free, xyz, uv, r0, config, rob, w, vf)
+    full, cov = _maybe_kappa2(full, cov, free, xyz, uv, r0, config, rob, w, vf, prior)
     return _finish(full, linear, basic, xyz, model, _centre_sigma(full, cov))
+
+
+def _pp_prior(fit: _Params, start: Intrinsics, xyz, uv, w: np.ndarray | None, n_params: int,
+              config: TsaiConfig) -> tuple[float, float, float] | None:
+    """(cx0, cy0, scale) of the principal point's prior (``TsaiConfig.
+    principal_point_sigma_px``) for :func:`_refine`: scale = the landmarks' own sigma (in
+    clicks' pixels, from the fit without the prior) / the prior's."""
+    if config.principal_point_sigma_px is None:
+        return None
+    uv_hat = fit.project(xyz)
+    if uv_hat is None:
+        return None
+    wt = np.ones(len(xyz)) if w is None else np.asarray(w, float)
+    r = (uv_hat - uv) * wt[:, None]
+    click = max(float(np.sqrt(np.sum(r**2) / max(r.size - n_params, 1))), config.min_sigma_px)
+    return start.cx, start.cy, click / float(config.principal_point_sigma_px)
 
 
 def _maybe_kappa2(full: _Params, cov: np.ndarray, free: list[str], xyz, uv, r0: float,
                   config: TsaiConfig, rob: float, w: np.ndarray | None = None,
-                  vf: float = 0.0) -> tuple[_Params, np.ndarray]:
+                  vf: float = 0.0, prior: tuple[float, float, float] | None = None
+                  ) -> tuple[_Params, np.ndarray]:
     """A second radial term for wide-angle lenses, fitted in the final refinement.
 
     ``fit_kappa2 = "auto"`` keeps it only where the landmarks determine it: its value must
@@ -624,7 +666,7 @@ def _maybe_kappa2(full: _Params, cov: np.ndarray, free: list[str], xyz, uv, r0: 
     if config.fit_kappa2 == "never":
         return full, cov
     with_k2, cov_k2 = _refine(full, xyz, uv, free + ["kappa2"], r0, config.max_nfev, True,
-                              rob, w, vf)
+                              rob, w, vf, prior)
     value, sigma = with_k2.kappa2 * r0**4, float(np.sqrt(max(cov_k2[-1, -1], 0.0)))
     if with_k2.project(xyz) is None:
         return full, cov
@@ -718,7 +760,11 @@ def calibrate_tsai(
     fit, keep = _drop_outliers(fit, keep, xyz, uv, start, fixed, config, wt)
     final = _fit_once(xyz[keep], uv[keep], start, fixed, config, w=wt[keep])  # plain LS
     fit = final if final.ok else fit
-    return _result(fit, _residuals(fit, xyz, uv), keep, names, (w, h), pixel_pitch_mm)
+    result = _result(fit, _residuals(fit, xyz, uv), keep, names, (w, h), pixel_pitch_mm)
+    if (result.success and not fixed and config.fit_principal_point_px
+            and config.principal_point_sigma_px is not None):
+        result = replace(result, principal_point_prior_px=(start.cx, start.cy))
+    return result
 
 
 def landmark_weights(sigma_px: np.ndarray | None, n: int, config: TsaiConfig) -> np.ndarray:
@@ -890,6 +936,22 @@ def _rig_settings(rig: Rig) -> tuple[tuple[int, int] | None, tuple | None, tuple
             pair("pixel_pitch_mm"), pair("principal_point_px"))
 
 
+def _rig_config(rig: Rig, config: TsaiConfig) -> TsaiConfig:
+    """``config`` with rig.json's ``principal_point_sigma_px`` (our extension: how well the
+    given ``principal_point_px`` is known, 1-sigma per axis), if it gives one."""
+    info = rig.read_rig_info()
+    if "principal_point_sigma_px" not in info:
+        return config
+    v = info["principal_point_sigma_px"]
+    if not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
+        raise InputError(rig.rig_json_path,
+                         f"principal_point_sigma_px must be a positive number, got {v!r}")
+    if "principal_point_px" not in info:
+        raise InputError(rig.rig_json_path,
+                         "principal_point_sigma_px is given without principal_point_px")
+    return replace(config, principal_point_sigma_px=float(v))
+
+
 def guess_image_size(uv_px: np.ndarray) -> tuple[int, int]:
     """The smallest common video size that holds every pixel (rig.json gave none)."""
     umax, vmax = np.max(uv_px, axis=0)
@@ -911,6 +973,7 @@ def calibrate_rig(
     above the floor (a camera found below it means mirrored landmarks).
     """
     size, pitch, pp = _rig_settings(rig)
+    config = _rig_config(rig, config)
     results, lms = {}, {}
     for cam in CAMERAS:
         lm = rig.read_landmarks(cam)
@@ -1037,11 +1100,17 @@ def resample_camera(result: CalibrationResult, xyz_m: np.ndarray, n_samples: int
     if sigma_px is not None and np.isfinite(np.asarray(sigma_px, float)).any():
         sigma = max(sigma, config.click_sigma_px)
     r0 = 0.5 * float(np.hypot(*cam.image_size))
+    pp0, pp_sigma = result.principal_point_prior_px, config.principal_point_sigma_px
     out = []
     for _ in range(n_samples):
         uv = uv_hat + rng.normal(0.0, 1.0, uv_hat.shape) * (sigma / wt)[:, None]
-        out.append(_refine(p_hat, xyz, uv, free, r0, config.max_nfev, weights=wt)
-                   .camera(cam.image_size))
+        prior = None
+        if pp0 is not None and pp_sigma is not None and "cx" in free:
+            # the prior is a measurement too: its mean resampled within its sigma
+            cx0, cy0 = np.asarray(pp0, float) + rng.normal(0.0, pp_sigma, 2)
+            prior = (float(cx0), float(cy0), sigma / pp_sigma)
+        out.append(_refine(p_hat, xyz, uv, free, r0, config.max_nfev, weights=wt,
+                           pp_prior=prior).camera(cam.image_size))
     return out, sigma
 
 
@@ -1064,6 +1133,7 @@ def rig_uncertainty(rc: RigCalibration, rig: Rig, n_samples: int = UNCERTAINTY_S
     Deterministic for ``seed`` (one Generator per rig)."""
     rng = np.random.default_rng(seed)
     _, pitch, _ = _rig_settings(rig)
+    config = _rig_config(rig, config)
     start_sx = 1.0 if pitch is None else float(pitch[1]) / float(pitch[0])
     samples, sigmas = {}, {}
     for cam, res in rc.results.items():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -563,3 +564,80 @@ def test_stated_sigmas_are_a_floor_for_the_fits_own_uncertainty():
     # the same design and stated sigmas: the same order of uncertainty, not ~0
     ratio = np.linalg.norm(r.centre_sigma_m) / np.linalg.norm(r_noisy.centre_sigma_m)
     assert 0.5 < ratio < 2.0
+
+
+# --- a principal point known beforehand (rig.json's principal_point_sigma_px) -------------
+
+
+def _centre_errors_mm(pp_sigma_px: float | None, seeds=range(4)) -> tuple[np.ndarray, list]:
+    """Camera-centre errors (mm) of clicked court landmarks (0.3 px) on simulated wide and
+    binocular cameras, each given its principal point to pp_sigma_px (None: not given), and
+    the fitted principal points' errors (px)."""
+    errs, pp_errs = [], []
+    for layout in ("wide", "binocular"):
+        for seed in seeds:
+            rng = np.random.default_rng(300 + seed)
+            for truth in make_rig(layout, (1280, 720), rng).values():
+                names, xyz, uv = noisy_landmarks(truth, rng)
+                kw = {}
+                if pp_sigma_px is not None:
+                    kw = dict(principal_point_px=tuple(np.array([truth.cx, truth.cy])
+                                                       + rng.normal(0, pp_sigma_px, 2)),
+                              config=TsaiConfig(principal_point_sigma_px=pp_sigma_px))
+                cam = calibrate_tsai(xyz, uv, truth.image_size, names=names, **kw).camera
+                errs.append(1e3 * np.linalg.norm(cam.centre_m - truth.centre_m))
+                pp_errs.append(np.hypot(cam.cx - truth.cx, cam.cy - truth.cy))
+    return np.array(errs), pp_errs
+
+
+def test_a_principal_point_known_to_a_pixel_pins_the_camera_centre():
+    """Court landmarks, nearly one plane, leave the principal point loose, and the camera
+    centre with it (the fit's own sigma 29-62 mm). Given to 1 px, the principal point stays
+    within 3 px of the truth (the prior's 1 px, per axis, combined with the landmarks'), and
+    the centre errors shrink: their RMS over 16 cameras to under 0.6 of the free fit's."""
+    free, _ = _centre_errors_mm(None)
+    given, pp_errs = _centre_errors_mm(1.0)
+    assert max(pp_errs) < 3.0 * np.sqrt(2)
+    assert np.sqrt(np.mean(given**2)) < 0.6 * np.sqrt(np.mean(free**2)), (given, free)
+
+
+def test_a_principal_point_prior_does_not_move_what_the_landmarks_fix():
+    """Willson's non-coplanar target determines the principal point to under a pixel: a
+    prior at 3 px moves the converged fit towards it by under a tenth of the way (the pull
+    is the landmarks' variance over the sum of theirs and the prior's), and the fit still
+    matches the published Cx, Cy within 1 px, although the prior is 4 and 16 px away."""
+    xyz, uv, pub = willson("ncc")
+    free = run_willson(xyz, uv, "converged").camera
+    r = calibrate_tsai(xyz, uv, (576, 576), principal_point_px=(258.0 + 8.0, 204.0 - 8.0),
+                       pixel_pitch_mm=(DPY_MM, DPY_MM),
+                       config=TsaiConfig(principal_point_sigma_px=3.0))
+    c = r.camera
+    assert abs(c.cx - free.cx) < 0.1 * abs(266.0 - free.cx)
+    assert abs(c.cy - free.cy) < 0.1 * abs(196.0 - free.cy)
+    assert abs(c.cx - pub[6]) < 1 and abs(c.cy - pub[7]) < 1
+    assert r.principal_point_prior_px == (266.0, 196.0)
+
+
+def test_rig_json_principal_point_sigma(tmp_path):
+    """rig.json's principal_point_sigma_px reaches the fit and its bootstrap (the samples'
+    principal points spread no wider than the prior allows); one without a principal point,
+    or not a positive number, is a one-line error naming rig.json, exit 2, nothing
+    written."""
+    rig = write_rig(tmp_path / "ok")
+    truth = make_rig("wide", (1280, 720), np.random.default_rng(7))["left"]
+    rig.write_rig_info({"image_size": [1280, 720], "principal_point_px": [truth.cx, truth.cy],
+                        "principal_point_sigma_px": 1.0})
+    res = CliRunner().invoke(app, ["calibrate", str(rig.path)])
+    assert res.exit_code == 0, res.output
+    data = json.loads(rig.cameras_path.read_text())["uncertainty"]
+    assert data["layout"][:4] == ["rvec", "T", "f_px", "cx"]
+    cx = np.array(data["samples"]["left"])[:, 3 + 3 + 1]  # after rvec (3), T (3), f_px
+    assert 0.2 < np.std(cx) < 1.5
+    for info, needle in (({"principal_point_sigma_px": 1.0}, "without principal_point_px"),
+                         ({"principal_point_px": [640, 360], "principal_point_sigma_px": -1},
+                          "positive number")):
+        bad = write_rig(tmp_path / needle.split()[0])
+        bad.write_rig_info({"image_size": [1280, 720], **info})
+        res = CliRunner().invoke(app, ["calibrate", str(bad.path)])
+        assert res.exit_code == 2 and "rig.json" in res.output and needle in res.output
+        assert not bad.cameras_path.exists()

@@ -63,6 +63,10 @@ CUBE_AUTHOR = {
 DPY_MM = 0.023
 NOISE_PX = 0.3
 OUTLIER_PX = 25.0
+# how well rig.json's principal point is known in the rows that give one (1-sigma per
+# axis). Not a chessboard's as such: on OpenCV's own board images two lens models put
+# it 14 px apart (PROVENANCE); 1 px is a principal point known to that precision.
+PP_SIGMA_PX = 1.0
 REF_F_PX = 535.91573396163199  # reference/left_intrinsics.yml
 REF_BASELINE_MM = 3.3449 * 25.0  # PROVENANCE: |T| = 3.3449 squares, 25 mm squares
 REF_REL_ROT_DEG = float(np.degrees(np.linalg.norm([0.00029, 0.00352, -0.00413])))
@@ -356,12 +360,17 @@ class _OpenCVCam:
         return cv2.projectPoints(xyz, self.rv, self.tv, self.K, self.dist)[0].reshape(-1, 2)
 
 
-def _opencv_calibrate(xyz, uv, size, distortion_flags: int = OPENCV_K1_ONLY):
+def _opencv_calibrate(xyz, uv, size, distortion_flags: int = OPENCV_K1_ONLY,
+                      principal_point=None):
     """calibrateCamera on one view, square pixels, seeded with f = image width and the
-    image centre; the lens terms as distortion_flags allow."""
+    image centre; the lens terms as distortion_flags allow. ``principal_point``: (cx, cy)
+    held fixed there (CALIB_FIX_PRINCIPAL_POINT)."""
     w, h = size
-    K0 = np.array([[float(w), 0, (w - 1) / 2], [0, float(w), (h - 1) / 2], [0, 0, 1]])
+    cx, cy = ((w - 1) / 2, (h - 1) / 2) if principal_point is None else principal_point
+    K0 = np.array([[float(w), 0, cx], [0, float(w), cy], [0, 0, 1]])
     flags = distortion_flags | cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_ASPECT_RATIO
+    if principal_point is not None:
+        flags |= cv2.CALIB_FIX_PRINCIPAL_POINT
     try:
         _, K, d, rv, tv = cv2.calibrateCamera([xyz.astype(np.float32)],
                                               [uv.astype(np.float32)], size, K0, None,
@@ -442,6 +451,7 @@ def _simulated(seeds) -> None:
     for layout in ("wide", "binocular"):
         for seed in seeds:
             rng = np.random.default_rng(1000 + seed)
+            pp_rng = np.random.default_rng(5000 + seed)  # apart: the other rows' draws stay
             for truth in make_rig(layout, (1280, 720), rng).values():
                 uv = truth.project(xyz) + rng.normal(0.0, NOISE_PX, (len(xyz), 2))
                 bad = int(rng.integers(len(xyz)))
@@ -455,12 +465,20 @@ def _simulated(seeds) -> None:
                 known = Intrinsics(truth.image_size, truth.f_px, truth.cx, truth.cy, truth.sx,
                                    truth.kappa1)
                 rk = calibrate_tsai(xyz, uv, truth.image_size, intrinsics=known)
+                # rig.json's principal point, known to PP_SIGMA_PX (a chessboard's, say)
+                pp = tuple(np.array([truth.cx, truth.cy]) + pp_rng.normal(0.0, PP_SIGMA_PX, 2))
+                rp = calibrate_tsai(xyz, uv, truth.image_size, names=names,
+                                    principal_point_px=pp,
+                                    config=TsaiConfig(principal_point_sigma_px=PP_SIGMA_PX))
                 rows = {
                     "Tsai (ours)": r.camera,
                     "Tsai, true intrinsics": rk.camera,
+                    f"Tsai, pp given +-{PP_SIGMA_PX:g} px": rp.camera,
                     "Tsai, 25 px outlier": ro.camera,
                     "OpenCV calibrateCamera": _opencv_calibrate(xyz, uv, truth.image_size),
                     "OpenCV calib., outlier": _opencv_calibrate(xyz, uv_out, truth.image_size),
+                    "OpenCV calib., pp fixed": _opencv_calibrate(xyz, uv, truth.image_size,
+                                                                 principal_point=pp),
                     "OpenCV solvePnP true K": _opencv_pnp_true_k(xyz, uv, truth),
                 }
                 for lab, cam in rows.items():
