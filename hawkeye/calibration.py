@@ -73,8 +73,9 @@ class TsaiConfig:
         file of clicks alone are equal whatever this is, and their noise is estimated.
     principal_point_sigma_px : 1-sigma per axis of the starting principal point (rig.json's
         ``principal_point_sigma_px``, e.g. a chessboard's): the full refinement then holds
-        cx, cy to it as a Gaussian prior, a least-squares term beside the landmarks' (MAP;
-        Hartley-Zisserman A6.4 on priors as extra measurements). Where the landmarks
+        cx, cy to it as a Gaussian prior: two more least-squares residuals beside the
+        landmarks' (the maximum a posteriori fit, as priors enter bundle adjustment, Triggs
+        et al. 2000). Where the landmarks
         determine the principal point better, they move it; where they do not (court lines,
         nearly one plane, whose camera centre then wanders tens of mm) it stays near the
         given one. None: the start only, as Tsai and Willson have it.

@@ -465,7 +465,7 @@ def _simulated(seeds) -> None:
                 known = Intrinsics(truth.image_size, truth.f_px, truth.cx, truth.cy, truth.sx,
                                    truth.kappa1)
                 rk = calibrate_tsai(xyz, uv, truth.image_size, intrinsics=known)
-                # rig.json's principal point, known to PP_SIGMA_PX (a chessboard's, say)
+                # rig.json's principal point, known to PP_SIGMA_PX
                 pp = tuple(np.array([truth.cx, truth.cy]) + pp_rng.normal(0.0, PP_SIGMA_PX, 2))
                 rp = calibrate_tsai(xyz, uv, truth.image_size, names=names,
                                     principal_point_px=pp,
