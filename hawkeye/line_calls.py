@@ -74,6 +74,7 @@ SHOT_COLUMNS = ["rally", "shot", "hit_frame", "hit_time_s", "hit_x_m", "hit_y_m"
                 "model", "n_points", "rms_m", "status"]
 
 
+NET_CROSS_TOLERANCE_M = 0.05  # a flight ending this far past the net plane may be in it
 NET_APPROACH_MIN_MPS = 1.0  # along-court speed towards the net that means "heading for it"
 
 
@@ -116,6 +117,12 @@ class CallConfig:
     # that says the landing was not seen, not the next rally's serve. (Nor is what starts
     # this soon after a landing, with no flight over the net, a rally: _just_after_a_landing)
     unseen_split_s: float = 1.0
+    # a flight that starts within net_contact_m of the net plane, no higher than the tape,
+    # less than net_hang_max_s after a shot ended there, came off the net (_off_the_net):
+    # the shuttle's length (7-9 cm) plus a few cm of the points' error; it may hang on the
+    # tape a while (0.5 s in a real NYCU rally, 11-47-21)
+    net_contact_m: float = 0.15
+    net_hang_max_s: float = 2.0
     unseen_max_s: float = 0.5
     # a flight over the net starts the play of a rally: a physical fit of at least this many
     # points, crossing the net plane or first seen leaving it at least this fast
@@ -537,6 +544,33 @@ def _falls_back(shot_fits: list[_ShotFit], c: Contact, config: CallConfig) -> bo
     return bool(np.sign(before[1]) == np.sign(c.xy_m[1]) != 0)
 
 
+def _off_the_net(shot_fits: list[_ShotFit], c: Contact, config: CallConfig) -> bool:
+    """The last flight starts at the net (its hit within ``net_contact_m`` of the net plane,
+    between the posts, no higher than the tape) after a shot that came to the net without
+    crossing it (its fitted flight ends within ``net_contact_m`` of the plane, on its
+    hitter's side) less than ``net_hang_max_s`` before: the shuttle hit the net and came
+    off it, no racket hit it there. Coming down on the side that shot was hit from, it did
+    not cross: a fault. (One that rolls over the tape comes down on the far side and is
+    called on the lines.) A net shot is no such pair: the flight before it crossed."""
+    if len(shot_fits) < 2:
+        return False
+    last, before = shot_fits[-1], shot_fits[-2]
+    start, hit_before = _hit_point(last), _hit_point(before)
+    if not (before.fit.ok and np.all(np.isfinite(start)) and np.isfinite(hit_before[1])):
+        return False
+    at_net = (abs(start[1]) <= config.net_contact_m and abs(start[0]) <= court.NET_POST_X_M
+              and start[2] <= court.net_top_height_m(start[0]) + config.net_contact_m)
+    if not at_net or last.fit.t_first_s - before.t_end > config.net_hang_max_s:
+        return False
+    end = before.fit.position(np.array([before.fit.t_last_s]))[0]
+    side = np.sign(hit_before[1])
+    # within the net's reach of the plane, and not across it by more than the points' error
+    # (an incoming shot lost just past the net, then taken there, crossed)
+    reached = (abs(end[1]) <= config.net_contact_m
+               and (np.sign(end[1]) == side or abs(end[1]) <= NET_CROSS_TOLERANCE_M))
+    return bool(side != 0 and reached and np.sign(c.xy_m[1]) == side)
+
+
 def _hit_point(sf: _ShotFit) -> np.ndarray:
     """(3,) where the shot was hit: its fitted flight at the tracker's hit time (what the
     shots table reports), else the tracker's hit point."""
@@ -598,6 +632,10 @@ def _landing_row(rally: int, shot_fits: list[_ShotFit], discipline: str, fps: fl
     if _falls_back(shot_fits, c, config):
         row.update(status="net", reason="no hit before the last flight (fitted below the"
                    " floor): it falls on the side the shot before was hit from")
+        return row, None
+    if _off_the_net(shot_fits, c, config):
+        row.update(status="net", reason="the shot before ends at the net and the last flight"
+                   " starts there, below the tape: it fell back on its hitter's side")
         return row, None
     if not _near_the_data(c, config):
         row.update(status="lost", reason=f"track ends {c.last_z_m:.2f} m up, "

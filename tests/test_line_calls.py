@@ -786,3 +786,56 @@ def test_a_glimpse_landing_just_after_a_landing_is_no_rally(rig, after_s, rallie
     calls = judge_match(track, shots, "singles", FPS, FIT_ONLY)
     assert len(calls.landings) == rallies
     assert list(calls.landings.status) == ["landed"] * rallies
+
+
+def _approach_and_drop(rig, rng, approach_p0, approach_v0, keep_y, drop_p0, drop_v0,
+                       gap_frames=60):
+    """Two shots of one rally: an approach (its points where keep_y(y) holds) and, gap_frames
+    after its last point, a second flight from drop_p0; the tracker's hit of the second at
+    its first point (as when the two are out of sight of each other)."""
+    first, _ = _single_shot_rally(rng, rig, approach_p0, approach_v0, occluded=(0, 0))
+    first = first.select(np.flatnonzero(keep_y(first.xyz_m[:, 1])
+                                        & (first.xyz_m[:, 2] > 0.05)))
+    second, _ = _single_shot_rally(rng, rig, drop_p0, drop_v0, occluded=(0, 0))
+    later = int(first.frame.max()) + gap_frames - int(second.frame.min())
+    second = replace(second, frame=second.frame + later, time_s=second.time_s + later / FPS,
+                     shot=np.full(len(second), 2))
+    track = records.Track.concat([first, second])
+    shots = records.Shots(
+        np.array([1, 1]), np.array([1, 2]),
+        np.array([first.frame.min(), second.frame.min()]),
+        np.array([first.frame.max(), second.frame.max()]),
+        np.array([FPS, float(second.frame.min()) - 0.5]),
+        np.array([approach_p0, drop_p0], float), np.array(["hit", "lost"], dtype=object))
+    return track, shots
+
+
+@pytest.mark.parametrize("drop_y, status", [(1.0, "net"), (-1.0, "landed")])
+def test_a_shuttle_off_the_net_below_the_tape_is_a_fault_on_its_hitters_side(rig, drop_y,
+                                                                             status):
+    """A shot from the far half (y > 0) flies into the net under the tape; the tracker
+    follows it to the net, loses it while it hangs there (0.5 s), and follows the drop from
+    the net as a new flight (the NYCU rally 11-47-21, as its labels show it). Coming down
+    in the hitter's half, it is a fault (`net`); rolled over and coming down on the far
+    side, it is called on the lines."""
+    rng = np.random.default_rng(21)
+    track, shots = _approach_and_drop(
+        rig, rng, [0.3, 3.5, 1.8], [0.0, -12.0, 1.0], lambda y: y > 0.02,
+        [0.05, 0.03 * np.sign(drop_y), 1.40], [0.0, 0.6 * drop_y, -1.5])
+    calls = judge_match(track, shots, "singles", FPS)
+    row = calls.landings.iloc[0]
+    assert row.status == status, row.reason
+    assert (row.call == "NONE") == (status == "net")
+
+
+def test_a_net_shot_taken_just_past_the_net_is_no_fault(rig):
+    """The incoming shot crosses the net and is lost 10 cm past it; the net shot played
+    from 12 cm off the net, at the tape's height, lifts back over and comes down in the
+    first hitter's half: a shot like any other, called on the lines (the flight before it
+    crossed the net, so the shuttle did not come off the net)."""
+    rng = np.random.default_rng(22)
+    track, shots = _approach_and_drop(
+        rig, rng, [0.3, -3.5, 1.8], [0.0, 12.0, 1.0], lambda y: y < 0.10,
+        [0.1, 0.12, 1.45], [0.0, -2.5, 5.0], gap_frames=6)
+    row = judge_match(track, shots, "singles", FPS).landings.iloc[0]
+    assert row.status == "landed" and row.call in ("IN", "OUT"), row.reason
