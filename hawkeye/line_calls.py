@@ -114,9 +114,13 @@ class CallConfig:
     # ... and so does a shot lost from sight before the floor (out of view, hidden) whose
     # flight meets it within unseen_max_s of its last point and this long before the next
     # shot: nobody returns a shuttle a second after it has landed. Its rally gets a row
-    # that says the landing was not seen, not the next rally's serve. (Nor is what starts
-    # this soon after a landing, with no flight over the net, a rally: _just_after_a_landing)
+    # that says the landing was not seen, not the next rally's serve.
     unseen_split_s: float = 1.0
+    # what starts less than this after a called landing, with no flight over the net, is
+    # no rally (_just_after_a_landing): the shuttle is picked up and nobody serves for
+    # seconds (real matches: 10-20 s; the simulator: the pick-up 1.3-1.7 s after the
+    # landing, the serve 2.2-3.1 s)
+    after_landing_quiet_s: float = 2.0
     # a flight that starts within net_contact_m of the net plane, no higher than the tape,
     # less than net_hang_max_s after a shot ended there, came off the net (_off_the_net):
     # the shuttle's length (7-9 cm) plus a few cm of the points' error; it may hang on the
@@ -346,14 +350,15 @@ def _in_play(group: list[_ShotFit], landed: bool, config: CallConfig) -> list[_S
 
 def _just_after_a_landing(group: list[_ShotFit], landed_s: float, config: CallConfig
                           ) -> bool:
-    """No flight of ``group`` goes over the net and it starts less than ``unseen_split_s``
-    after the last landing: nobody serves a second after the shuttle came down, so what
-    was followed then is the shuttle picked up, a player, or a binocular rig's false
-    pairing (an 8-point "flight" landing 1.2 s after a rally's landing had been called)."""
+    """No flight of ``group`` goes over the net and it starts less than
+    ``after_landing_quiet_s`` after the last landing: nobody serves that soon after the
+    shuttle came down, so what was followed then is the shuttle picked up, a player, or a
+    false pairing (a binocular rig's 8-point "flight" called IN 1.2 s after a landing; a
+    360p doubles match's pick-up called IN 2.1 s after one)."""
     if not group or any(_over_the_net(sf, config) for sf in group):
         return False
     starts = [t for sf in group for t in (sf.hit_t, sf.fit.t_first_s) if np.isfinite(t)]
-    return bool(starts and min(starts) < landed_s + config.unseen_split_s)
+    return bool(starts and min(starts) < landed_s + config.after_landing_quiet_s)
 
 
 def _over_the_net(sf: _ShotFit, config: CallConfig) -> bool:

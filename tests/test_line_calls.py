@@ -774,12 +774,12 @@ def _glimpse_after(rig, track, shots, rally, after_s):
     return records.Track.concat([track, part]), records.Shots.concat([shots, glimpse])
 
 
-@pytest.mark.parametrize("after_s, rallies", [(0.4, 1), (3.0, 2)])
+@pytest.mark.parametrize("after_s, rallies", [(0.4, 1), (1.5, 1), (3.0, 2)])
 def test_a_glimpse_landing_just_after_a_landing_is_no_rally(rig, after_s, rallies):
-    """A rally lands; 0.4 s later 8 points come down to the floor on the far court, never
-    near the net (a false pairing, a player, the shuttle picked up): nobody serves that soon
-    after a landing, so no rally row and no call. 3 s later the same glimpse is a rally
-    seen only at its landing, and is called."""
+    """A rally lands; 0.4 or 1.5 s later 8 points come down to the floor on the far court,
+    never near the net (a false pairing, a player, the shuttle picked up): nobody serves
+    that soon after a landing, so no rally row and no call. 3 s later the same glimpse is a
+    rally seen only at its landing, and is called."""
     rng = np.random.default_rng(12)
     track, shots, _ = simulate_match_3d(rng, rig, "singles", 1, Sim3DConfig(max_shots=2))
     track, shots = _glimpse_after(rig, track, shots, 2, after_s)
