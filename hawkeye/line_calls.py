@@ -239,7 +239,7 @@ def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps
     court.check_discipline(discipline)
     frame0 = _frame0(track, fps)
     landing_rows, shot_rows, fits, renumber, call_s = [], [], {}, {}, {}
-    landed_s = -np.inf  # when the last rally kept landed
+    ended_s = -np.inf  # when the last rally kept came down (a landing, or a net fault)
     for tracked in _rallies(track, shots):
         shot_fits = _fit_rally(track, shots, tracked, fps, frame0, config)
         rallies, groups = [], _split_at_landings(track, shot_fits, fps, frame0, config)
@@ -249,17 +249,17 @@ def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps
                                                  calibration)
             landing_s = time.perf_counter() - t0 + group[-1].fit_s
             played = _in_play(group, landing["status"] == "landed", config)
-            if played and not _just_after_a_landing(played, landed_s, config):
+            if played and not _just_after_a_landing(played, ended_s, config):
                 rallies.append((played, landing, land_contact, landing_s))
-                if land_contact is not None and landing["status"] == "landed":
-                    landed_s = max(landed_s, land_contact.t_s)
+                ended_s = max(ended_s, _came_down_s(played, landing, land_contact))
         whole = [sf for g in groups for sf in g]
-        if (not rallies and not _just_after_a_landing(whole, landed_s, config)
+        if (not rallies and not _just_after_a_landing(whole, ended_s, config)
                 and sum(_flight_points(sf) for sf in whole) >= config.unplayed_min_points):
             # nothing in play: one row that says what was tracked
             landing, land_contact = _landing_row(0, whole, discipline, fps, frame0, config,
                                                  calibration)
             rallies = [(whole, landing, land_contact, float("nan"))]
+            ended_s = max(ended_s, _came_down_s(whole, landing, land_contact))
         for played, landing, land_contact, landing_s in rallies:
             rally = len(landing_rows) + 1  # numbered once kept
             landing["rally"] = rally
@@ -348,13 +348,25 @@ def _in_play(group: list[_ShotFit], landed: bool, config: CallConfig) -> list[_S
     return group[first:]
 
 
+def _came_down_s(played: list[_ShotFit], landing: dict, land_contact: Contact | None
+                 ) -> float:
+    """When a rally's shuttle came down: its landing's contact; for a net fault, its last
+    tracked point (it falls from the net soon after); else -inf (not known to be down)."""
+    if landing["status"] == "landed" and land_contact is not None:
+        return float(land_contact.t_s)
+    if landing["status"] == "net":
+        return float(played[-1].t_end)
+    return -np.inf
+
+
 def _just_after_a_landing(group: list[_ShotFit], landed_s: float, config: CallConfig
                           ) -> bool:
     """No flight of ``group`` goes over the net and it starts less than
-    ``after_landing_quiet_s`` after the last landing: nobody serves that soon after the
-    shuttle came down, so what was followed then is the shuttle picked up, a player, or a
-    false pairing (a binocular rig's 8-point "flight" called IN 1.2 s after a landing; a
-    360p doubles match's pick-up called IN 2.1 s after one)."""
+    ``after_landing_quiet_s`` after the last rally came down (``landed_s``: a landing, or a
+    net fault): nobody serves that soon after, so what was followed then is the shuttle
+    picked up, a player, or a false pairing (a binocular rig's 8-point "flight" called IN
+    1.2 s after a landing; a 360p doubles match's pick-up called IN 2.1 s after one; a
+    real NYCU rally's, 1.0 s after its net fault)."""
     if not group or any(_over_the_net(sf, config) for sf in group):
         return False
     starts = [t for sf in group for t in (sf.hit_t, sf.fit.t_first_s) if np.isfinite(t)]

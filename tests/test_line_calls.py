@@ -839,3 +839,13 @@ def test_a_net_shot_taken_just_past_the_net_is_no_fault(rig):
         [0.1, 0.12, 1.45], [0.0, -2.5, 5.0], gap_frames=6)
     row = judge_match(track, shots, "singles", FPS).landings.iloc[0]
     assert row.status == "landed" and row.call in ("IN", "OUT"), row.reason
+
+
+def test_a_glimpse_just_after_a_net_fault_is_no_rally(rig):
+    """A rally ends in the net; 1 s later 8 points come down to the floor (the shuttle
+    picked up, a player): no rally row, as after a landing."""
+    part, shots = _single_shot_rally(np.random.default_rng(4), rig, [0.0, -3.0, 1.0],
+                                     [0.0, 5.0, 1.0])  # falls short of the net
+    track, shots = _glimpse_after(rig, part, shots, 2, 1.0)
+    calls = judge_match(track, shots, "singles", FPS)
+    assert list(calls.landings.status) == ["net"]
