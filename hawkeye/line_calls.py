@@ -74,7 +74,6 @@ SHOT_COLUMNS = ["rally", "shot", "hit_frame", "hit_time_s", "hit_x_m", "hit_y_m"
                 "model", "n_points", "rms_m", "status"]
 
 
-NET_CROSS_TOLERANCE_M = 0.05  # a flight ending this far past the net plane may be in it
 NET_APPROACH_MIN_MPS = 1.0  # along-court speed towards the net that means "heading for it"
 
 
@@ -127,6 +126,7 @@ class CallConfig:
     # tape a while (0.5 s in a real NYCU rally, 11-47-21)
     net_contact_m: float = 0.15
     net_hang_max_s: float = 2.0
+    net_drop_max_mps: float = 4.0  # 11-47-21's drop: 2.0 m/s when first seen
     unseen_max_s: float = 0.5
     # a flight over the net starts the play of a rally: a physical fit of at least this many
     # points, crossing the net plane or first seen leaving it at least this fast
@@ -563,10 +563,11 @@ def _falls_back(shot_fits: list[_ShotFit], c: Contact, config: CallConfig) -> bo
 
 def _off_the_net(shot_fits: list[_ShotFit], c: Contact, config: CallConfig) -> bool:
     """The last flight starts at the net (its hit within ``net_contact_m`` of the net plane,
-    between the posts, no higher than the tape) after a shot that came to the net without
-    crossing it (its fitted flight ends within ``net_contact_m`` of the plane, on its
-    hitter's side) less than ``net_hang_max_s`` before: the shuttle hit the net and came
-    off it, no racket hit it there. Coming down on the side that shot was hit from, it did
+    between the posts, no higher than the tape), slowly (at most ``net_drop_max_mps`` when
+    first seen), after a shot that came to the net without crossing it (its fitted flight
+    ends within ``net_contact_m`` of the plane, on its hitter's side) less than
+    ``net_hang_max_s`` before: the shuttle hit the net and came off it, no racket hit it
+    there. Coming down on the side that shot was hit from, it did
     not cross: a fault. (One that rolls over the tape comes down on the far side and is
     called on the lines.) A net shot is no such pair: the flight before it crossed."""
     if len(shot_fits) < 2:
@@ -579,12 +580,15 @@ def _off_the_net(shot_fits: list[_ShotFit], c: Contact, config: CallConfig) -> b
               and start[2] <= court.net_top_height_m(start[0]) + config.net_contact_m)
     if not at_net or last.fit.t_first_s - before.t_end > config.net_hang_max_s:
         return False
+    if np.linalg.norm(last.fit.velocity(np.array([last.fit.t_first_s]))[0]) > \
+            config.net_drop_max_mps:
+        return False  # hit on by a racket, not falling off the net
     end = before.fit.position(np.array([before.fit.t_last_s]))[0]
     side = np.sign(hit_before[1])
-    # within the net's reach of the plane, and not across it by more than the points' error
-    # (an incoming shot lost just past the net, then taken there, crossed)
-    reached = (abs(end[1]) <= config.net_contact_m
-               and (np.sign(end[1]) == side or abs(end[1]) <= NET_CROSS_TOLERANCE_M))
+    # up to the net, not across it (but for the cork, which leads the blob into the mesh):
+    # an incoming shot taken just past the net crossed
+    reached = abs(end[1]) <= config.net_contact_m and (
+        np.sign(end[1]) == side or abs(end[1]) <= before.fit.blob_offset_m)
     return bool(side != 0 and reached and np.sign(c.xy_m[1]) == side)
 
 

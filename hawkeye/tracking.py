@@ -86,15 +86,6 @@ class TrackerConfig:
         than max_skim_s is not a flight (a foot, a shuttle pushed along the floor): a
         shuttle falls through the last 15 cm in ~0.06 s even on a flat drive.
     flight_check_s : a track's first points over this long must fit one drag flight.
-    flight_model_sigma_m : ... (:func:`_is_flight`; not the tests that start a track or
-        join two) within their covariance plus this much model error (1-sigma per axis, in
-        quadrature): a real shuttle's path departs from the drag model by about a
-        centimetre over that span (its drag is not one constant Vt, it turns over after a
-        hit, and the calibration errs off the floor's plane by more than its landmarks
-        show), while a hand's or a racket's departs by decimetres. In the real NYCU rally
-        11-47-21 two shots of 61 and 43 points, 2-3 cm from the labelled shuttle, failed
-        the test at the 4 mm floor alone (the second is the one into the net) and pass at
-        1 cm.
     min_image_motion_px : a flight's triangulated points move at least this far (raw
         pixels, the diagonal of their bounding box) in one camera's image: a track that
         stays put in both images is a fixed thing (the net tape, a logo) whose depth wanders
@@ -172,7 +163,6 @@ class TrackerConfig:
     skim_height_m: float = 0.15
     max_skim_s: float = 0.08
     flight_check_s: float = 0.25
-    flight_model_sigma_m: float = 0.01
     min_image_motion_px: float = 10.0
     min_image_motion_each_px: float = 3.0
     min_flight_s: float = 0.06
@@ -1506,14 +1496,12 @@ def _chi2_999(dof: int) -> float:
 
 
 def _one_flight(t_frames, xyz_m, cov_m2, state0, fps: float, cfg: TrackerConfig,
-                iterations: int = 5, model_sigma_m: float = 0.0) -> bool:
+                iterations: int = 5) -> bool:
     """Measured points lie on one drag flight: the least-squares chi-square, for the nominal
     or an extreme terminal speed, within the 99.9 % quantile of its degrees of freedom
-    (at most ``iterations`` Levenberg-Marquardt steps from state0 each), the points'
-    covariance widened by ``model_sigma_m`` of model error per axis."""
+    (at most ``iterations`` Levenberg-Marquardt steps from state0 each)."""
     limit = _chi2_999(3 * len(t_frames) - 6)
-    cov = measurement_cov(cov_m2, cfg) + _floor_cov(model_sigma_m)
-    W = np.linalg.inv(cov)  # the same for every terminal speed
+    W = np.linalg.inv(measurement_cov(cov_m2, cfg))  # the same for every terminal speed
     lo, hi = flight.TERMINAL_SPEED_BOUNDS_MPS
     for vt in (cfg.terminal_speed_mps, lo, hi):
         model = _model_with_terminal_speed(cfg, vt)
@@ -1567,11 +1555,10 @@ def _on_one_flight(t_frames, xyz_m, cov_m2, state0, fps: float, cfg: TrackerConf
     point and, if that fails, from a ballistic line through the first points: a track's
     first state has the velocity of its first two points, metres per second (on a short
     baseline tens of them) off, which the steps may not walk back."""
-    sigma = cfg.flight_model_sigma_m
-    if _one_flight(t_frames, xyz_m, cov_m2, state0, fps, cfg, _SETTLE_ITERATIONS, sigma):
+    if _one_flight(t_frames, xyz_m, cov_m2, state0, fps, cfg, iterations=_SETTLE_ITERATIONS):
         return True
     start = _ballistic_start(t_frames, xyz_m, cov_m2, fps, cfg)
-    return _one_flight(t_frames, xyz_m, cov_m2, start, fps, cfg, _SETTLE_ITERATIONS, sigma)
+    return _one_flight(t_frames, xyz_m, cov_m2, start, fps, cfg, iterations=_SETTLE_ITERATIONS)
 
 
 def _ballistic_start(t_frames, xyz_m, cov_m2, fps: float, cfg: TrackerConfig,

@@ -1155,28 +1155,3 @@ def test_a_clear_falling_from_out_of_view_is_a_flight_despite_a_metre_of_depth_e
     assert len(res.shots) == 1, res.shots
     measured = res.track.frame[res.track.measured]
     assert measured.min() <= frames[down][5] and measured.max() >= frames[down][-3]
-
-
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_a_real_shuttles_centimetre_off_the_drag_model_is_still_a_flight(seed):
-    """Real shots depart from the drag model, and real calibrations err off the floor, by a
-    centimetre or two over a flight's first 0.25 s, while the points' covariance says 4 mm
-    (the NYCU rig: two shots of 61 and 43 points 2-3 cm from the labelled shuttle were
-    dropped). Such a track is a flight, its points kept; a hand's path departs by
-    decimetres."""
-    rng = np.random.default_rng(seed)
-    fps = 120.0
-    frames = np.arange(10, 70)
-    t = (frames - frames[0]) / fps
-    pos, _ = flight.integrate(np.array([-0.5, -4.0, 2.4]), np.array([1.0, 22.0, 2.0]), t)
-    # what no drag flight absorbs: a 2 cm wobble (the blob's centroid as the shuttle turns
-    # over after the hit, the calibration's error varying across the picture)
-    bias = 0.02 * np.outer(np.sin(2 * np.pi * t / 0.2), [0.3, 1.0, 0.6])
-    sigma = 0.004
-    pts = Points3D(frames, pos + bias + rng.normal(0, 0.002, pos.shape),
-                   np.tile(np.eye(3) * sigma**2, (len(frames), 1, 1)),
-                   np.full((len(frames), 2), np.nan), np.full((len(frames), 2), np.nan),
-                   np.zeros(len(frames)))
-    res = tracking.track_points(pts, fps, 200)
-    assert len(res.shots) == 1, res.shots
-    assert res.track.measured.sum() >= len(frames) - 5
