@@ -359,10 +359,10 @@ def _came_down_s(played: list[_ShotFit], landing: dict, land_contact: Contact | 
     return -np.inf
 
 
-def _just_after_a_landing(group: list[_ShotFit], landed_s: float, config: CallConfig
+def _just_after_a_landing(group: list[_ShotFit], ended_s: float, config: CallConfig
                           ) -> bool:
     """No flight of ``group`` goes over the net and it starts less than
-    ``after_landing_quiet_s`` after the last rally came down (``landed_s``: a landing, or a
+    ``after_landing_quiet_s`` after the last rally came down (``ended_s``: a landing, or a
     net fault): nobody serves that soon after, so what was followed then is the shuttle
     picked up, a player, or a false pairing (a binocular rig's 8-point "flight" called IN
     1.2 s after a landing; a 360p doubles match's pick-up called IN 2.1 s after one; a
@@ -370,7 +370,7 @@ def _just_after_a_landing(group: list[_ShotFit], landed_s: float, config: CallCo
     if not group or any(_over_the_net(sf, config) for sf in group):
         return False
     starts = [t for sf in group for t in (sf.hit_t, sf.fit.t_first_s) if np.isfinite(t)]
-    return bool(starts and min(starts) < landed_s + config.after_landing_quiet_s)
+    return bool(starts and min(starts) < ended_s + config.after_landing_quiet_s)
 
 
 def _over_the_net(sf: _ShotFit, config: CallConfig) -> bool:
@@ -567,9 +567,9 @@ def _off_the_net(shot_fits: list[_ShotFit], c: Contact, config: CallConfig) -> b
     first seen), after a shot that came to the net without crossing it (its fitted flight
     ends within ``net_contact_m`` of the plane, on its hitter's side) less than
     ``net_hang_max_s`` before: the shuttle hit the net and came off it, no racket hit it
-    there. Coming down on the side that shot was hit from, it did
-    not cross: a fault. (One that rolls over the tape comes down on the far side and is
-    called on the lines.) A net shot is no such pair: the flight before it crossed."""
+    there. Coming down on the side that shot was hit from, it did not cross: a fault. (One
+    that rolls over the tape comes down on the far side and is called on the lines.) A net
+    shot is no such pair: the flight before it crossed."""
     if len(shot_fits) < 2:
         return False
     last, before = shot_fits[-1], shot_fits[-2]
