@@ -553,12 +553,20 @@ def _falls_back(shot_fits: list[_ShotFit], c: Contact, config: CallConfig) -> bo
     down from it (a hand followed 1 s before a serve is no such shot)."""
     if len(shot_fits) < 2:
         return False
-    if shot_fits[-1].fit.t_first_s - shot_fits[-2].t_end > config.unseen_max_s:
+    last = _hit_point(shot_fits[-1])
+    if not (np.isfinite(last[2]) and last[2] < 0.0):
         return False
-    last, before = _hit_point(shot_fits[-1]), _hit_point(shot_fits[-2])
-    if not (np.isfinite(last[2]) and last[2] < 0.0 and np.isfinite(before[1])):
-        return False
-    return bool(np.sign(before[1]) == np.sign(c.xy_m[1]) != 0)
+    return _down_on_its_side(shot_fits[-2], shot_fits[-1], c, config.unseen_max_s)
+
+
+def _down_on_its_side(before: _ShotFit, last: _ShotFit, c: Contact, max_gap_s: float
+                      ) -> bool:
+    """The last flight is first seen at most ``max_gap_s`` after the shot before ends, and
+    comes down on the side that shot was hit from (what :func:`_falls_back` and
+    :func:`_off_the_net` call a shuttle that did not cross the net)."""
+    side = np.sign(_hit_point(before)[1])
+    return bool(last.fit.t_first_s - before.t_end <= max_gap_s
+                and np.isfinite(side) and side != 0 and np.sign(c.xy_m[1]) == side)
 
 
 def _off_the_net(shot_fits: list[_ShotFit], c: Contact, config: CallConfig) -> bool:
@@ -573,23 +581,23 @@ def _off_the_net(shot_fits: list[_ShotFit], c: Contact, config: CallConfig) -> b
     if len(shot_fits) < 2:
         return False
     last, before = shot_fits[-1], shot_fits[-2]
-    start, hit_before = _hit_point(last), _hit_point(before)
-    if not (before.fit.ok and np.all(np.isfinite(start)) and np.isfinite(hit_before[1])):
+    start = _hit_point(last)
+    if not (before.fit.ok and np.all(np.isfinite(start))):
         return False
     at_net = (abs(start[1]) <= config.net_contact_m and abs(start[0]) <= court.NET_POST_X_M
               and start[2] <= court.net_top_height_m(start[0]) + config.net_contact_m)
-    if not at_net or last.fit.t_first_s - before.t_end > config.net_hang_max_s:
+    if not at_net:
         return False
     if np.linalg.norm(last.fit.velocity(np.array([last.fit.t_first_s]))[0]) > \
             config.net_drop_max_mps:
         return False  # hit on by a racket, not falling off the net
     end = before.fit.position(np.array([before.fit.t_last_s]))[0]
-    side = np.sign(hit_before[1])
+    side = np.sign(_hit_point(before)[1])
     # up to the net, not across it (but for the cork, which leads the blob into the mesh):
     # an incoming shot taken just past the net crossed
     reached = abs(end[1]) <= config.net_contact_m and (
         np.sign(end[1]) == side or abs(end[1]) <= before.fit.blob_offset_m)
-    return bool(side != 0 and reached and np.sign(c.xy_m[1]) == side)
+    return bool(reached and _down_on_its_side(before, last, c, config.net_hang_max_s))
 
 
 def _hit_point(sf: _ShotFit) -> np.ndarray:

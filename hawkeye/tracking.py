@@ -1734,7 +1734,7 @@ def _solid(seg: _Segment, store: dict, fps: float, cfg: TrackerConfig) -> bool:
     if n < cfg.min_slow_flight_s * fps and _max_speed(seg) < cfg.slow_flight_speed_mps:
         return False
     t, xyz, cov = _measured(seg.rows, store, sightings=False)
-    low, high = np.quantile(xyz[:, 2], [0.1, 0.9]) if len(xyz) else (0.0, 0.0)
+    low, high = np.quantile(xyz[:, 2], [0.1, 0.9])  # n > 0 points, checked above
     if high - low > cfg.body_height_span_m:  # falls (or climbs) farther than a body moves
         return True
     return not _slow_motion_fits(t / fps, xyz, measurement_cov(cov, cfg),
