@@ -605,15 +605,24 @@ def _uint8_quantiles(values: np.ndarray, qs: tuple[float, ...]) -> list[float]:
 
 def _histogram_quantiles(hist: np.ndarray, qs: tuple[float, ...]) -> list[float]:
     """:func:`_uint8_quantiles` of the values whose (256,) histogram is ``hist``."""
+    return _histogram_quantiles_kernel(np.asarray(hist, np.int64), np.array(qs, float)).tolist()
+
+
+@numba.njit(cache=True)
+def _histogram_quantiles_kernel(hist, qs):
+    """:func:`_histogram_quantiles`' work, compiled (it runs every frame): for each q the
+    linear interpolation between the order statistics around q (n - 1), read off the
+    cumulative histogram."""
     cum = np.cumsum(hist)
-    n = int(cum[-1])
-    out = []
-    for q in qs:
-        pos = q * (n - 1)
-        k = int(np.floor(pos))
-        a, b = np.searchsorted(cum, [k + 1, min(k + 2, n)])
+    n = cum[-1]
+    out = np.empty(qs.shape[0])
+    for i in range(qs.shape[0]):
+        pos = qs[i] * (n - 1)
+        k = np.int64(np.floor(pos))
+        a = np.searchsorted(cum, k + 1)
+        b = np.searchsorted(cum, min(k + 2, n))
         t = pos - k
-        out.append(float(a + (b - a) * t) if t < 0.5 else float(b - (b - a) * (1.0 - t)))
+        out[i] = a + (b - a) * t if t < 0.5 else b - (b - a) * (1.0 - t)
     return out
 
 
@@ -648,6 +657,64 @@ def _moved_pixels(fg, labels, gray, prev0, prev1, threshold, bg, gain, label, x0
 
 
 @numba.njit(cache=True)
+def _spots_kernel(maybe, hat, threshold, diff, threshold_sigma, spot_contrast_sigma,
+                  min_contrast_sigma, min_area, limit_px):
+    """:meth:`ShuttleDetector._bright_spots_in`'s work on one crop (all (h, w), the crop's
+    pixels): the spots -- 8-connected components of ``maybe`` & (top-hat ``hat`` >
+    ``spot_contrast_sigma`` x the local sigma, ``threshold`` / ``threshold_sigma``) with at
+    least ``min_area`` pixels and no side longer than ``limit_px`` -- measured as
+    :func:`component_moments` does (weights ``hat``, floor 0), their brightness the mean
+    ``diff`` of the pixels of the spot the centroid falls in (0 outside every spot), kept
+    when it is not below ``min_contrast_sigma`` x the local sigma at the centroid. Returns
+    (rows (M, 8), boxes (M, 4)) in crop coordinates (the arithmetic of the numpy steps it
+    replaced, in their order: the same values to the bit)."""
+    h, w = hat.shape
+    accept = np.zeros((h, w), np.uint8)
+    n = 0
+    for y in range(h):
+        for x in range(w):
+            local_sigma = threshold[y, x] / threshold_sigma
+            if maybe[y, x] and hat[y, x] > spot_contrast_sigma * local_sigma:
+                accept[y, x] = 1
+                n += 1
+    pts = np.empty((n, 2), np.int32)
+    i = 0
+    for y in range(h):
+        for x in range(w):
+            if accept[y, x]:
+                pts[i, 0], pts[i, 1] = x, y
+                i += 1
+    labels = np.zeros((h, w), np.int32)
+    if n == 0:
+        return np.empty((0, 8)), np.empty((0, 4), np.int64)
+    stats = _label_points(pts, labels)
+    ok = np.empty(stats.shape[0] - 1, np.int64)
+    m = 0
+    for j in range(1, stats.shape[0]):
+        if stats[j, 4] >= min_area and max(stats[j, 2], stats[j, 3]) <= limit_px:
+            ok[m] = j
+            m += 1
+    rows, boxes = np.empty((m, 8)), np.empty((m, 4), np.int64)
+    if m == 0:
+        return rows, boxes
+    _component_rows(accept, labels, hat, stats, ok[:m], 0.0, rows, boxes)
+    diff_sum = np.zeros(stats.shape[0])
+    for y in range(h):
+        for x in range(w):
+            diff_sum[labels[y, x]] += diff[y, x]
+    keep = np.zeros(m, np.bool_)
+    for j in range(m):
+        vi = min(max(np.int64(rows[j, _V] + 0.5), 0), h - 1)
+        ui = min(max(np.int64(rows[j, _U] + 0.5), 0), w - 1)
+        inside = labels[vi, ui]
+        mean = diff_sum[inside] / max(stats[inside, 4], 1)
+        rows[j, _BRIGHTNESS] = mean if inside > 0 else 0.0
+        local_sigma = threshold[vi, ui] / threshold_sigma
+        keep[j] = not rows[j, _BRIGHTNESS] < min_contrast_sigma * local_sigma
+    return rows[keep], boxes[keep]
+
+
+@numba.njit(cache=True)
 def _grid_gain_ratios(gray, bg, update_mask, start, step, every, out):
     """Frame / background ratios (float32) at the grid pixels (rows and columns start,
     start + step, ...) that are background (``update_mask`` set) and not dark (bg > 8):
@@ -662,6 +729,14 @@ def _grid_gain_ratios(gray, bg, update_mask, start, step, every, out):
                     m += 1
                 n += 1
     return n, m
+
+
+@numba.njit(cache=True)
+def _median(values):
+    """``np.median`` of a float32 array, compiled (a fifth of numpy's time on a few thousand
+    values). The mean of the two middle values comes out in float64; as np.float32 it equals
+    numpy's float32 result (halving is exact, so one rounding either way)."""
+    return np.median(values)
 
 
 @numba.njit(cache=True)
@@ -922,7 +997,7 @@ class ShuttleDetector:
         if n < 50:
             return 1.0
         lo, hi = self.config.gain_limits
-        return float(np.clip(np.median(self.ratios[:m]), lo, hi))
+        return float(np.clip(np.float32(_median(self.ratios[:m])), lo, hi))
 
     def _track_noise(self, diff: np.ndarray) -> None:
         """Robust global sigma: MAD of |diff| over background pixels, averaged over time."""
@@ -1090,31 +1165,15 @@ class ShuttleDetector:
             cx0, cy0 = max(found[0] - r, 0), max(found[1] - r, 0)
             cx1, cy1 = min(found[2] + 1 + r, x1 - x0), min(found[3] + 1 + r, y1 - y0)
             x0, y0, x1, y1 = x0 + cx0, y0 + cy0, x0 + cx1, y0 + cy1
-            local_sigma = self.threshold[y0:y1, x0:x1] / c.threshold_sigma
             hat = cv2.morphologyEx(gray[y0:y1, x0:x1], cv2.MORPH_TOPHAT, _disc(k))
-            accept = maybe[cy0:cy1, cx0:cx1] & (hat > c.spot_contrast_sigma * local_sigma)
-            n, lab, st = connected_components(accept.view(np.uint8))
-            if n <= 1:
-                continue
-            limit = min(smax, typical) + 2
-            ok = np.flatnonzero((st[1:, cv2.CC_STAT_AREA] >= c.min_area_work_px)
-                                & (np.maximum(st[1:, 2], st[1:, 3]) <= limit)) + 1
-            rows, boxes = component_moments(accept.view(np.uint8), lab, st, ok, hat, 0.0)
-            if not len(rows):
-                continue
-            # mean difference from the background of each spot's pixels (of the spot its
-            # centroid falls in: none, for a ring)
-            diff_sum = np.bincount(lab.ravel(), diff[y0:y1, x0:x1].ravel(), n)
-            vi, ui = _centre_pixels(rows, lab.shape)
-            inside = lab[vi, ui]
-            rows[:, _BRIGHTNESS] = np.where(inside > 0, diff_sum[inside]
-                                            / np.maximum(st[inside, cv2.CC_STAT_AREA], 1), 0.0)
-            # no brighter than the background there: the player's edge
-            bright = ~(rows[:, _BRIGHTNESS] < c.min_contrast_sigma * local_sigma[vi, ui])
-            rows, boxes = rows[bright], boxes[bright]
-            rows[:, _U] += x0
-            rows[:, _V] += y0
-            spots += _blobs(rows, boxes + np.array([x0, y0, x0, y0]))
+            rows, boxes = _spots_kernel(maybe[cy0:cy1, cx0:cx1], hat, self.threshold[y0:y1, x0:x1],
+                                        diff[y0:y1, x0:x1], float(c.threshold_sigma),
+                                        float(c.spot_contrast_sigma), float(c.min_contrast_sigma),
+                                        int(c.min_area_work_px), float(min(smax, typical) + 2))
+            if len(rows):
+                rows[:, _U] += x0
+                rows[:, _V] += y0
+                spots += _blobs(rows, boxes + np.array([x0, y0, x0, y0]))
         return spots
 
     def _mark_objects(self, blobs: list[_Blob], stats: np.ndarray, big: list[int]) -> None:
