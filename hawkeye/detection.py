@@ -519,11 +519,20 @@ class SparseOpening:
     def apply(self, mask: np.ndarray) -> np.ndarray:
         return self.apply_and_group(mask, 1)[0]
 
-    def apply_and_group(self, mask: np.ndarray, group_px: int) -> tuple[np.ndarray, np.ndarray]:
+    def apply_and_group(self, mask: np.ndarray, group_px: int,
+                        buffers: tuple[np.ndarray, np.ndarray] | None = None
+                        ) -> tuple[np.ndarray, np.ndarray]:
         """The opened mask and its dilation by a ``group_px`` square (as ``cv2.dilate`` with
-        its default anchor gives it; the opened mask itself when ``group_px`` <= 1)."""
-        out = np.zeros_like(mask)
-        grouped = np.zeros_like(mask) if group_px > 1 else out
+        its default anchor gives it; the opened mask itself when ``group_px`` <= 1).
+        ``buffers`` (optional): two all-zero arrays of the mask's shape and type to write
+        them to (a fresh frame-sized array costs its page faults every frame); the grouped
+        mask covers the opened one, so zeroing the grouped one's component boxes
+        (:func:`clear_labels`) clears both."""
+        out, grouped = buffers if buffers is not None else (np.zeros_like(mask), None)
+        if group_px <= 1:
+            grouped = out
+        elif grouped is None:
+            grouped = np.zeros_like(mask)
         pts = cv2.findNonZero(mask)
         if pts is not None:
             pts = pts.reshape(-1, 2)
@@ -581,13 +590,17 @@ def _dilate_at(mask, pts, k, out):
                 out[yy, xx] = 255
 
 
-def clear_labels(labels: np.ndarray, stats: np.ndarray) -> None:
-    """Zero the boxes of the components in ``stats`` (rows 1..) of a reused label buffer."""
+def clear_labels(labels: np.ndarray, stats: np.ndarray, *more: np.ndarray) -> None:
+    """Zero the boxes of the components in ``stats`` (rows 1..) of a reused label buffer
+    (and of the buffers ``more``, of its shape)."""
     if len(stats) > 200:
-        labels.fill(0)
+        for a in (labels, *more):
+            a.fill(0)
         return
-    for x, y, w, h in stats[1:, :4]:
+    for x, y, w, h in stats[1:, :4].tolist():
         labels[y:y + h, x:x + w] = 0
+        for a in more:
+            a[y:y + h, x:x + w] = 0
 
 
 def _gradient(img: np.ndarray) -> np.ndarray:
@@ -955,6 +968,7 @@ class ShuttleDetector:
         self.prev_gray = (gray, gray)  # the last two frames
         self.noise = np.zeros((h, w), np.float32)  # mean squared difference, grey^2
         self.labels = np.zeros((h, w), np.int32)
+        self.masks = (np.zeros((h, w), np.uint8), np.zeros((h, w), np.uint8))  # fg, grouped
         self.update_mask = np.full((h, w), 255, np.uint8)  # 0 on objects
         self.object_boxes: list[tuple[int, int, int, int]] = []  # where it is 0
         self.absorb_frames = max(int(round(c.absorb_still_s * self.fps)), 1)
@@ -1043,7 +1057,7 @@ class ShuttleDetector:
         raw = cv2.compare(diff, self._threshold_map(), cv2.CMP_GT)
         t0 = add_time(self.timings, "difference", t0)
         # fragments closer than group_gap_px are one object (a dark-clad player breaks up)
-        fg, grouped = self.opening.apply_and_group(raw, self.group_px)
+        fg, grouped = self.opening.apply_and_group(raw, self.group_px, self.masks)
         n, labels, stats = connected_components(grouped, labels=self.labels)
         t0 = add_time(self.timings, "opening and components", t0)
         blobs, big, searched = self._candidates(n, fg, labels, stats, diff)
@@ -1056,7 +1070,7 @@ class ShuttleDetector:
         self._absorb_still(gray, blobs)
         if big and self.frames_seen % self.ghost_every == 0:
             self._absorb_ghosts(gray, fg, labels, stats, big)
-        clear_labels(labels, stats)
+        clear_labels(labels, stats, *self.masks)
         self.watch.look(self.bg, frame_index, self.frames_seen)
         add_time(self.timings, "background update", t0)
         blobs.sort(key=lambda b: -b.brightness)
