@@ -975,6 +975,7 @@ class ShuttleDetector:
         self.ghost_every = max(int(round(c.ghost_check_s * self.fps)), 1)
         self.slow_every = max(int(round(c.slow_update_s * self.fps)), 1)
         self._setup_opening(w, h)
+        self.half_pixel_nodes = self._half_pixel_nodes(w, h)
         gap = c.group_gap_px
         if self.camera is not None:  # no wider than a far shuttle: keep it off a player
             gap = min(gap, float(np.median(self.sizes.min_px[self.sizes.valid])))
@@ -988,6 +989,29 @@ class ShuttleDetector:
                                np.float32)
         self.threshold = None
         self.watch = CameraWatch((w, h), full_size, self.fps, c)
+
+    def _sizes_at(self, uv_work: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``self.sizes.lookup`` at (N, 2) working-resolution pixels. Box centres fall on
+        half pixels: there the grid nodes come from tables made once (``_half_pixel_nodes``,
+        the same nodes as lookup's, a fraction of its cost); elsewhere from lookup."""
+        twice = 2.0 * uv_work
+        k = twice.astype(np.int64)
+        iu_table, iv_table = self.half_pixel_nodes
+        if not (np.array_equal(k, twice) and k.min(initial=0) >= 0
+                and k[:, 0].max(initial=0) < len(iu_table)
+                and k[:, 1].max(initial=0) < len(iv_table)):
+            return self.sizes.lookup(_to_full(uv_work, self.d))
+        iu, iv = iu_table[k[:, 0]], iv_table[k[:, 1]]
+        z = self.sizes
+        return z.min_px[iv, iu], z.max_px[iv, iu], z.blur_px[iv, iu], z.valid[iv, iu], \
+            z.typical_px[iv, iu]
+
+    def _half_pixel_nodes(self, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
+        """The size map's grid node (column, row) of each half working pixel 0, 0.5, ..,
+        w (or h): tables for :meth:`_sizes_at`."""
+        u = _to_full(np.arange(2 * w + 1) / 2.0, self.d)
+        v = _to_full(np.arange(2 * h + 1) / 2.0, self.d)
+        return _grid_index(u, self.sizes.u_px), _grid_index(v, self.sizes.v_px)
 
     def _setup_opening(self, w: int, h: int) -> None:
         """Per-region opening kernels (working px) from the smallest expected size."""
@@ -1093,8 +1117,7 @@ class ShuttleDetector:
             return [], [], {}
         idx = np.arange(1, n)
         st = stats[1:]
-        centre = _to_full(st[:, :2] + 0.5 * st[:, 2:4] - 0.5, self.d)
-        _, smax, blur, valid, typical = self.sizes.lookup(centre)
+        _, smax, blur, valid, typical = self._sizes_at(st[:, :2] + 0.5 * st[:, 2:4] - 0.5)
         smax_w, blur_w = smax / self.d, blur / self.d
         max_area = c.max_area_factor * smax_w * (smax_w + blur_w) + 4.0
         max_extent = smax_w + blur_w + 4.0
@@ -1155,7 +1178,7 @@ class ShuttleDetector:
         xywh = stats[largest, :4].astype(int)
         lo = np.maximum(xywh[:, :2] - 2, 0)
         hi = np.minimum(xywh[:, :2] + xywh[:, 2:] + 2, (wid, hgt))
-        _, smax_all, _, _, typical_all = self.sizes.lookup(_to_full(0.5 * (lo + hi), self.d))
+        _, smax_all, _, _, typical_all = self._sizes_at(0.5 * (lo + hi))
         for i, label in enumerate(largest):
             (x0, y0), (x1, y1) = (int(v) for v in lo[i]), (int(v) for v in hi[i])
             smax, typical = smax_all[i] / self.d, typical_all[i] / self.d
