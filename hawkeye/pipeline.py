@@ -76,6 +76,12 @@ class MatchResult:
     unpaired_tail: tuple[str, int] | None = None
     # camera -> its movement since the start (see camera_movement), where it moved at all
     camera_movement: dict = field(default_factory=dict)
+    # the steady part of the run: the stereo pairs that came after the workers' first batch,
+    # the seconds from that batch to the last (no start-up, no work after the stream), and
+    # the seconds from the start of process_match to the first batch
+    stream_pairs: int = 0
+    stream_seconds: float = float("nan")
+    stream_start_s: float = float("nan")
 
 
 def camera_movement(ends: dict, fps: float) -> dict:
@@ -201,14 +207,15 @@ def detect_and_triangulate(
     ``config.start_frame`` (or the first frame with a right partner, if later). Each camera
     is decoded and searched in its own worker (``hawkeye.workers``, ``config.workers``).
     ``used`` (optional) receives the settings chosen from the rig: epipolar_gate_px,
-    downscale, and the workers' own figures (``workers``: per camera, a WorkerEnd).
+    downscale, the workers' own figures (``workers``: per camera, a WorkerEnd) and the
+    steady part of the stream (``stream``: pairs after the first batch, seconds).
     ``on_points(points, last_frame, fps, rays)`` (optional) is called with each batch of 3D
     candidates (and every detection as a single camera's ray, ``stereo.detection_rays``) as
     soon as it is matched (frames up to ``last_frame`` are complete); with
     ``keep_points=False`` the candidates are only passed on, and the returned set is empty
     (memory then stays flat in the length of the match)."""
     from hawkeye import stereo, video
-    from hawkeye.workers import CameraWorkers
+    from hawkeye.workers import BATCH_FRAMES, CameraWorkers
 
     info = match.read_info()
     offset = int(round(info.right_offset_frames))
@@ -234,6 +241,9 @@ def detect_and_triangulate(
         t0 = time.perf_counter()
         for det_left, det_right in zip(left, right, strict=False):  # the shorter ends it
             t0 = _stage(timings, "waiting for the workers", t0)
+            if n == 0:
+                first = t0
+            last = t0
             batch[0].append(det_left)
             batch[1].append(det_right)
             n += 1
@@ -250,6 +260,10 @@ def detect_and_triangulate(
         if on_points is not None:
             on_points(pts, first_left + n - 1, fps, rays)
     ends = workers.ends  # complete once the workers are closed
+    if used is not None and n > BATCH_FRAMES:
+        # the workers send BATCH_FRAMES frames at once: the steady rate is that of the pairs
+        # after the first batch, over the time from its arrival to the last one's
+        used["stream"] = (n - BATCH_FRAMES, first, last)  # perf_counter times
     for end in ends.values():
         for stage, seconds in end.timings.items():
             timings[stage] = timings.get(stage, 0.0) + seconds
@@ -373,7 +387,17 @@ def process_match(
         worker_peak_mb={k: e.peak_rss_mb for k, e in used.get("workers", {}).items()},
         unpaired_tail=used.get("unpaired_tail"),
         camera_movement=moved,
+        **_stream_figures(used.get("stream"), start),
     )
+
+
+def _stream_figures(stream: tuple | None, start: float) -> dict:
+    """MatchResult's stream_* fields from detect_and_triangulate's ``used["stream"]``."""
+    if stream is None:
+        return {}
+    pairs, first, last = stream
+    return {"stream_pairs": int(pairs), "stream_seconds": last - first,
+            "stream_start_s": first - start}
 
 
 def process_match_with_progress(

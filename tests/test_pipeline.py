@@ -167,6 +167,12 @@ def test_worker_processes_and_threads_give_the_same_report(processed, workspace,
     pd.testing.assert_frame_equal(by_cli, by_threads)
     assert result.stage_seconds["decode"] > 0 and result.stage_seconds["detect"] > 0
     assert "detect: opening and components" in result.stage_seconds
+    # the steady part: every pair after the workers' first batch, inside the run's time
+    from hawkeye.workers import BATCH_FRAMES
+
+    assert result.stream_pairs == result.frames_processed - BATCH_FRAMES
+    assert 0 < result.stream_start_s
+    assert 0 < result.stream_seconds < result.seconds - result.stream_start_s
 
 
 def _copy_with_right_video(workspace, tmp_path):

@@ -76,6 +76,10 @@ def _process_child(match: str, max_frames: int | None, queue, downscale: int | N
         "worker_peak_mb": dict(result.worker_peak_mb),
         "frames": result.frames_processed,
         "wall_s": wall,
+        "stream_pairs": result.stream_pairs,
+        "stream_s": result.stream_seconds,
+        "first_batch_s": result.stream_start_s,
+        "after_stream_s": wall - result.stream_start_s - result.stream_seconds,
         "stages": dict(result.stage_seconds),
         "peak_mb": peak_mb,
         "landings": result.landings,
@@ -190,6 +194,7 @@ def run(quick: bool = False) -> None:
           f" {pairs_s / FPS:.2f}x real time at {FPS:.0f} fps;"
           f" {pairs_s / decode_fps:.2f} of the pipeline reader's decode-only rate"
           f" (--decoder {default}), {pairs_s / bgr_fps:.2f} of OpenCV's BGR reading")
+    _print_streaming(full, decode_fps)
     _print_stages(full)
     print(f"peak memory (main process + the two camera workers): {_peak(half):.0f} MB for"
           f" {half['frames']} pairs, {_peak(full):.0f} MB for {full['frames']} pairs")
@@ -269,6 +274,21 @@ def _compare_decoder(match_path: Path, full: dict, decoder: str, decode_fps: flo
           f" {int(other['trajectory']['measured'].sum())} vs"
           f" {int(full['trajectory']['measured'].sum())} by default")
     _print_calls(full, other, f"with --decoder {decoder}")
+
+
+def _print_streaming(run: dict, decode_fps: float) -> None:
+    """The steady rate: the pairs after the workers' first batch over the time to the last,
+    timed as the decode-only rate is (after its processes have started): without the
+    workers' start-up (spawn, imports, loading the compiled kernels) and the work after the
+    stream (the rest of the calls)."""
+    if not run["stream_pairs"]:
+        return
+    rate = run["stream_pairs"] / run["stream_s"]
+    print(f"  of which streaming (from the workers' first batch to their last, timed as"
+          f" decode-only is): {run['stream_pairs']} pairs in {run['stream_s']:.1f} s ="
+          f" {rate:.1f} pairs/s, {rate / FPS:.2f}x real time, {rate / decode_fps:.2f} of the"
+          f" decode-only rate; before it {run['first_batch_s']:.1f} s (start-up), after it"
+          f" {run['after_stream_s']:.1f} s (the calls)")
 
 
 WORKER_STAGES = ("decode", "detect")  # and "detect: <part>": timed in the camera workers
