@@ -331,26 +331,28 @@ def _centre_pixels(rows: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray
 
 
 @numba.njit(cache=True)
-def _rim_label(fg, labels, y, x):
+def _rim_label(fg, labels, y, x, h, w):
     """Label a pixel takes as rim (the highest of its 8 neighbours' labels, neighbours
-    clipped to the image) or -1 if it is not rim (no neighbour brighter in ``fg``: the
-    3x3 dilation of ``fg``, in-image neighbours only, does not exceed the pixel)."""
-    h, w = fg.shape
-    own, rim = fg[y, x], False
+    clipped to the image: at an edge the clipped "neighbour" can be the pixel itself) or -1
+    if it is not rim (no neighbour brighter in ``fg``: the 3x3 dilation of ``fg``, in-image
+    neighbours only, does not exceed the pixel). h, w: the image's shape."""
+    own = fg[y, x]
+    if own == 255:  # nothing in uint8 is brighter: most pixels of a binary mask's blob
+        return -1
+    rim = False
     for yy in range(max(y - 1, 0), min(y + 2, h)):
         for xx in range(max(x - 1, 0), min(x + 2, w)):
             if fg[yy, xx] > own:
                 rim = True
+                break
+        if rim:
+            break
     if not rim:
         return -1
-    rows = (max(y - 1, 0), y, min(y + 1, h - 1))
-    cols = (max(x - 1, 0), x, min(x + 1, w - 1))
-    best = 0
-    for i in range(3):
-        for j in range(3):
-            if i != 1 or j != 1:
-                best = max(best, labels[rows[i], cols[j]])
-    return best
+    r0, r2 = max(y - 1, 0), min(y + 1, h - 1)
+    c0, c2 = max(x - 1, 0), min(x + 1, w - 1)
+    return max(labels[r0, c0], labels[r0, x], labels[r0, c2], labels[y, c0], labels[y, c2],
+               labels[r2, c0], labels[r2, x], labels[r2, c2])
 
 
 @numba.njit(cache=True, error_model="numpy")  # 0 / 0 -> NaN, as in numpy
@@ -360,15 +362,16 @@ def _moments_kernel(fg, labels, diff, boxes, ids, floor, out):
     moments xx, yy, xy, foreground pixel count, sum of diff over the foreground pixels).
     Weights max(diff - floor, 0), plus 1e-6 on foreground pixels. Pixels are summed
     foreground first, then rim, each in row-major order (the order of a whole-image pass)."""
-    px_x = np.empty(0, np.int64)
-    px_y = np.empty(0, np.int64)
-    px_w = np.empty(0, np.float64)
+    h, w = labels.shape
+    size = 0
+    for j in range(ids.shape[0]):
+        size = max(size, (boxes[j, 2] - boxes[j, 0]) * (boxes[j, 3] - boxes[j, 1]))
+    px_x = np.empty(size, np.int64)
+    px_y = np.empty(size, np.int64)
+    px_w = np.empty(size, np.float64)
     for j in range(ids.shape[0]):
         k = ids[j]
         x0, y0, x1, y1 = boxes[j, 0], boxes[j, 1], boxes[j, 2], boxes[j, 3]
-        if px_x.shape[0] < (x1 - x0) * (y1 - y0):
-            size = (x1 - x0) * (y1 - y0)
-            px_x, px_y, px_w = np.empty(size, np.int64), np.empty(size, np.int64), np.empty(size)
         n = 0
         count = diff_sum = 0.0
         for y in range(y0, y1):  # the component's own pixels
@@ -380,7 +383,7 @@ def _moments_kernel(fg, labels, diff, boxes, ids, floor, out):
                     diff_sum += float(diff[y, x])
         for y in range(y0, y1):  # then its rim
             for x in range(x0, x1):
-                if _rim_label(fg, labels, y, x) == k:
+                if _rim_label(fg, labels, y, x, h, w) == k:
                     px_x[n], px_y[n], px_w[n] = x, y, _weight(diff[y, x], floor) + 0.0
                     n += 1
         sw = sx = sy = 0.0
