@@ -749,10 +749,51 @@ def _grid_gain_ratios(gray, bg, update_mask, start, step, every, out):
 
 @numba.njit(cache=True)
 def _median(values):
-    """``np.median`` of a float32 array, compiled (a fifth of numpy's time on a few thousand
-    values). The mean of the two middle values comes out in float64; as np.float32 it equals
-    numpy's float32 result (halving is exact, so one rounding either way)."""
-    return np.median(values)
+    """``np.median`` of a float32 array, compiled: a radix select on the bit patterns (the
+    gain's few thousand ratios: a sixth of numpy's time, half of quickselect's, which
+    mispredicts its branches), numba's own median where a value is negative or NaN. The mean
+    of the two middle values comes out in float64; as np.float32 it equals numpy's float32
+    result (halving is exact, so one rounding either way)."""
+    n = values.shape[0]
+    bits = values.view(np.uint32)
+    for i in range(n):
+        if bits[i] >= np.uint32(0x7F800000):  # negative (sign bit), inf or NaN
+            return np.median(values)
+    upper = _float32_of_bits(_rank_bits(bits, n // 2))
+    if n % 2:
+        return np.float64(upper)
+    lower = _float32_of_bits(_rank_bits(bits, n // 2 - 1))
+    return (np.float64(lower) + np.float64(upper)) / 2.0
+
+
+@numba.njit(cache=True)
+def _rank_bits(bits, k):
+    """The k-th smallest (0-based) of the uint32 ``bits``: a radix select, 11 + 11 + 10
+    bits a pass (for non-negative finite float32 values their bit patterns sort as they
+    do)."""
+    prefix = np.uint32(0)
+    mask = np.uint32(0)
+    for shift, width in ((21, 11), (10, 11), (0, 10)):
+        hist = np.zeros(1 << width, np.int64)
+        digit = np.uint32((1 << width) - 1)
+        for i in range(bits.shape[0]):
+            if (bits[i] & mask) == prefix:
+                hist[(bits[i] >> np.uint32(shift)) & digit] += 1
+        below = 0
+        for d in range(1 << width):
+            if below + hist[d] > k:
+                k -= below
+                prefix |= np.uint32(d) << np.uint32(shift)
+                mask |= digit << np.uint32(shift)
+                break
+            below += hist[d]
+    return prefix
+
+
+@numba.njit(cache=True)
+def _float32_of_bits(b):
+    """The float32 whose bit pattern is the uint32 ``b``."""
+    return np.array([b], np.uint32).view(np.float32)[0]
 
 
 @numba.njit(cache=True)

@@ -18,6 +18,7 @@ from hawkeye.detection import (
     ShuttleDetector,
     SparseOpening,
     _blend_background,
+    _median,
     _threshold_from_noise,
     _uint8_quantiles,
     auto_downscale,
@@ -610,3 +611,21 @@ def test_the_spot_search_finds_a_shuttle_in_a_racket_frame_and_nothing_else(dx_p
     spots = det._bright_spots_in([label], labels, stats, gray, diff, fg)
     assert len(spots) == 1
     assert np.hypot(spots[0].u - shuttle[0], spots[0].v - shuttle[1]) < 0.5
+
+
+def test_compiled_median_is_numpys_to_the_bit():
+    """The gain's median (a radix select on float32 bit patterns) gives np.median's float32
+    value: odd and even counts, ties, zeros, one value; a negative or NaN value falls back
+    to numba's median (NaN as numpy gives it)."""
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        n = int(rng.integers(1, 5000))
+        v = (rng.random(n) * rng.choice([1e-3, 1.0, 300.0])).astype(np.float32)
+        if rng.random() < 0.3:
+            v = np.round(v, 1).astype(np.float32)  # many ties
+        if rng.random() < 0.2:
+            v[: n // 2] = 0.0
+        assert np.float32(_median(v)) == np.median(v)
+    signed = np.array([-1.5, 2.0, -0.25, 4.0], np.float32)
+    assert np.float32(_median(signed)) == np.median(signed)
+    assert np.isnan(_median(np.array([1.0, np.nan, 2.0], np.float32)))
