@@ -22,6 +22,7 @@ from hawkeye.camera import CameraModel
 from hawkeye.errors import InputError
 from hawkeye.records import Points3D, Rays, Track
 from hawkeye.timing import add_time as _stage
+from hawkeye.workers import BATCH_FRAMES
 from hawkeye.workspace import Match, atomic_dir, check_writable, write_csv
 
 TRAJECTORY_COLUMNS = [
@@ -118,7 +119,9 @@ def _check_cameras(
             )
 
 
-STEREO_BATCH_FRAMES = 12  # frames matched at once (0.1 s at 120 fps: no live delay to speak of)
+# frames matched at once: the workers' batch, so that a batch is matched as soon as both
+# cameras' have come, and a live call waits for no other
+STEREO_BATCH_FRAMES = BATCH_FRAMES
 
 
 def _detector_config(config: PipelineConfig, cams: dict[str, CameraModel], fps: float):
@@ -215,7 +218,7 @@ def detect_and_triangulate(
     ``keep_points=False`` the candidates are only passed on, and the returned set is empty
     (memory then stays flat in the length of the match)."""
     from hawkeye import stereo, video
-    from hawkeye.workers import BATCH_FRAMES, CameraWorkers
+    from hawkeye.workers import CameraWorkers
 
     info = match.read_info()
     offset = int(round(info.right_offset_frames))

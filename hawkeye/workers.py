@@ -28,7 +28,11 @@ from hawkeye.errors import InputError
 from hawkeye.records import Detections
 from hawkeye.timing import add_time
 
-BATCH_FRAMES = 12  # frames of detections sent at once (0.1 s at 120 fps)
+# frames of detections sent at once: 0.2 s at 120 fps, the delay a live call waits at most for
+# its batch. 24 rather than 12: the main process wakes half as often, and its share of the two
+# cores falls from 0.61 to 0.48 ms a stereo pair on the speed bench's match (its tracker runs
+# in longer stretches, its caches warm); 48 saves only 0.05 ms more, for 0.2 s more delay
+BATCH_FRAMES = 24
 QUEUE_BATCHES = 4  # batches a worker may have waiting
 POLL_S = 0.2  # how often a blocked put or get looks whether it should give up
 MODES = ("processes", "threads")

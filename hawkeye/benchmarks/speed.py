@@ -136,9 +136,15 @@ def _run_child(match: Path, max_frames: int | None, downscale: int | None = None
 
 def _latency(run: dict, fps: float) -> pd.DataFrame:
     """Per landing: stream seconds from the contact until the tracker's last frame of the
-    rally's track (when it could decide), plus the compute its call needs after that (the
-    last shot's fit and the landing row with its calibration uncertainty, timed in this
-    run: ``MatchResult.call_seconds``; the earlier shots are fitted while play goes on)."""
+    rally's track (when it could decide), plus the wait for that frame's batch
+    (``workers.BATCH_FRAMES``: a live worker sends its detections when the batch is full,
+    so at most BATCH_FRAMES - 1 frames later; counted at that most), plus the compute its
+    call needs after that (the last shot's fit and the landing row with its calibration
+    uncertainty, timed in this run: ``MatchResult.call_seconds``; the earlier shots are
+    fitted while play goes on)."""
+    from hawkeye.workers import BATCH_FRAMES
+
+    batch_s = (BATCH_FRAMES - 1) / fps
     landings, traj = run["landings"], run["trajectory"]
     rows = []
     for row in landings.itertuples():
@@ -149,8 +155,8 @@ def _latency(run: dict, fps: float) -> pd.DataFrame:
             continue
         wait_s = max(float(rally["frame"].max()) - float(row.frame), 0.0) / fps
         compute_s = float(run["call_seconds"].get(row.rally, float("nan")))
-        rows.append({"rally": row.rally, "wait_after_contact_s": wait_s,
-                     "compute_s": compute_s, "latency_s": wait_s + compute_s})
+        rows.append({"rally": row.rally, "wait_after_contact_s": wait_s, "batch_s": batch_s,
+                     "compute_s": compute_s, "latency_s": wait_s + batch_s + compute_s})
     return pd.DataFrame(rows)
 
 
@@ -202,7 +208,7 @@ def run(quick: bool = False) -> None:
     if lat.empty:
         print("latency: no landing was called")
     else:
-        print("latency from floor contact to call (stream wait + compute), s:")
+        print("latency from floor contact to call (stream wait + the batch's wait + compute), s:")
         print(lat.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
         print(f"  median {lat['latency_s'].median():.2f} s, max {lat['latency_s'].max():.2f} s")
     _print_tracker_memory(1.0 if quick else 10.0)
