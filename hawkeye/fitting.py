@@ -373,6 +373,51 @@ def _model_states(model: str, params: np.ndarray, t_ref: float, t: np.ndarray, s
     return _hermite(*grid, t)
 
 
+def _drag_residuals(params: np.ndarray, t_ref: float, t: np.ndarray, xyz: np.ndarray,
+                    W: np.ndarray, step_s: float, offset_m: float) -> np.ndarray:
+    """Whitened residuals (B, 3 * M) of the drag model for parameters (B, 7) at the
+    measured centroids xyz (M, 3) m at times t (M,) s, whitening W (M, 3, 3):
+    ``W (xyz - (cork - offset_m * v / |v|))``, the cork interpolated on the RK4 grid as
+    :func:`_hermite` does. The fit's hot path: one compiled pass instead of a dozen
+    numpy calls on (B, M, 3) arrays, with the same arithmetic term by term."""
+    times, pos, vel = _drag_grid(params, t_ref, float(t.min()), float(t.max()), step_s)
+    i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
+    out = np.empty((len(params), len(t), 3))
+    _drag_residuals_kernel(times, pos, vel, t, i, np.ascontiguousarray(xyz),
+                           np.ascontiguousarray(W), float(offset_m), out)
+    return out.reshape(len(params), -1)
+
+
+@numba.njit(cache=True)
+def _drag_residuals_kernel(times, pos, vel, t, i, xyz, W, offset, out):
+    """:func:`_drag_residuals`' work: out (B, M, 3) from the grid times (K,), states pos,
+    vel (B, K, 3), the points' times t (M,) and grid intervals i (M,). Each expression is
+    :func:`_hermite`'s, :func:`_unit`'s and the whitening einsum's, in their order (the
+    results are bit-identical to the numpy path)."""
+    h = times[1] - times[0]
+    err, v = np.empty(3), np.empty(3)
+    for b in range(pos.shape[0]):
+        for m in range(t.shape[0]):
+            k = i[m]
+            s = (t[m] - times[k]) / h
+            s2, s3 = s * s, s * s * s
+            w0, w1, w2, w3 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
+            d0, d1 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1
+            d2, d3 = -6 * s2 + 6 * s, 3 * s2 - 2 * s
+            for a in range(3):
+                p0, p1 = pos[b, k, a], pos[b, k + 1, a]
+                m0, m1 = vel[b, k, a] * h, vel[b, k + 1, a] * h
+                err[a] = w0 * p0 + w1 * m0 + w2 * p1 + w3 * m1  # the cork, for now
+                v[a] = (d0 * p0 + d1 * m0 + d2 * p1 + d3 * m1) / h
+            speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+            for a in range(3):
+                u = v[a] / max(speed, 1e-12) if speed > 1e-6 else 0.0
+                err[a] = xyz[m, a] - (err[a] - offset * u)  # measured - centroid
+            for a in range(3):
+                # numpy's einsum sums the three products as (0 + 2) + 1 (two SIMD lanes)
+                out[b, m, a] = (W[m, a, 0] * err[0] + W[m, a, 2] * err[2]) + W[m, a, 1] * err[1]
+
+
 # --- the fit -------------------------------------------------------------------------
 
 
@@ -390,6 +435,10 @@ class _Problem:
 
     def residuals_batch(self, params: np.ndarray, idx: np.ndarray) -> np.ndarray:
         """Whitened residuals (B, 3 * n) of points idx for parameters (B, P)."""
+        if self.model == "drag":
+            return _drag_residuals(params, self.t_ref, self.t[idx], self.xyz[idx],
+                                   self.W[idx], self.config.step_s,
+                                   self.config.blob_offset_m)
         pos, vel = _model_states(self.model, params, self.t_ref, self.t[idx],
                                  self.config.step_s, self.degree)
         centroid = pos - self.config.blob_offset_m * _unit(vel)
