@@ -1174,7 +1174,8 @@ class CalibrationSpread:
         out = []
         for k in range(self.n_samples):
             rig = {c: self.samples[c][k] for c in CAMERAS}
-            out.append(refine_points(rig, uv[0], uv[1], xyz_m, iterations=2)[0] - xyz_m)
+            out.append(refine_points(rig, uv[0], uv[1], xyz_m, iterations=2,
+                                     covariance=False)[0] - xyz_m)
         return np.array(out).reshape(-1, len(xyz_m), 3)
 
 

@@ -496,7 +496,8 @@ def _displacement_fields(spread: CalibrationSpread, xyz_m: np.ndarray, bias_px: 
         for axis in (0, 1):
             moved = [u.copy() for u in uv]
             moved[cam][:, axis] += bias_px
-            fields.append(refine_points(cams, moved[0], moved[1], xyz_m, iterations=2)[0]
+            fields.append(refine_points(cams, moved[0], moved[1], xyz_m, iterations=2,
+                                        covariance=False)[0]
                           - xyz_m)
     return np.array(fields)
 

@@ -224,15 +224,19 @@ def _all_finite(a):
 @numba.njit(cache=True)
 def _refine_kernel(cams, uv_left, uv_right, xyz, iterations, sigma_px, cov, reproj):
     """:func:`refine_points`' work, point by point: xyz (N, 3) refined in place, cov
-    (N, 3, 3) and reproj (N,) written (NaN where it fails)."""
+    (N, 3, 3) and reproj (N,) written (NaN where it fails). With cov and reproj empty
+    (0 rows), only the points: their last evaluation, there for those, is skipped."""
     lam = 1e-9  # tiny Levenberg damping keeps near-singular systems solvable
     JtJ, Jtr, uv = np.empty((3, 3)), np.empty(3), np.empty((2, 2))
     eye = np.eye(3)
+    want_cov = cov.shape[0] > 0
     for i in range(xyz.shape[0]):
         uv[0], uv[1] = uv_left[i], uv_right[i]
         p = xyz[i]
         sq = np.nan
         for it in range(iterations + 1):
+            if it == iterations and not want_cov:
+                break
             sq = _normal_equations(cams, uv, p, 1e-4, JtJ, Jtr)
             if it == iterations:
                 break
@@ -242,7 +246,7 @@ def _refine_kernel(cams, uv_left, uv_right, xyz, iterations, sigma_px, cov, repr
                 p += np.linalg.solve(A, Jtr)
             else:
                 p[:] = np.nan
-        if _all_finite(JtJ) and abs(np.linalg.det(JtJ)) > 0:
+        if want_cov and _all_finite(JtJ) and abs(np.linalg.det(JtJ)) > 0:
             cov[i] = np.linalg.inv(JtJ) * sigma_px**2
             reproj[i] = np.sqrt(sq / 2.0)
 
@@ -254,6 +258,7 @@ def refine_points(
     xyz0_m: np.ndarray,
     pixel_sigma_px: float = 0.5,
     iterations: int = 4,
+    covariance: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Minimise the raw-pixel reprojection error of each point (Gauss-Newton, compiled, the
     Jacobian by central differences of 0.1 mm).
@@ -263,14 +268,18 @@ def refine_points(
     Returns xyz_m (N, 3), cov_m2 (N, 3, 3) = (J^T J)^-1 sigma^2 (first-order propagation,
     Hartley-Zisserman 5.2) and reproj_px (N,), the RMS pixel distance over the two cameras.
     Points that cannot be refined (behind a camera, singular geometry) come back with NaN.
+    covariance=False: only xyz_m (the same points), cov_m2 and reproj_px all NaN, at about
+    two thirds of the cost (no evaluation at the final point).
     """
     xyz = np.array(xyz0_m, float).reshape(-1, 3)
     cov, reproj = np.full((len(xyz), 3, 3), np.nan), np.full(len(xyz), np.nan)
     if len(xyz):
+        # empty outputs tell the kernel to skip them
+        cov_out, reproj_out = (cov, reproj) if covariance else (cov[:0], reproj[:0])
         rig = np.stack([_camera_row(cams["left"]), _camera_row(cams["right"])])
         _refine_kernel(rig, np.ascontiguousarray(uv_left, float).reshape(-1, 2),
                        np.ascontiguousarray(uv_right, float).reshape(-1, 2), xyz,
-                       int(iterations), float(pixel_sigma_px), cov, reproj)
+                       int(iterations), float(pixel_sigma_px), cov_out, reproj_out)
     return xyz, cov, reproj
 
 
