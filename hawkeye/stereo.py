@@ -185,6 +185,22 @@ def _project_point(cam, x, y, z):
 
 
 @numba.njit(cache=True)
+def _pixel_derivatives(cam, x, y, z, a, step_m):
+    """d(u, v)/d(axis a) of camera cam (18,) at the point (x, y, z) m by central differences
+    of step_m; px/m. Scalars only: the refinement calls it six times per point and pass."""
+    if a == 0:
+        uh, vh = _project_point(cam, x + step_m, y, z)
+        ul, vl = _project_point(cam, x - step_m, y, z)
+    elif a == 1:
+        uh, vh = _project_point(cam, x, y + step_m, z)
+        ul, vl = _project_point(cam, x, y - step_m, z)
+    else:
+        uh, vh = _project_point(cam, x, y, z + step_m)
+        ul, vl = _project_point(cam, x, y, z - step_m)
+    return (uh - ul) / (2 * step_m), (vh - vl) / (2 * step_m)
+
+
+@numba.njit(cache=True)
 def _normal_equations(cams, uv, p, step_m, JtJ, Jtr):
     """J^T J (3, 3) and J^T r (3,) of point p (3,) over the two cameras (cams (2, 18), uv
     (2, 2) their observed raw pixels), J by central differences of step_m (m); returns the
@@ -192,23 +208,19 @@ def _normal_equations(cams, uv, p, step_m, JtJ, Jtr):
     JtJ[:] = 0.0
     Jtr[:] = 0.0
     sq = 0.0
-    D = np.empty((3, 2))  # J^T
-    hi, lo = np.empty(3), np.empty(3)  # p moved by +-step_m along one axis
+    x, y, z = p[0], p[1], p[2]
     for c in range(2):
-        u0, v0 = _project_point(cams[c], p[0], p[1], p[2])
-        for a in range(3):
-            hi[:] = p
-            lo[:] = p
-            hi[a] += step_m
-            lo[a] -= step_m
-            uh, vh = _project_point(cams[c], hi[0], hi[1], hi[2])
-            ul, vl = _project_point(cams[c], lo[0], lo[1], lo[2])
-            D[a, 0], D[a, 1] = (uh - ul) / (2 * step_m), (vh - vl) / (2 * step_m)
+        cam = cams[c]
+        u0, v0 = _project_point(cam, x, y, z)
+        du0, dv0 = _pixel_derivatives(cam, x, y, z, 0, step_m)
+        du1, dv1 = _pixel_derivatives(cam, x, y, z, 1, step_m)
+        du2, dv2 = _pixel_derivatives(cam, x, y, z, 2, step_m)
+        du, dv = (du0, du1, du2), (dv0, dv1, dv2)  # the rows of J^T
         ru, rv = uv[c, 0] - u0, uv[c, 1] - v0
         for a in range(3):
             for b in range(3):
-                JtJ[a, b] += D[a, 0] * D[b, 0] + D[a, 1] * D[b, 1]
-            Jtr[a] += D[a, 0] * ru + D[a, 1] * rv
+                JtJ[a, b] += du[a] * du[b] + dv[a] * dv[b]
+            Jtr[a] += du[a] * ru + dv[a] * rv
         sq += ru * ru + rv * rv
     return sq
 
@@ -227,7 +239,7 @@ def _refine_kernel(cams, uv_left, uv_right, xyz, iterations, sigma_px, cov, repr
     (N, 3, 3) and reproj (N,) written (NaN where it fails). With cov and reproj empty
     (0 rows), only the points: their last evaluation, there for those, is skipped."""
     lam = 1e-9  # tiny Levenberg damping keeps near-singular systems solvable
-    JtJ, Jtr, uv = np.empty((3, 3)), np.empty(3), np.empty((2, 2))
+    JtJ, Jtr, uv, A = np.empty((3, 3)), np.empty(3), np.empty((2, 2)), np.empty((3, 3))
     eye = np.eye(3)
     want_cov = cov.shape[0] > 0
     for i in range(xyz.shape[0]):
@@ -241,7 +253,10 @@ def _refine_kernel(cams, uv_left, uv_right, xyz, iterations, sigma_px, cov, repr
             if it == iterations:
                 break
             scale = (JtJ[0, 0] + JtJ[1, 1] + JtJ[2, 2]) / 3.0
-            A = JtJ + lam * (1.0 if np.isnan(scale) else scale) * eye
+            damping = lam * (1.0 if np.isnan(scale) else scale)
+            for r in range(3):  # A = JtJ + damping * eye, in place
+                for c in range(3):
+                    A[r, c] = JtJ[r, c] + damping * eye[r, c]
             if _all_finite(A) and _all_finite(Jtr):
                 p += np.linalg.solve(A, Jtr)
             else:
