@@ -322,6 +322,29 @@ def _mahalanobis2(y: np.ndarray, S: np.ndarray) -> np.ndarray:
     return (y * np.linalg.solve(S, y[..., None])[..., 0]).sum(axis=-1)
 
 
+@numba.njit(cache=True)
+def _gate_d2(x, P, z, R):
+    """(T, K) :func:`_mahalanobis2` of the points z (K, 3), m, of covariances R (K, 3, 3)
+    from the tracks' predictions x (T, 3), m, of covariances P (T, 3, 3): y = z - x under
+    S = P + R, compiled (every frame, a few tracks and points). The same solve (LAPACK's, as
+    numpy's batched one calls it) and sum order, so the same distances to the bit; NaN
+    where an input is not finite (numpy's solve gives NaN there, numba's would raise)."""
+    out = np.empty((x.shape[0], z.shape[0]))
+    y, S = np.empty(3), np.empty((3, 3))
+    for t in range(x.shape[0]):
+        for k in range(z.shape[0]):
+            for a in range(3):
+                y[a] = z[k, a] - x[t, a]
+                for b in range(3):
+                    S[a, b] = P[t, a, b] + R[k, a, b]
+            if not (np.all(np.isfinite(y)) and np.all(np.isfinite(S))):
+                out[t, k] = np.nan
+                continue
+            v = np.linalg.solve(S, y)
+            out[t, k] = y[0] * v[0] + y[1] * v[1] + y[2] * v[2]
+    return out
+
+
 def measurement_cov(cov_m2: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
     """(..., 3, 3) covariance the filter gives a measured point: its triangulation
     covariance ``cov_m2`` (..., 3, 3), m^2, inflated, plus a floor."""
@@ -432,22 +455,30 @@ def _unit_process_noise(dt_s: float) -> np.ndarray:
 def _process_noise(x: np.ndarray, dt_s: float, cfg: TrackerConfig) -> np.ndarray:
     """(6, 6) discrete white-noise-acceleration Q for the (6,) state x, sigma (m/s^2)
     growing with the drag deceleration |flight.acceleration(v) - g|."""
+    return _unit_process_noise(float(dt_s)) * _process_sigma2(x, cfg)
+
+
+def _process_sigma2(x: np.ndarray, cfg: TrackerConfig) -> float:
+    """sigma^2 (m^2/s^4) of :func:`_process_noise` for the (6,) state x. Python floats:
+    its ``** 2`` is C's pow, which can differ from sigma * sigma in the last bit."""
     vx, vy, vz = x[3:6].tolist()
     k = flight.G_MPS2 / cfg.terminal_speed_mps**2 * math.sqrt(vx * vx + vy * vy + vz * vz)
     # the drag alone, as flight.acceleration(v) - GRAVITY (same rounding)
     dz = (-flight.G_MPS2 - k * vz) + flight.G_MPS2
     drag = math.sqrt(k * vx * (k * vx) + k * vy * (k * vy) + dz * dz)
     sigma = cfg.accel_sigma_mps2 + cfg.drag_sigma_fraction * drag
-    return _unit_process_noise(float(dt_s)) * sigma**2
+    return sigma**2
 
 
 class _DragEKF(ExtendedKalmanFilter):
     """filterpy EKF whose state prediction is the RK4 drag propagation.
 
     The tracker runs thousands of predictions and updates a second, so :meth:`predict_dt`
-    and :meth:`update_point` are filterpy's predict and update, the same numpy and scipy
-    operations in the same order (the same results to the bit), without its bookkeeping
-    (priors, posteriors, likelihood caches, argument checks), which nothing here reads.
+    and :meth:`update_point` are filterpy's predict and update, the same operations in the
+    same order (the same results to the bit), without its bookkeeping (priors, posteriors,
+    likelihood caches, argument checks), which nothing here reads. The matrix products are
+    compiled (:func:`_ekf_predict`, :func:`_ekf_update`: numba's np.dot calls the same
+    OpenBLAS kernels as numpy's); the inverse of S stays scipy's.
     """
 
     def __init__(self, cfg: TrackerConfig) -> None:
@@ -456,29 +487,52 @@ class _DragEKF(ExtendedKalmanFilter):
         self._model = _model(cfg)  # hashing the config for every prediction costs more
 
     def predict_dt(self, dt_s: float) -> None:
-        """Predict dt_s seconds on: x, and P = F P F^T + Q (filterpy's predict)."""
-        x = self.x[:, 0]
-        x_next, F = _transition_kernel(np.ascontiguousarray(x, float), float(dt_s),
-                                       self._model, _JACOBIAN_EPS)
-        self.Q = _process_noise(x, dt_s, self.cfg)
-        self.F = F
-        self.x = x_next.reshape(6, 1)
-        self.P = np.dot(F, self.P).dot(F.T) + self.Q
+        """Predict dt_s seconds on: x, and P = F P F^T + Q (filterpy's predict; its F and
+        Q are not kept, nothing reads them)."""
+        x = np.ascontiguousarray(self.x[:, 0], float)
+        self.x, self.P = _ekf_predict(x, self.P, float(dt_s), self._model, _JACOBIAN_EPS,
+                                      _unit_process_noise(float(dt_s)),
+                                      _process_sigma2(x, self.cfg))
 
     def update_point(self, z: np.ndarray, R: np.ndarray) -> None:
         """Update with a measured position z (3,), m, of covariance R (3, 3), m^2
         (filterpy's update with H = [I 0], Joseph form)."""
-        H = _H
-        PHT = np.dot(self.P, H.T)
-        S = np.dot(H, PHT) + R
-        K = PHT.dot(scipy.linalg.inv(S))
-        y = np.subtract(z.reshape(3, 1), self.x[:3])
-        self.x = self.x + np.dot(K, y)
-        I_KH = self._I - np.dot(K, H)
-        self.P = np.dot(I_KH, self.P).dot(I_KH.T) + np.dot(K, R).dot(K.T)
+        R = np.ascontiguousarray(R, float)
+        # scipy's inverse stays: it picks its method (Cholesky where S is symmetric positive
+        # definite) and so its rounding by the matrix; the products around it are compiled
+        S_inv = scipy.linalg.inv(_ekf_innovation_cov(self.P, R, _H))
+        self.x, self.P = _ekf_update(self.x, self.P, np.ascontiguousarray(z, float), R,
+                                     _H, self._I, S_inv)
 
 
 _H = np.hstack([np.eye(3), np.zeros((3, 3))])
+
+
+@numba.njit(cache=True)
+def _ekf_predict(x, P, dt_s, model, eps, q_unit, sigma2):
+    """The state (6, 1) and covariance F P F^T + Q (6, 6) dt_s seconds after x (6,), P
+    (6, 6), as filterpy's predict forms them: F by :func:`_transition_kernel`, Q = q_unit
+    (6, 6) (:func:`_unit_process_noise`) * sigma2 (:func:`_process_sigma2`)."""
+    x_next, F = _transition_kernel(x, dt_s, model, eps)
+    return x_next.reshape(6, 1), np.dot(np.dot(F, P), F.T) + q_unit * sigma2
+
+
+@numba.njit(cache=True)
+def _ekf_innovation_cov(P, R, H):
+    """S = H P H^T + R (3, 3), as filterpy's update forms it."""
+    return np.dot(H, np.dot(P, H.T)) + R
+
+
+@numba.njit(cache=True)
+def _ekf_update(x, P, z, R, H, eye6, S_inv):
+    """filterpy's update with H (3, 6), Joseph form: the new state (6, 1) and covariance
+    (6, 6) from x (6, 1), P (6, 6), the measurement z (3,) m, its covariance R (3, 3) and
+    the inverse S_inv (3, 3) of :func:`_ekf_innovation_cov`."""
+    K = np.dot(np.dot(P, H.T), S_inv)
+    y = z - x[:3, 0]
+    x_new = x + np.dot(K, y).reshape(6, 1)
+    I_KH = eye6 - np.dot(K, H)
+    return x_new, np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, R), K.T)
 
 
 # --- candidate chains (track initiation) -----------------------------------------------------
@@ -924,7 +978,7 @@ class ShuttleTracker:
             z, R = rows[:, 1:4], rows[:, 4:].reshape(-1, 3, 3)  # (K, 3), (K, 3, 3)
             x = np.array([seg.kf.x[:3, 0] for seg in self.tracks])  # (T, 3) predicted
             P = np.array([seg.kf.P[:3, :3] for seg in self.tracks])  # (T, 3, 3)
-            d2 = _mahalanobis2(z[None, :, :] - x[:, None, :], P[:, None] + R[None])  # (T, K)
+            d2 = _gate_d2(x, P, np.ascontiguousarray(z), np.ascontiguousarray(R))  # (T, K)
             for t, k in zip(*np.nonzero(d2 <= self.cfg.gate_chi2), strict=True):
                 pairs.append((float(d2[t, k]), int(t), ids[k]))
         pairs.sort()
