@@ -377,36 +377,66 @@ def _drag_residuals(params: np.ndarray, t_ref: float, t: np.ndarray, xyz: np.nda
                     W: np.ndarray, step_s: float, offset_m: float) -> np.ndarray:
     """Whitened residuals (B, 3 * M) of the drag model for parameters (B, 7) at the
     measured centroids xyz (M, 3) m at times t (M,) s, whitening W (M, 3, 3):
-    ``W (xyz - (cork - offset_m * v / |v|))``, the cork interpolated on the RK4 grid as
-    :func:`_hermite` does. The fit's hot path: one compiled pass instead of a dozen
-    numpy calls on (B, M, 3) arrays, with the same arithmetic term by term."""
-    times, pos, vel = _drag_grid(params, t_ref, float(t.min()), float(t.max()), step_s)
-    i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
+    ``W (xyz - (cork - offset_m * v / |v|))``, the cork on :func:`_drag_grid`'s RK4 grid
+    interpolated as :func:`_hermite` does. The fit's hot path: one compiled call (grid,
+    interpolation, whitening) instead of a few dozen numpy calls, the same arithmetic."""
+    if len(params) > 16:  # _rk4_run integrates such batches vectorised, not member-wise
+        times, pos, vel = _drag_grid(params, t_ref, float(t.min()), float(t.max()), step_s)
+        pos = pos - offset_m * _unit(vel)
+        return np.einsum("nij,bnj->bni", W, xyz[None] - pos).reshape(len(params), -1)
+    n_fwd = max(1, int(np.ceil((float(t.max()) - t_ref) / step_s - 1e-9)))
+    n_bwd = max(0, int(np.ceil((t_ref - float(t.min())) / step_s - 1e-9)))
+    # the drag constants g / Vt^2 as _rk4_run_scalar computes them (Python's float ** 2)
+    k = np.array([G_MPS2 / w**2 for w in params[:, 6].tolist()])
     out = np.empty((len(params), len(t), 3))
-    _drag_residuals_kernel(times, pos, vel, t, i, np.ascontiguousarray(xyz),
+    _drag_residuals_kernel(np.ascontiguousarray(params, float), k, float(t_ref),
+                           float(step_s), n_fwd, n_bwd, t, np.ascontiguousarray(xyz),
                            np.ascontiguousarray(W), float(offset_m), out)
     return out.reshape(len(params), -1)
 
 
 @numba.njit(cache=True)
-def _drag_residuals_kernel(times, pos, vel, t, i, xyz, W, offset, out):
-    """:func:`_drag_residuals`' work: out (B, M, 3) from the grid times (K,), states pos,
-    vel (B, K, 3), the points' times t (M,) and grid intervals i (M,). Each expression is
-    :func:`_hermite`'s, :func:`_unit`'s and the whitening einsum's, in their order (the
-    results are bit-identical to the numpy path)."""
+def _drag_grid_kernel(params, k, t_ref, h, n_fwd, n_bwd):
+    """:func:`_drag_grid` compiled, for parameters (B, 7) with drag constants k (B,):
+    grid times (K,) and states (B, K, 6) [x, y, z, vx, vy, vz], K = n_bwd + n_fwd + 1."""
+    B = params.shape[0]
+    p, v = params[:, 0:3].copy(), params[:, 3:6].copy()
+    fwd = np.empty((B, n_fwd + 1, 6))
+    _rk4_members(p, v, k, h, n_fwd, False, 0.0, fwd)
+    states = np.empty((B, n_bwd + n_fwd + 1, 6))
+    if n_bwd:
+        bwd = np.empty((B, n_bwd + 1, 6))
+        _rk4_members(p, v, k, -h, n_bwd, False, 0.0, bwd)
+        for g in range(n_bwd):
+            states[:, g] = bwd[:, n_bwd - g]
+    states[:, n_bwd:] = fwd
+    times = np.empty(n_bwd + n_fwd + 1)
+    for g in range(times.shape[0]):
+        times[g] = t_ref + h * float(g - n_bwd)
+    return times, states
+
+
+@numba.njit(cache=True)
+def _drag_residuals_kernel(params, kd, t_ref, step_s, n_fwd, n_bwd, t, xyz, W, offset, out):
+    """:func:`_drag_residuals`' work: out (B, M, 3) for the points' times t (M,) on the
+    grid of :func:`_drag_grid_kernel`. Each expression is :func:`_hermite`'s,
+    :func:`_unit`'s and the whitening einsum's, in their order (the results are
+    bit-identical to the numpy path)."""
+    times, states = _drag_grid_kernel(params, kd, t_ref, step_s, n_fwd, n_bwd)
+    i = np.searchsorted(times, t, side="right") - 1
     h = times[1] - times[0]
     err, v = np.empty(3), np.empty(3)
-    for b in range(pos.shape[0]):
+    for b in range(states.shape[0]):
         for m in range(t.shape[0]):
-            k = i[m]
+            k = min(max(i[m], 0), len(times) - 2)
             s = (t[m] - times[k]) / h
             s2, s3 = s * s, s * s * s
             w0, w1, w2, w3 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
             d0, d1 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1
             d2, d3 = -6 * s2 + 6 * s, 3 * s2 - 2 * s
             for a in range(3):
-                p0, p1 = pos[b, k, a], pos[b, k + 1, a]
-                m0, m1 = vel[b, k, a] * h, vel[b, k + 1, a] * h
+                p0, p1 = states[b, k, a], states[b, k + 1, a]
+                m0, m1 = states[b, k, 3 + a] * h, states[b, k + 1, 3 + a] * h
                 err[a] = w0 * p0 + w1 * m0 + w2 * p1 + w3 * m1  # the cork, for now
                 v[a] = (d0 * p0 + d1 * m0 + d2 * p1 + d3 * m1) / h
             speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
