@@ -22,6 +22,7 @@ import numpy as np
 from hawkeye import court
 from hawkeye.camera import CameraModel, epipolar_distance_px, fundamental_matrix
 from hawkeye.flight import blob_offset_m, silhouette_offset_m
+from hawkeye.linalg3 import solve3_inplace
 from hawkeye.records import Detections, Points3D, Rays
 
 
@@ -240,6 +241,7 @@ def _refine_kernel(cams, uv_left, uv_right, xyz, iterations, sigma_px, cov, repr
     (0 rows), only the points: their last evaluation, there for those, is skipped."""
     lam = 1e-9  # tiny Levenberg damping keeps near-singular systems solvable
     JtJ, Jtr, uv, A = np.empty((3, 3)), np.empty(3), np.empty((2, 2)), np.empty((3, 3))
+    step = np.empty(3)
     eye = np.eye(3)
     want_cov = cov.shape[0] > 0
     for i in range(xyz.shape[0]):
@@ -258,7 +260,9 @@ def _refine_kernel(cams, uv_left, uv_right, xyz, iterations, sigma_px, cov, repr
                 for c in range(3):
                     A[r, c] = JtJ[r, c] + damping * eye[r, c]
             if _all_finite(A) and _all_finite(Jtr):
-                p += np.linalg.solve(A, Jtr)
+                step[:] = Jtr
+                solve3_inplace(A, step)  # np.linalg.solve(A, Jtr) to the bit, in place
+                p += step
             else:
                 p[:] = np.nan
         if want_cov and _all_finite(JtJ) and abs(np.linalg.det(JtJ)) > 0:

@@ -46,6 +46,7 @@ from scipy.optimize import brentq
 from scipy.stats import chi2
 
 from hawkeye import flight
+from hawkeye.linalg3 import solve3_inplace
 from hawkeye.records import Points3D, Rays, Shots, Track
 from hawkeye.stereo import in_play_volume
 
@@ -326,11 +327,12 @@ def _mahalanobis2(y: np.ndarray, S: np.ndarray) -> np.ndarray:
 def _gate_d2(x, P, z, R):
     """(T, K) :func:`_mahalanobis2` of the points z (K, 3), m, of covariances R (K, 3, 3)
     from the tracks' predictions x (T, 3), m, of covariances P (T, 3, 3): y = z - x under
-    S = P + R, compiled (every frame, a few tracks and points). The same solve (LAPACK's, as
-    numpy's batched one calls it) and sum order, so the same distances to the bit; NaN
-    where an input is not finite (numpy's solve gives NaN there, numba's would raise)."""
+    S = P + R, compiled (every frame, a few tracks and points). The same solve (LAPACK's
+    dgesv, as numpy's batched one calls it: :func:`hawkeye.linalg3.solve3_inplace`) and sum
+    order, so the same distances to the bit; NaN where an input is not finite (numpy's
+    solve gives NaN there)."""
     out = np.empty((x.shape[0], z.shape[0]))
-    y, S = np.empty(3), np.empty((3, 3))
+    y, S, v = np.empty(3), np.empty((3, 3)), np.empty(3)
     for t in range(x.shape[0]):
         for k in range(z.shape[0]):
             for a in range(3):
@@ -340,7 +342,8 @@ def _gate_d2(x, P, z, R):
             if not (np.all(np.isfinite(y)) and np.all(np.isfinite(S))):
                 out[t, k] = np.nan
                 continue
-            v = np.linalg.solve(S, y)
+            v[:] = y
+            solve3_inplace(S, v)
             out[t, k] = y[0] * v[0] + y[1] * v[1] + y[2] * v[2]
     return out
 
