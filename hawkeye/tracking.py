@@ -348,6 +348,25 @@ def _gate_d2(x, P, z, R):
     return out
 
 
+@numba.njit(cache=True)
+def _pairs_d2(y, S):
+    """(N,) y_n^T S_n^-1 y_n of residuals y (N, 3) under covariances S (N, 3, 3), as
+    ``np.einsum("ni,ni->n", y, np.linalg.solve(S, y[..., None])[..., 0])`` gives them to the
+    bit (:func:`hawkeye.linalg3.solve3_inplace`; einsum adds the three products as
+    (0 + 2) + 1); NaN where an input is not finite."""
+    out = np.empty(y.shape[0])
+    a, v = np.empty((3, 3)), np.empty(3)
+    for n in range(y.shape[0]):
+        a[:] = S[n]
+        v[:] = y[n]
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(v))):
+            out[n] = np.nan
+            continue
+        solve3_inplace(a, v)
+        out[n] = (y[n, 0] * v[0] + y[n, 2] * v[2]) + y[n, 1] * v[1]
+    return out
+
+
 def measurement_cov(cov_m2: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
     """(..., 3, 3) covariance the filter gives a measured point: its triangulation
     covariance ``cov_m2`` (..., 3, 3), m^2, inflated, plus a floor."""
@@ -1167,7 +1186,7 @@ class ShuttleTracker:
         scores, c, k, y, S = _chain_candidates(chains.rows, chains.length, points, float(f_p),
                                                self.dt, self._chain_limits, self._model)
         if len(c):
-            d2 = np.einsum("ni,ni->n", y, np.linalg.solve(S, y[..., None])[..., 0])
+            d2 = _pairs_d2(y, S)
             scores[c, k] = np.where(d2 <= self.cfg.gate_chi2, d2, np.inf)
         return scores
 
