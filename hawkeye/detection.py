@@ -693,7 +693,9 @@ def _spots_kernel(maybe, hat, threshold, diff, threshold_sigma, spot_contrast_si
             if maybe[y, x] and hat[y, x] > spot_contrast_sigma * local_sigma:
                 accept[y, x] = 1
                 n += 1
-    pts = np.empty((n, 2), np.int32)
+    if n == 0:
+        return np.empty((0, 8)), np.empty((0, 4), np.int64)
+    pts = np.empty((n, 2), np.int32)  # raster order, as cv2.findNonZero lists them
     i = 0
     for y in range(h):
         for x in range(w):
@@ -701,8 +703,6 @@ def _spots_kernel(maybe, hat, threshold, diff, threshold_sigma, spot_contrast_si
                 pts[i, 0], pts[i, 1] = x, y
                 i += 1
     labels = np.zeros((h, w), np.int32)
-    if n == 0:
-        return np.empty((0, 8)), np.empty((0, 4), np.int64)
     stats = _label_points(pts, labels)
     ok = np.empty(stats.shape[0] - 1, np.int64)
     m = 0
@@ -749,9 +749,10 @@ def _grid_gain_ratios(gray, bg, update_mask, start, step, every, out):
 
 @numba.njit(cache=True)
 def _median(values):
-    """``np.median`` of a float32 array, compiled: a radix select on the bit patterns (the
-    gain's few thousand ratios: a sixth of numpy's time, half of quickselect's, which
-    mispredicts its branches), numba's own median where a value is negative or NaN. The mean
+    """``np.median`` of a float32 array, compiled: a radix select on the bit patterns (on
+    the speed match's 3500 gain ratios a frame 18 us, numba's quickselect 39 us, which
+    mispredicts its branches, numpy 48 us), numba's own median where a value is negative
+    or NaN. The mean
     of the two middle values comes out in float64; as np.float32 it equals numpy's float32
     result (halving is exact, so one rounding either way)."""
     n = values.shape[0]
@@ -1047,8 +1048,8 @@ class ShuttleDetector:
             return self.sizes.lookup(_to_full(uv_work, self.d))
         iu, iv = iu_table[k[:, 0]], iv_table[k[:, 1]]
         z = self.sizes
-        return z.min_px[iv, iu], z.max_px[iv, iu], z.blur_px[iv, iu], z.valid[iv, iu], \
-            z.typical_px[iv, iu]
+        return (z.min_px[iv, iu], z.max_px[iv, iu], z.blur_px[iv, iu], z.valid[iv, iu],
+                z.typical_px[iv, iu])
 
     def _half_pixel_nodes(self, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
         """The size map's grid node (column, row) of each half working pixel 0, 0.5, ..,
@@ -1073,7 +1074,7 @@ class ShuttleDetector:
     def _gain(self, gray: np.ndarray) -> float:
         """Median frame/background ratio over background pixels of a sparse grid."""
         # every third sample (~4000): the median's standard error stays ~1e-3 of the gain
-        # at a few % ratio spread, and the partial sort is the step's largest cost
+        # at a few % ratio spread, and the median is the step's largest cost
         n, m = _grid_gain_ratios(gray, self.bg, self.update_mask, self.grid_start,
                                  self.grid_step, 3, self.ratios)
         if n < 50:
