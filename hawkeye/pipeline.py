@@ -211,7 +211,8 @@ def detect_and_triangulate(
     is decoded and searched in its own worker (``hawkeye.workers``, ``config.workers``).
     ``used`` (optional) receives the settings chosen from the rig: epipolar_gate_px,
     downscale, the workers' own figures (``workers``: per camera, a WorkerEnd) and the
-    steady part of the stream (``stream``: pairs after the first batch, seconds).
+    steady part of the stream (``stream``: the pairs after the first batch, and the
+    perf_counter times the first and the last batch came).
     ``on_points(points, last_frame, fps, rays)`` (optional) is called with each batch of 3D
     candidates (and every detection as a single camera's ray, ``stereo.detection_rays``) as
     soon as it is matched (frames up to ``last_frame`` are complete); with
@@ -266,7 +267,7 @@ def detect_and_triangulate(
     if used is not None and n > BATCH_FRAMES:
         # the workers send BATCH_FRAMES frames at once: the steady rate is that of the pairs
         # after the first batch, over the time from its arrival to the last one's
-        used["stream"] = (n - BATCH_FRAMES, first, last)  # perf_counter times
+        used["stream"] = (n - BATCH_FRAMES, first, last)
     for end in ends.values():
         for stage, seconds in end.timings.items():
             timings[stage] = timings.get(stage, 0.0) + seconds
