@@ -39,7 +39,6 @@ followed by the same connected components and measurements.
 
 from __future__ import annotations
 
-import functools
 import time
 from dataclasses import dataclass, replace
 
@@ -49,6 +48,7 @@ import numpy as np
 
 from hawkeye.camera import CameraModel
 from hawkeye.court import PLAY_VOLUME_M
+from hawkeye.morphology import disc_table, white_top_hat
 from hawkeye.records import Detections
 from hawkeye.timing import add_time
 from hawkeye.video import reduce_grey
@@ -314,6 +314,71 @@ def _component_rows(fg, labels, diff, stats, ids, floor, rows, boxes):
         rows[j, 4] = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
         rows[j, 5] = diff_sum / max(count, 1.0)
         rows[j, 6], rows[j, 7] = 4.0 * np.sqrt(l2), 4.0 * np.sqrt(l1)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _candidates_kernel(stats, fg, labels, diff, threshold, iu_table, iv_table, max_grid,
+                       blur_grid, valid_grid, typical_grid, d, grow, max_area_factor,
+                       max_width_factor, search_factor, max_measured, min_contrast_sigma,
+                       threshold_sigma, min_area, sigma):
+    """:meth:`ShuttleDetector._candidates`' work on the components of ``stats`` (rows 1..):
+    the expected sizes at each box's centre (a half working pixel: the grid nodes come from
+    the tables ``iu_table``, ``iv_table``, see ``_half_pixel_nodes``), which components are
+    too big to be a shuttle, which are player-sized, the moments of the rest (the
+    ``max_measured`` most compact when there are more) and which of them pass the size,
+    area and contrast tests. Returns (rows (M, 8), boxes (M, 4), their labels (M,), whether
+    each is player-sized (M,), the labels of what is not a shuttle: the too big, then the
+    measured but too big, wide or long). The arithmetic of the numpy steps it replaced, in
+    their order: the same values to the bit."""
+    m = stats.shape[0] - 1
+    smax_w, blur_w = np.empty(m), np.empty(m)
+    extent = np.empty(m, np.int64)
+    big, player = np.zeros(m, np.bool_), np.zeros(m, np.bool_)
+    keep = np.empty(m, np.int64)
+    n_keep = n_big = 0
+    for j in range(m):
+        x, y, w, h = stats[j + 1, 0], stats[j + 1, 1], stats[j + 1, 2], stats[j + 1, 3]
+        iu, iv = iu_table[2 * x + w - 1], iv_table[2 * y + h - 1]  # twice the box centre
+        smax_w[j], blur_w[j] = max_grid[iv, iu] / d, blur_grid[iv, iu] / d
+        extent[j] = max(w, h) - grow
+        big[j] = extent[j] > 1.5 * (smax_w[j] + blur_w[j] + 4.0)
+        player[j] = extent[j] > search_factor * typical_grid[iv, iu] / d + 2.0
+        if big[j]:
+            n_big += 1
+        elif valid_grid[iv, iu]:
+            keep[n_keep] = j
+            n_keep += 1
+    keep = keep[:n_keep]
+    if n_keep > max_measured:  # a busy frame: measure the most compact only
+        keep = keep[np.argsort(extent[keep], kind="mergesort")[:max_measured]]
+    rows, boxes = np.empty((keep.shape[0], 8)), np.empty((keep.shape[0], 4), np.int64)
+    _component_rows(fg, labels, diff, stats, keep + 1, sigma, rows, boxes)
+    hgt, wid = threshold.shape
+    ok = np.zeros(keep.shape[0], np.bool_)
+    too_big = np.zeros(keep.shape[0], np.bool_)
+    for i in range(keep.shape[0]):
+        j = keep[i]
+        max_area = max_area_factor * smax_w[j] * (smax_w[j] + blur_w[j]) + 4.0
+        too_big[i] = (rows[i, _AREA] > max_area
+                      or rows[i, _WIDTH] > max_width_factor * smax_w[j] + 2.0
+                      or rows[i, _LENGTH] > smax_w[j] + blur_w[j] + 4.0)
+        vi = min(max(np.int64(rows[i, _V] + 0.5), 0), hgt - 1)
+        ui = min(max(np.int64(rows[i, _U] + 0.5), 0), wid - 1)
+        local_sigma = threshold[vi, ui] / threshold_sigma
+        faint = rows[i, _BRIGHTNESS] < min_contrast_sigma * local_sigma
+        ok[i] = not too_big[i] and not (faint or rows[i, _AREA] < min_area)
+    not_shuttle = np.empty(n_big + int(too_big.sum()), np.int64)
+    k = 0
+    for j in range(m):
+        if big[j]:
+            not_shuttle[k] = j + 1
+            k += 1
+    for i in range(keep.shape[0]):
+        if too_big[i]:
+            not_shuttle[k] = keep[i] + 1
+            k += 1
+    kept = keep[ok]
+    return rows[ok], boxes[ok], kept + 1, player[kept], not_shuttle
 
 
 def _blobs(rows: np.ndarray, boxes: np.ndarray) -> list[_Blob]:
@@ -731,6 +796,70 @@ def _spots_kernel(maybe, hat, threshold, diff, threshold_sigma, spot_contrast_si
 
 
 @numba.njit(cache=True)
+def _spot_search_kernel(players, stats, fg, labels, gray, prev0, prev1, threshold, bg, gain,
+                        diff, iu_table, iv_table, max_grid, typical_grid, d, discs,
+                        max_players, moved_factor, threshold_sigma, spot_contrast_sigma,
+                        min_contrast_sigma, min_area):
+    """:meth:`ShuttleDetector._bright_spots_in`'s work: the ``max_players`` largest of the
+    labels ``players`` (by area; ties in the given order), each searched in its box grown
+    by 2 px (clipped), with a disc of ``discs[k]`` (morphology.disc_table), k from the
+    expected size at the box's centre: the moved pixels (:func:`_moved_pixels`), the top-hat
+    of the frame's crop around them (morphology.white_top_hat), and the spots in it
+    (:func:`_spots_kernel`). Returns (rows (M, 8), boxes (M, 4)) in image coordinates, the
+    players' spots in search order."""
+    hgt, wid = diff.shape
+    areas = np.empty(players.shape[0], np.int64)
+    for i in range(players.shape[0]):
+        areas[i] = -np.int64(stats[players[i], 4])
+    order = players[np.argsort(areas, kind="mergesort")[:max_players]]
+    all_rows, all_boxes = [], []
+    total = 0
+    for label in order:
+        x, y, w, h = stats[label, 0], stats[label, 1], stats[label, 2], stats[label, 3]
+        x0, y0 = max(x - 2, 0), max(y - 2, 0)
+        x1, y1 = min(x + w + 2, wid), min(y + h + 2, hgt)
+        iu, iv = iu_table[x0 + x1], iv_table[y0 + y1]  # twice the grown box's centre
+        size = min(max_grid[iv, iu] / d, typical_grid[iv, iu] / d)
+        k = min(max(np.int64(np.rint(size)) + 2 | 1, 3), 21)
+        # only foreground pixels of this blob, brighter than the background model there,
+        # that moved in the last two frames (see _bright_spots_in)
+        maybe = np.zeros((y1 - y0, x1 - x0), np.bool_)
+        bx0, by0, bx1, by1, count = _moved_pixels(fg, labels, gray, prev0, prev1, threshold,
+                                                  bg, gain, label, x0, y0, moved_factor, maybe)
+        if count < max(min_area, 1):
+            continue  # too few such pixels for a spot (or none)
+        # the top-hat only where a spot can be: an opening with a k-disc reads pixels up to
+        # k - 1 away (erode, then dilate), so on this crop (clipped to the box, as the whole
+        # box's was) it equals the whole box's on the pixels that matter; one more for the
+        # rim (see measure_components)
+        cx0, cy0 = max(bx0 - k, 0), max(by0 - k, 0)
+        cx1, cy1 = min(bx1 + 1 + k, x1 - x0), min(by1 + 1 + k, y1 - y0)
+        x0, y0, x1, y1 = x0 + cx0, y0 + cy0, x0 + cx1, y0 + cy1
+        hat = white_top_hat(gray[y0:y1, x0:x1], discs[k, :k])
+        rows, boxes = _spots_kernel(maybe[cy0:cy1, cx0:cx1], hat, threshold[y0:y1, x0:x1],
+                                    diff[y0:y1, x0:x1], threshold_sigma, spot_contrast_sigma,
+                                    min_contrast_sigma, min_area, size + 2.0)
+        for j in range(rows.shape[0]):
+            rows[j, _U] += x0
+            rows[j, _V] += y0
+            boxes[j, 0] += x0
+            boxes[j, 1] += y0
+            boxes[j, 2] += x0
+            boxes[j, 3] += y0
+        all_rows.append(rows)
+        all_boxes.append(boxes)
+        total += rows.shape[0]
+    out_rows, out_boxes = np.empty((total, 8)), np.empty((total, 4), np.int64)
+    i = 0
+    for j in range(len(all_rows)):
+        n = all_rows[j].shape[0]
+        out_rows[i:i + n] = all_rows[j]
+        out_boxes[i:i + n] = all_boxes[j]
+        i += n
+    return out_rows, out_boxes
+
+
+@numba.njit(cache=True)
 def _grid_gain_ratios(gray, bg, update_mask, start, step, every, out):
     """Frame / background ratios (float32) at the grid pixels (rows and columns start,
     start + step, ...) that are background (``update_mask`` set) and not dark (bg > 8):
@@ -849,12 +978,6 @@ def _blend_background(gray, diff, update_mask, bg, noise, inv_gain, a_bg, a_obje
             q = noise[y, x]
             d2 = np.float32(np.int32(diff[y, x]) * np.int32(diff[y, x]))
             noise[y, x] = (d2 - q) * (an if update_mask[y, x] != 0 else np.float32(0.0)) + q
-
-
-@functools.cache
-def _disc(k: int) -> np.ndarray:
-    """The k x k elliptic structuring element (k odd), made once per size."""
-    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
 
 
 def _to_full(uv_work: np.ndarray, downscale: int) -> np.ndarray:
@@ -1156,36 +1279,23 @@ class ShuttleDetector:
     def _candidates(self, n: int, fg: np.ndarray, labels: np.ndarray, stats: np.ndarray,
                     diff: np.ndarray) -> tuple[list[_Blob], list[int], dict[int, _Blob]]:
         """Shuttle-like components, the labels too big to be a shuttle (players), and the
-        player-sized candidates by label (also searched for a bright spot)."""
+        player-sized candidates by label (also searched for a bright spot); the work is
+        :func:`_candidates_kernel`'s."""
         c = self.config
         if n <= 1:
             return [], [], {}
-        idx = np.arange(1, n)
-        st = stats[1:]
-        _, smax, blur, valid, typical = self._sizes_at(st[:, :2] + 0.5 * st[:, 2:4] - 0.5)
-        smax_w, blur_w = smax / self.d, blur / self.d
-        max_area = c.max_area_factor * smax_w * (smax_w + blur_w) + 4.0
-        max_extent = smax_w + blur_w + 4.0
-        grow = self.group_px - 1
-        extent = np.maximum(st[:, cv2.CC_STAT_WIDTH], st[:, cv2.CC_STAT_HEIGHT]) - grow
-        big = extent > 1.5 * max_extent
-        player_sized = extent > c.search_factor_of_typical * typical / self.d + 2.0
-        keep = np.flatnonzero(~big & valid)
-        if len(keep) > c.max_measured:  # a busy frame: measure the most compact only
-            keep = keep[np.argsort(extent[keep], kind="stable")[: c.max_measured]]
-        rows, boxes = component_moments(fg, labels, stats, idx[keep], diff, self.sigma)
-        too_big = ((rows[:, _AREA] > max_area[keep])  # too big, wide or long: a limb, a racket
-                   | (rows[:, _WIDTH] > c.max_width_factor * smax_w[keep] + 2.0)
-                   | (rows[:, _LENGTH] > max_extent[keep]))
-        vi, ui = _centre_pixels(rows, self.threshold.shape)
-        local_sigma = self.threshold[vi, ui] / c.threshold_sigma
-        faint = rows[:, _BRIGHTNESS] < c.min_contrast_sigma * local_sigma
-        ok = ~too_big & ~(faint | (rows[:, _AREA] < c.min_area_work_px))
-        not_shuttle = [int(i) for i in idx[big]] + [int(i) for i in idx[keep[too_big]]]
-        blobs = _blobs(rows[ok], boxes[ok])
-        searched = {int(label): b for label, b, player in
-                    zip(idx[keep[ok]], blobs, player_sized[keep[ok]], strict=True) if player}
-        return blobs, not_shuttle, searched
+        z = self.sizes
+        rows, boxes, kept, player, not_shuttle = _candidates_kernel(
+            stats, fg, labels, diff, self.threshold, *self.half_pixel_nodes, z.max_px,
+            z.blur_px, z.valid, z.typical_px, self.d, self.group_px - 1,
+            float(c.max_area_factor), float(c.max_width_factor),
+            float(c.search_factor_of_typical), int(c.max_measured),
+            float(c.min_contrast_sigma), float(c.threshold_sigma), int(c.min_area_work_px),
+            float(self.sigma))
+        blobs = _blobs(rows, boxes)
+        searched = {label: b for label, b, p in
+                    zip(kept.tolist(), blobs, player.tolist(), strict=True) if p}
+        return blobs, not_shuttle.tolist(), searched
 
     def _with_spots(self, blobs: list[_Blob], big: list[int], searched: dict[int, _Blob],
                     labels: np.ndarray, stats: np.ndarray, gray: np.ndarray,
@@ -1214,49 +1324,17 @@ class ShuttleDetector:
         brightness is its mean difference from the background. (The disc was twice the
         shuttle's size: it reached more of a player's parts, and a racket frame.)"""
         c = self.config
-        hgt, wid = diff.shape
-        spots: list[_Blob] = []
-        largest = sorted(players, key=lambda k: -int(stats[k, cv2.CC_STAT_AREA]))
-        largest = largest[: c.max_players_searched]
-        if not largest:
-            return spots
-        xywh = stats[largest, :4].astype(int)
-        lo = np.maximum(xywh[:, :2] - 2, 0)
-        hi = np.minimum(xywh[:, :2] + xywh[:, 2:] + 2, (wid, hgt))
-        _, smax_all, _, _, typical_all = self._sizes_at(0.5 * (lo + hi))
-        for i, label in enumerate(largest):
-            (x0, y0), (x1, y1) = (int(v) for v in lo[i]), (int(v) for v in hi[i])
-            smax, typical = smax_all[i] / self.d, typical_all[i] / self.d
-            k = min(max(int(round(float(min(smax, typical)))) + 2 | 1, 3), 21)
-            # only foreground pixels (not the floor around a player, which a dark player
-            # makes look bright) of this blob, brighter than the background model there
-            # (the top-hat alone also keeps the anti-aliased rim of a dark racket frame
-            # around a shuttle on its strings), and only what moved in the last two frames:
-            # a shuttle in flight moves pixels a frame, a head or a shirt's highlight moves
-            # with the slower body (two frames: a slow far shuttle overlaps its last position)
-            maybe = np.zeros((y1 - y0, x1 - x0), np.bool_)
-            found = _moved_pixels(fg, labels, gray, self.prev_gray[0], self.prev_gray[1],
-                                  self.threshold, self.bg, self.gain, int(label), x0, y0,
-                                  c.spot_moved_sigma / c.threshold_sigma, maybe)
-            if found[4] < max(c.min_area_work_px, 1):
-                continue  # too few such pixels for a spot (or none)
-            # the top-hat only where a spot can be: an opening with a k-disc reads pixels
-            # up to k - 1 away (erode, then dilate), so on this crop (clipped to the box, as
-            # the whole box's was) it equals the whole box's on the pixels that matter
-            r = k  # the reach, and one more for the rim (see measure_components)
-            cx0, cy0 = max(found[0] - r, 0), max(found[1] - r, 0)
-            cx1, cy1 = min(found[2] + 1 + r, x1 - x0), min(found[3] + 1 + r, y1 - y0)
-            x0, y0, x1, y1 = x0 + cx0, y0 + cy0, x0 + cx1, y0 + cy1
-            hat = cv2.morphologyEx(gray[y0:y1, x0:x1], cv2.MORPH_TOPHAT, _disc(k))
-            rows, boxes = _spots_kernel(maybe[cy0:cy1, cx0:cx1], hat, self.threshold[y0:y1, x0:x1],
-                                        diff[y0:y1, x0:x1], float(c.threshold_sigma),
-                                        float(c.spot_contrast_sigma), float(c.min_contrast_sigma),
-                                        int(c.min_area_work_px), float(min(smax, typical) + 2))
-            if len(rows):
-                rows[:, _U] += x0
-                rows[:, _V] += y0
-                spots += _blobs(rows, boxes + np.array([x0, y0, x0, y0]))
-        return spots
+        if not players:
+            return []
+        z = self.sizes
+        rows, boxes = _spot_search_kernel(
+            np.array(players, np.int64), stats, fg, labels, gray, self.prev_gray[0],
+            self.prev_gray[1], self.threshold, self.bg, float(self.gain), diff,
+            *self.half_pixel_nodes, z.max_px, z.typical_px, self.d, disc_table(),
+            int(c.max_players_searched), float(c.spot_moved_sigma / c.threshold_sigma),
+            float(c.threshold_sigma), float(c.spot_contrast_sigma), float(c.min_contrast_sigma),
+            int(c.min_area_work_px))
+        return _blobs(rows, boxes)
 
     def _mark_objects(self, blobs: list[_Blob], stats: np.ndarray, big: list[int]) -> None:
         """``update_mask``: 0 where there is an object -- the boxes (+2 px) of the
