@@ -866,12 +866,15 @@ def _grid_gain_ratios(gray, bg, update_mask, start, step, every, out):
     the 0th, every-th, 2 every-th, ... of them in row-major order, written to ``out``;
     returns how many grid pixels qualify and how many ratios were written."""
     n = m = 0
+    wait = 0  # qualifying pixels to pass before the next ratio (a modulo costs more)
     for y in range(start, gray.shape[0], step):
         for x in range(start, gray.shape[1], step):
             if update_mask[y, x] > 0 and bg[y, x] > 8.0:
-                if n % every == 0:
+                if wait == 0:
                     out[m] = np.float32(gray[y, x]) / bg[y, x]
                     m += 1
+                    wait = every
+                wait -= 1
                 n += 1
     return n, m
 
