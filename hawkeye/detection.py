@@ -860,6 +860,22 @@ def _spot_search_kernel(players, stats, fg, labels, gray, prev0, prev1, threshol
 
 
 @numba.njit(cache=True)
+def _difference(gray, bg, gain, threshold, diff, raw):
+    """``diff = |gray - bg x gain|`` and ``raw = 255 where diff > threshold`` (all (h, w);
+    ``raw`` 0 elsewhere) in one pass: what ``cv2.absdiff(gray, cv2.convertScaleAbs(bg,
+    alpha=gain))`` and ``cv2.compare(.., CMP_GT)`` give (bg x gain in float32, rounded half
+    to even and saturated), reading the float background once."""
+    g = np.float32(gain)
+    for y in range(gray.shape[0]):
+        src, b, t, d, r = gray[y], bg[y], threshold[y], diff[y], raw[y]
+        for x in range(src.shape[0]):
+            level = np.int32(min(np.rint(abs(b[x] * g)), np.float32(255.0)))
+            v = abs(np.int32(src[x]) - level)
+            d[x] = v
+            r[x] = 255 if v > t[x] else 0
+
+
+@numba.njit(cache=True)
 def _grid_gain_ratios(gray, bg, update_mask, start, step, every, out):
     """Frame / background ratios (float32) at the grid pixels (rows and columns start,
     start + step, ...) that are background (``update_mask`` set) and not dark (bg > 8):
@@ -1140,6 +1156,7 @@ class ShuttleDetector:
         self.noise = np.zeros((h, w), np.float32)  # mean squared difference, grey^2
         self.labels = np.zeros((h, w), np.int32)
         self.masks = (np.zeros((h, w), np.uint8), np.zeros((h, w), np.uint8))  # fg, grouped
+        self.diff_raw = (np.empty((h, w), np.uint8), np.empty((h, w), np.uint8))
         self.update_mask = np.full((h, w), 255, np.uint8)  # 0 on objects
         self.object_boxes: list[tuple[int, int, int, int]] = []  # where it is 0
         self.absorb_frames = max(int(round(c.absorb_still_s * self.fps)), 1)
@@ -1247,9 +1264,14 @@ class ShuttleDetector:
             return Detections.empty()
         t0 = time.perf_counter()
         self.gain = self._gain(gray)
-        diff = cv2.absdiff(gray, cv2.convertScaleAbs(self.bg, alpha=self.gain))
+        diff, raw = self.diff_raw
+        threshold = self.threshold
+        if threshold is None:  # the first frame: no noise level yet
+            threshold = np.full(gray.shape, 255, np.uint8)
+        _difference(gray, self.bg, self.gain, threshold, diff, raw)
         self._track_noise(diff)
-        raw = cv2.compare(diff, self._threshold_map(), cv2.CMP_GT)
+        if self._threshold_map() is not threshold:  # refreshed with this frame's noise
+            cv2.compare(diff, self.threshold, cv2.CMP_GT, dst=raw)
         t0 = add_time(self.timings, "difference", t0)
         # fragments closer than group_gap_px are one object (a dark-clad player breaks up)
         fg, grouped = self.opening.apply_and_group(raw, self.group_px, self.masks)
