@@ -475,22 +475,101 @@ def _weight(d, floor):
     return t if (t > 0.0 or t != t) else 0.0
 
 
-def connected_components(mask: np.ndarray, labels: np.ndarray | None = None
+def connected_components(mask: np.ndarray, labels: np.ndarray | None = None,
+                         row_spans: tuple[np.ndarray, np.ndarray] | None = None
                          ) -> tuple[int, np.ndarray, np.ndarray]:
     """``cv2.connectedComponentsWithStats`` (8-connected) of a sparse mask, computed from its
     foreground pixels only (union-find over ``cv2.findNonZero``'s raster-order list, so the
     labels come in the same raster order of each component's first pixel). Returns (n,
     labels (h, w) int32, stats (n, 5)); row 0 is the background, as in OpenCV. ``labels``
     (optional) is an all-zero int32 buffer to reuse; the caller zeroes it again through
-    ``clear_labels``."""
+    ``clear_labels``. ``row_spans`` (optional, (lo, hi) (h,) int32): every set pixel of
+    row y lies in columns lo[y] .. hi[y] (none when lo > hi); the components are then
+    found from the runs of set pixels there (:func:`_label_runs`, the same labels and
+    stats) and the spans are emptied for the next frame."""
     h, w = mask.shape
     if labels is None:
         labels = np.zeros((h, w), np.int32)
+    if row_spans is not None:
+        stats = _label_runs(mask, labels, *row_spans)
+        return len(stats), labels, stats
     pts = cv2.findNonZero(mask)
     if pts is None:
         return 1, labels, np.zeros((1, 5), np.int32)
     stats = _label_points(pts.reshape(-1, 2), labels)
     return len(stats), labels, stats
+
+
+@numba.njit(cache=True)
+def _label_runs(mask, labels, span_lo, span_hi):
+    """:func:`_label_points`' labels and stats, from the runs of set pixels of ``mask`` in
+    each row's span (Rosenfeld & Pfaltz 1966's two passes, on runs: a run joins the runs
+    of the row above that overlap it or touch it diagonally); the spans are reset to empty.
+    Components are numbered in the raster order of their first pixel, which starts their
+    first run."""
+    h, w = mask.shape
+    n_runs = 0
+    for y in range(h):
+        if span_lo[y] <= span_hi[y]:
+            n_runs += (span_hi[y] - span_lo[y]) // 2 + 1  # at most this many runs in a span
+    starts, ends = np.empty(n_runs, np.int64), np.empty(n_runs, np.int64)
+    rows = np.empty(n_runs, np.int64)
+    n = 0
+    for y in range(h):
+        x, x_end = span_lo[y], span_hi[y] + 1
+        span_lo[y], span_hi[y] = w, -1
+        row = mask[y]
+        while x < x_end:
+            if row[x] == 0:
+                x += 1
+                continue
+            starts[n], rows[n] = x, y
+            while x < x_end and row[x] != 0:
+                x += 1
+            ends[n] = x - 1
+            n += 1
+    parent = np.arange(n)
+    above, above_end = 0, 0  # the runs of the row above: above .. above_end - 1
+    i = 0
+    while i < n:
+        y = rows[i]
+        j = i
+        while j < n and rows[j] == y:
+            j += 1
+        if i == 0 or rows[i - 1] != y - 1:
+            above, above_end = i, i  # no run on the row above
+        q = above
+        for r in range(i, j):
+            while q < above_end and ends[q] < starts[r] - 1:
+                q += 1
+            t = q
+            while t < above_end and starts[t] <= ends[r] + 1:
+                a, b = _find(parent, r), _find(parent, t)
+                if a != b:
+                    parent[max(a, b)] = min(a, b)  # the root is a component's first run
+                t += 1
+        above, above_end = i, j
+        i = j
+    comp = np.full(n, -1, np.int64)
+    box = np.zeros((n + 1, 5), np.int64)  # x0, y0, x1, y1, area per component
+    k = 0
+    for r in range(n):
+        root = _find(parent, r)
+        if comp[root] < 0:
+            k += 1
+            comp[root] = k
+            box[k, 0], box[k, 1], box[k, 2] = starts[r], rows[r], ends[r]
+        c = comp[root]
+        box[c, 0], box[c, 2] = min(box[c, 0], starts[r]), max(box[c, 2], ends[r])
+        box[c, 3] = rows[r]
+        box[c, 4] += ends[r] - starts[r] + 1
+        labels[rows[r], starts[r]:ends[r] + 1] = c
+    stats = np.zeros((k + 1, 5), np.int32)
+    for c in range(1, k + 1):
+        stats[c, 0], stats[c, 1] = box[c, 0], box[c, 1]
+        stats[c, 2], stats[c, 3] = box[c, 2] - box[c, 0] + 1, box[c, 3] - box[c, 1] + 1
+        stats[c, 4] = box[c, 4]
+    return stats
 
 
 @numba.njit(cache=True)
@@ -577,6 +656,8 @@ class SparseOpening:
         self.starts = np.array(starts, np.int64)
         self.sizes = np.array([max(k.shape) for k in kernels], np.int64)  # side, px
         self.boxes = np.array([self._box(i, k) for i, k in enumerate(kernels)], np.int64)
+        self.spans: tuple[np.ndarray, np.ndarray] | None = None  # kept for the grouping
+        self.row_spans: tuple[np.ndarray, np.ndarray] | None = None
 
     def _box(self, index: int, kernel: np.ndarray) -> tuple[int, int, int, int]:
         """x0, y0, x1, y1 of this kernel's region grown by the kernel's reach."""
@@ -595,19 +676,26 @@ class SparseOpening:
         ``buffers`` (optional): two all-zero arrays of the mask's shape and type to write
         them to (a fresh frame-sized array costs its page faults every frame); the grouped
         mask covers the opened one, so zeroing the grouped one's component boxes
-        (:func:`clear_labels`) clears both."""
+        (:func:`clear_labels`) clears both. When grouping, ``row_spans`` is left holding
+        where the grouped mask's set pixels lie (see :func:`connected_components`; None
+        otherwise), for the labelling to read only there."""
         out, grouped = buffers if buffers is not None else (np.zeros_like(mask), None)
+        self.row_spans = None
         if group_px <= 1:
             grouped = out
         elif grouped is None:
             grouped = np.zeros_like(mask)
+        if group_px > 1:
+            if self.spans is None or self.spans[0].shape[0] != mask.shape[0]:
+                self.spans = _empty_spans(mask.shape)
+            self.row_spans = self.spans
         pts = cv2.findNonZero(mask)
         if pts is not None:
             pts = pts.reshape(-1, 2)
             _open_at(mask, self.region, pts, self.sizes, self.offsets, self.starts,
                      self.boxes, out)
             if group_px > 1:
-                _dilate_at(out, pts, int(group_px), grouped)
+                _dilate_at(out, pts, int(group_px), grouped, *self.spans)
         return out, grouped
 
 
@@ -644,18 +732,26 @@ def _open_at(mask, region, pts, sizes, offsets, starts, boxes, out):
 
 
 @numba.njit(cache=True)
-def _dilate_at(mask, pts, k, out):
+def _dilate_at(mask, pts, k, out, span_lo, span_hi):
     """``out`` |= ``cv2.dilate(mask, ones((k, k)))`` (anchor k // 2), from the candidate
-    pixels ``pts`` (every set pixel of ``mask`` among them)."""
+    pixels ``pts`` (every set pixel of ``mask`` among them); each row's span (span_lo[y]
+    .. span_hi[y], (h,) int32) is widened to cover what is set in it."""
     h, w = mask.shape
     a = k // 2
     for i in range(pts.shape[0]):
         x, y = pts[i, 0], pts[i, 1]
         if mask[y, x] == 0:
             continue
+        x0, x1 = max(x + a - k + 1, 0), min(x + a + 1, w)
         for yy in range(max(y + a - k + 1, 0), min(y + a + 1, h)):
-            for xx in range(max(x + a - k + 1, 0), min(x + a + 1, w)):
+            span_lo[yy], span_hi[yy] = min(span_lo[yy], x0), max(span_hi[yy], x1 - 1)
+            for xx in range(x0, x1):
                 out[yy, xx] = 255
+
+
+def _empty_spans(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Row spans (lo, hi) (h,) int32 that hold nothing (lo > hi on every row)."""
+    return np.full(shape[0], shape[1], np.int32), np.full(shape[0], -1, np.int32)
 
 
 def clear_labels(labels: np.ndarray, stats: np.ndarray, *more: np.ndarray) -> None:
@@ -1275,7 +1371,8 @@ class ShuttleDetector:
         t0 = add_time(self.timings, "difference", t0)
         # fragments closer than group_gap_px are one object (a dark-clad player breaks up)
         fg, grouped = self.opening.apply_and_group(raw, self.group_px, self.masks)
-        n, labels, stats = connected_components(grouped, labels=self.labels)
+        n, labels, stats = connected_components(grouped, self.labels,
+                                                self.opening.row_spans)
         t0 = add_time(self.timings, "opening and components", t0)
         blobs, big, searched = self._candidates(n, fg, labels, stats, diff)
         if self.config.search_in_players:

@@ -290,6 +290,26 @@ def test_connected_components_match_opencv():
         assert np.array_equal(labels > 0, labels_cv > 0)
 
 
+def test_run_labelling_equals_pixel_labelling():
+    """Labels from row spans' runs: the same numbering, labels and stats as the labelling
+    of the listed pixels, also with spans wider than the pixels; the spans are emptied."""
+    rng = np.random.default_rng(19)
+    for _ in range(30):
+        h, w = (int(v) for v in rng.integers(20, 160, 2))
+        mask = ((rng.random((h, w)) < rng.uniform(0.002, 0.5)) * 255).astype(np.uint8)
+        mask = cv2.dilate(mask, np.ones((2, 2), np.uint8)) if rng.random() < 0.5 else mask
+        ys, xs = np.nonzero(mask)
+        lo, hi = np.full(h, w, np.int32), np.full(h, -1, np.int32)
+        np.minimum.at(lo, ys, np.maximum(xs - rng.integers(0, 4, len(xs)), 0).astype(np.int32))
+        np.maximum.at(hi, ys, np.minimum(xs + rng.integers(0, 4, len(xs)), w - 1).astype(np.int32))
+        n, labels, stats = connected_components(mask)
+        n_runs, labels_runs, stats_runs = connected_components(mask, row_spans=(lo, hi))
+        assert n_runs == n
+        np.testing.assert_array_equal(labels_runs, labels)
+        np.testing.assert_array_equal(stats_runs, stats)
+        assert (lo == w).all() and (hi == -1).all()
+
+
 def _opening_by_translates(mask: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     """The definition: every translate of the kernel that fits in the mask (pixels outside
     the image count as set), brute force."""
@@ -343,6 +363,11 @@ def test_sparse_opening_equals_each_regions_whole_image_opening():
             opened, grouped = sparse.apply_and_group(mask, group)
             assert np.array_equal(opened, expected)
             assert np.array_equal(grouped, cv2.dilate(expected, np.ones((group, group), np.uint8)))
+            lo, hi = sparse.row_spans  # every set pixel of a row lies in its span
+            ys, xs = np.nonzero(grouped)
+            assert (xs >= lo[ys]).all() and (xs <= hi[ys]).all()
+            assert connected_components(grouped, row_spans=sparse.row_spans)[0] == \
+                connected_components(grouped)[0]
 
 
 def test_noise_quantiles_from_the_histogram_equal_numpys():
