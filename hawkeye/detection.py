@@ -1519,15 +1519,17 @@ class ShuttleDetector:
         hgt, wid = gray.shape
         if not blobs:
             return
-        match = np.full(len(blobs), -1)
-        if previous:
-            # compared with where it was first seen, so a slow flight does not count
-            here = np.array([[b.u, b.v] for b in blobs])
-            there = np.array([[s.u, s.v] for s in previous])
-            d2 = ((here[:, None, :] - there[None, :, :]) ** 2).sum(axis=2)
-            match = np.where(d2.min(axis=1) <= r2, d2.argmin(axis=1), -1)
-        for b, m in zip(blobs, match, strict=True):
-            anchor = previous[m] if m >= 0 else None
+        for b in blobs:
+            # the nearest of the last frame's (the first of equals), compared with where it
+            # was first seen, so a slow flight does not count (a few blobs: plain loops
+            # cost less than arrays)
+            anchor, nearest = None, np.inf
+            for s in previous:
+                d2 = (b.u - s.u) ** 2 + (b.v - s.v) ** 2
+                if d2 < nearest:
+                    anchor, nearest = s, d2
+            if nearest > r2:
+                anchor = None
             if anchor is None:
                 self.still.append(_StillBlob(b.u, b.v, b.box, 1))
             elif anchor.frames + 1 >= self.absorb_frames:
