@@ -170,7 +170,7 @@ class CameraWorkers:
 
     ``streams()`` gives one iterator of per-frame Detections per job, in frame order;
     ``ends`` holds each job's :class:`WorkerEnd` once its iterator is exhausted. Use as a
-    context manager: leaving it stops and joins the workers, also on an error.
+    context manager: leaving it stops the workers (see :meth:`close`).
     """
 
     def __init__(self, jobs: list[CameraJob], mode: str = "processes") -> None:
@@ -199,7 +199,7 @@ class CameraWorkers:
         return self
 
     def __exit__(self, *exc) -> None:
-        self.close()
+        self.close(wait=exc[0] is not None)
 
     def streams(self) -> list[Iterator[Detections]]:
         return [self._received(k) for k in range(len(self.jobs))]
@@ -234,20 +234,29 @@ class CameraWorkers:
             raise RuntimeError(f"the {job.name} camera worker stopped without a word"
                                + (f" (exit code {code})" if code is not None else "")) from None
 
-    def close(self) -> None:
-        """Stop the workers and wait for them; the end messages still in the queues (a
-        worker stopped before its video ended) are kept in ``ends``."""
+    def close(self, wait: bool = True) -> None:
+        """Stop the workers; the end messages still in the queues (a worker stopped before
+        its video ended) are kept in ``ends``. With ``wait`` (as after an error) every
+        worker is waited for, and a process that does not stop within 10 s is terminated.
+        Without, a process whose end has come is left to exit by itself: its interpreter's
+        exit takes a few tenths of a second, which the caller spends on the line calls
+        instead (the process is reaped when the next one starts, or at exit)."""
         self.stop.set()
         deadline = time.monotonic() + 10.0
         for job, q, w in zip(self.jobs, self.queues, self.workers, strict=True):
+            leave = False
             while w.is_alive() and time.monotonic() < deadline:
                 self._drain(job, q)
+                leave = not wait and self.mode == "processes" and job.name in self.ends
+                if leave:
+                    break
                 w.join(timeout=POLL_S)
             self._drain(job, q)
             if self.mode == "processes":
-                if w.is_alive():
-                    w.terminate()
-                w.join(timeout=1.0)
+                if not leave:
+                    if w.is_alive():
+                        w.terminate()
+                    w.join(timeout=1.0)
                 q.close()
 
     def _drain(self, job: CameraJob, q) -> None:

@@ -49,6 +49,18 @@ def test_stopping_early_does_not_hang(tmp_path):
     with CameraWorkers(jobs, "processes") as workers:
         first = next(iter(workers.streams()[0]))
     assert first is not None
+    assert "left" in workers.ends  # its end came, and it is left to exit: it does
+    for w in workers.workers:
+        w.join(timeout=10.0)
+    assert not any(w.is_alive() for w in workers.workers)
+
+
+def test_after_an_error_the_workers_are_waited_for(tmp_path):
+    video = write_video(tmp_path / "a.avi", 60)
+    jobs = [CameraJob("left", video, None, 30.0, DetectorConfig(downscale=1))]
+    with pytest.raises(KeyError), CameraWorkers(jobs, "processes") as workers:
+        next(iter(workers.streams()[0]))
+        raise KeyError("the consumer failed")
     assert not any(w.is_alive() for w in workers.workers)
 
 
