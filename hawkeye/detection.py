@@ -761,10 +761,18 @@ def clear_labels(labels: np.ndarray, stats: np.ndarray, *more: np.ndarray) -> No
         for a in (labels, *more):
             a.fill(0)
         return
-    for x, y, w, h in stats[1:, :4].tolist():
-        labels[y:y + h, x:x + w] = 0
-        for a in more:
-            a[y:y + h, x:x + w] = 0
+    _zero_boxes(labels, stats)
+    for a in more:
+        _zero_boxes(a, stats)
+
+
+@numba.njit(cache=True)
+def _zero_boxes(image, stats):
+    """Zero the boxes (x, y, w, h) of stats' rows 1.. in image."""
+    for k in range(1, stats.shape[0]):
+        x, y, w, h = stats[k, 0], stats[k, 1], stats[k, 2], stats[k, 3]
+        for yy in range(y, y + h):
+            image[yy, x:x + w] = 0
 
 
 def _gradient(img: np.ndarray) -> np.ndarray:
@@ -969,6 +977,18 @@ def _difference(gray, bg, gain, threshold, diff, raw):
             v = abs(np.int32(src[x]) - level)
             d[x] = v
             r[x] = 255 if v > t[x] else 0
+
+
+@numba.njit(cache=True)
+def _repaint_boxes(mask, old, new):
+    """Set mask to 255 in the boxes ``old`` and then to 0 in the boxes ``new`` ((M, 4) x0,
+    y0, x1, y1 each, clipped to the image)."""
+    h, w = mask.shape
+    for boxes, value in ((old, np.uint8(255)), (new, np.uint8(0))):
+        for k in range(boxes.shape[0]):
+            x0, x1 = max(boxes[k, 0], 0), min(boxes[k, 2], w)
+            for y in range(max(boxes[k, 1], 0), min(boxes[k, 3], h)):
+                mask[y, x0:x1] = value
 
 
 @numba.njit(cache=True)
@@ -1254,7 +1274,7 @@ class ShuttleDetector:
         self.masks = (np.zeros((h, w), np.uint8), np.zeros((h, w), np.uint8))  # fg, grouped
         self.diff_raw = (np.empty((h, w), np.uint8), np.empty((h, w), np.uint8))
         self.update_mask = np.full((h, w), 255, np.uint8)  # 0 on objects
-        self.object_boxes: list[tuple[int, int, int, int]] = []  # where it is 0
+        self.object_boxes = np.zeros((0, 4), np.int64)  # x0, y0, x1, y1: where it is 0
         self.absorb_frames = max(int(round(c.absorb_still_s * self.fps)), 1)
         self.ghost_every = max(int(round(c.ghost_check_s * self.fps)), 1)
         self.slow_every = max(int(round(c.slow_update_s * self.fps)), 1)
@@ -1464,13 +1484,17 @@ class ShuttleDetector:
         elsewhere. Isolated noise specks are not objects: their pixels keep being learnt
         (else they would never heal) and count in the noise statistics. Only the last
         frame's boxes are reset (the rest of the mask is already 255)."""
-        for x0, y0, x1, y1 in self.object_boxes:
-            self.update_mask[y0:y1, x0:x1] = 255
-        boxes = [(b.box[0] - 2, b.box[1] - 2, b.box[2] + 2, b.box[3] + 2) for b in blobs]
-        boxes += [(x - 2, y - 2, x + w + 2, y + h + 2) for x, y, w, h in stats[big, :4].tolist()]
-        self.object_boxes = [(max(x0, 0), max(y0, 0), x1, y1) for x0, y0, x1, y1 in boxes]
-        for x0, y0, x1, y1 in self.object_boxes:
-            self.update_mask[y0:y1, x0:x1] = 0
+        boxes = np.empty((len(blobs) + len(big), 4), np.int64)
+        if blobs:
+            boxes[:len(blobs)] = [b.box for b in blobs]
+        if big:
+            xywh = stats[big, :4]
+            boxes[len(blobs):, :2] = xywh[:, :2]
+            boxes[len(blobs):, 2:] = xywh[:, :2] + xywh[:, 2:]
+        boxes[:, :2] -= 2
+        boxes[:, 2:] += 2
+        _repaint_boxes(self.update_mask, self.object_boxes, boxes)
+        self.object_boxes = boxes
 
     def _update(self, gray: np.ndarray, diff: np.ndarray) -> None:
         """Selective running average: background pixels at ``bg_time_constant_s``; pixels
