@@ -1130,16 +1130,18 @@ def _detections(blobs: list[_Blob], frame_index: int, downscale: int,
     shift (``shift_px`` (2,); see CameraWatch)."""
     if not blobs:
         return Detections.empty()
-    uv = _to_full(np.array([[b.u, b.v] for b in blobs], float), downscale)
+    columns = np.array([(b.u, b.v, b.area, b.elongation, b.angle, b.brightness)
+                        for b in blobs], float).T.copy()  # one conversion, rows contiguous
+    uv = _to_full(np.ascontiguousarray(columns[:2].T), downscale)
     if shift_px is not None and shift_px.any():
         uv -= shift_px
     return Detections(
         frame=np.full(len(blobs), frame_index, int),
         uv_px=uv,
-        area_px=np.array([b.area for b in blobs]) * downscale**2,
-        elongation=np.array([b.elongation for b in blobs]),
-        angle_rad=np.array([b.angle for b in blobs]),
-        brightness=np.array([b.brightness for b in blobs]),
+        area_px=columns[2] * downscale**2,
+        elongation=columns[3],
+        angle_rad=columns[4],
+        brightness=columns[5],
     )
 
 
