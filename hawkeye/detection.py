@@ -964,18 +964,12 @@ def _spot_search_kernel(players, stats, fg, labels, gray, prev0, prev1, threshol
 
 
 @numba.njit(cache=True)
-def _difference(gray, bg, gain, threshold, diff, raw, update_mask, start, step):
+def _difference(gray, bg, gain, threshold, diff, raw):
     """``diff = |gray - bg x gain|`` and ``raw = 255 where diff > threshold`` (all (h, w);
     ``raw`` 0 elsewhere) in one pass: what ``cv2.absdiff(gray, cv2.convertScaleAbs(bg,
     alpha=gain))`` and ``cv2.compare(.., CMP_GT)`` give (bg x gain in float32, rounded half
-    to even and saturated), reading the float background once. Returns the (256,)
-    histogram of diff at the grid pixels (rows and columns start, start + step, ...) that
-    are background (``update_mask`` set), or of all the grid pixels when fewer than 50 are:
-    taken from each grid row while it is in the cache."""
+    to even and saturated), reading the float background once."""
     g = np.float32(gain)
-    background = np.zeros(256, np.int64)
-    every = np.zeros(256, np.int64)
-    n = 0
     for y in range(gray.shape[0]):
         src, b, t, d, r = gray[y], bg[y], threshold[y], diff[y], raw[y]
         for x in range(src.shape[0]):
@@ -983,14 +977,6 @@ def _difference(gray, bg, gain, threshold, diff, raw, update_mask, start, step):
             v = abs(np.int32(src[x]) - level)
             d[x] = v
             r[x] = 255 if v > t[x] else 0
-        if y >= start and (y - start) % step == 0:
-            m = update_mask[y]
-            for x in range(start, src.shape[0], step):
-                every[d[x]] += 1
-                if m[x] > 0:
-                    background[d[x]] += 1
-                    n += 1
-    return background if n >= 50 else every
 
 
 @numba.njit(cache=True)
@@ -1076,6 +1062,22 @@ def _float32_of_bits(b):
 
 
 @numba.njit(cache=True)
+def _grid_histogram(diff, update_mask, start, step):
+    """(256,) histogram of ``diff`` at the grid pixels (as :func:`_grid_gain_ratios`) that
+    are background; of all the grid pixels when fewer than 50 are."""
+    background = np.zeros(256, np.int64)
+    every = np.zeros(256, np.int64)
+    n = 0
+    for y in range(start, diff.shape[0], step):
+        for x in range(start, diff.shape[1], step):
+            every[diff[y, x]] += 1
+            if update_mask[y, x] > 0:
+                background[diff[y, x]] += 1
+                n += 1
+    return background if n >= 50 else every
+
+
+@numba.njit(cache=True)
 def _threshold_from_noise(noise, k, floor, out):
     """``out = max(round(k sqrt(noise)), floor)``, saturated to uint8 (as
     ``cv2.max(cv2.convertScaleAbs(cv2.sqrt(noise), alpha=k), floor)``: float32, halves
@@ -1089,20 +1091,16 @@ def _threshold_from_noise(noise, k, floor, out):
 
 
 @numba.njit(cache=True, fastmath={"contract"})  # a * b + c as one fused multiply-add
-def _blend_background(gray, diff, update_mask, bg, noise, inv_gain, a_bg, a_object, a_noise,
-                      k, noise_level):
+def _blend_background(gray, diff, update_mask, bg, noise, inv_gain, a_bg, a_object, a_noise):
     """One pass of step 5's running averages (Wren et al. 1997): with ``a = a_bg`` where
     ``update_mask`` is set (background) and ``a_object`` elsewhere, ``bg += a (gray x
     inv_gain - bg)``; and ``noise += a_noise (diff^2 - noise)`` on background pixels; a
-    weight of 0 leaves a pixel as it is. When the noise is blended, ``noise_level`` (h, w)
-    uint8 gets its threshold before the global floor, ``_threshold_from_noise(noise, k,
-    0)``, while the pixel is at hand (the refresh of the threshold map then reads no float
-    image). What ``cv2.multiply(gray, inv_gain,
+    weight of 0 leaves a pixel as it is. What ``cv2.multiply(gray, inv_gain,
     dtype=CV_32F)`` and three masked ``cv2.accumulateWeighted`` give (float32 ``dst + (src -
     dst) a`` with one rounding: bit for bit where the CPU has fused multiply-add, as OpenCV
     uses it; else within a unit in the last place), at a fifth of their cost and without
     the two float images made for them."""
-    ab, ao, an, k32 = np.float32(a_bg), np.float32(a_object), np.float32(a_noise), np.float32(k)
+    ab, ao, an = np.float32(a_bg), np.float32(a_object), np.float32(a_noise)
     for y in range(gray.shape[0]):
         for x in range(gray.shape[1]):
             level = np.float32(np.float64(gray[y, x]) * inv_gain)  # as cv2.multiply rounds
@@ -1114,9 +1112,7 @@ def _blend_background(gray, diff, update_mask, bg, noise, inv_gain, a_bg, a_obje
         for x in range(gray.shape[1]):
             q = noise[y, x]
             d2 = np.float32(np.int32(diff[y, x]) * np.int32(diff[y, x]))
-            q = (d2 - q) * (an if update_mask[y, x] != 0 else np.float32(0.0)) + q
-            noise[y, x] = q
-            noise_level[y, x] = np.int32(min(np.rint(np.sqrt(q) * k32), np.float32(255.0)))
+            noise[y, x] = (d2 - q) * (an if update_mask[y, x] != 0 else np.float32(0.0)) + q
 
 
 def _to_full(uv_work: np.ndarray, downscale: int) -> np.ndarray:
@@ -1276,7 +1272,6 @@ class ShuttleDetector:
         self.bg = gray.astype(np.float32)
         self.prev_gray = (gray, gray)  # the last two frames
         self.noise = np.zeros((h, w), np.float32)  # mean squared difference, grey^2
-        self.noise_level = np.zeros((h, w), np.uint8)  # its threshold, before the floor
         self.labels = np.zeros((h, w), np.int32)
         self.masks = (np.zeros((h, w), np.uint8), np.zeros((h, w), np.uint8))  # fg, grouped
         self.diff_raw = (np.empty((h, w), np.uint8), np.empty((h, w), np.uint8))
@@ -1348,10 +1343,10 @@ class ShuttleDetector:
         lo, hi = self.config.gain_limits
         return float(np.clip(np.float32(_median(self.ratios[:m])), lo, hi))
 
-    def _track_noise(self, hist: np.ndarray) -> None:
-        """Robust global sigma: MAD of |diff| over background pixels (``hist``: (256,) the
-        histogram of a grid of them, see _difference), averaged over time."""
+    def _track_noise(self, diff: np.ndarray) -> None:
+        """Robust global sigma: MAD of |diff| over background pixels, averaged over time."""
         c = self.config
+        hist = _grid_histogram(diff, self.update_mask, self.grid_start, self.grid_step)
         median, tail = _histogram_quantiles(hist, (0.5, 1.0 - c.max_false_pixel_frac))
         sigma = max(MAD_TO_SIGMA * median, c.min_noise_gray)
         # Compressed video: most differences are 0 but the tail is heavy (blocks, ringing
@@ -1361,7 +1356,6 @@ class ShuttleDetector:
         if not np.isfinite(self.sigma):
             self.sigma = sigma
             self.noise[:] = sigma * sigma
-            _threshold_from_noise(self.noise, c.threshold_sigma, 0, self.noise_level)
         else:
             self.sigma += self._alpha(self.config.noise_time_constant_s) * (sigma - self.sigma)
 
@@ -1371,9 +1365,8 @@ class ShuttleDetector:
         if self.threshold is None or self.frames_seen % self.slow_every == 0:
             k = self.config.threshold_sigma
             floor = min(int(np.ceil(k * self.sigma)), 255)
-            # _threshold_from_noise(noise, k, floor), from its part before the floor, which
-            # the noise's blend keeps (a new array: detect sees the refresh)
-            self.threshold = np.maximum(self.noise_level, np.uint8(floor))
+            self.threshold = _threshold_from_noise(self.noise, k, floor,
+                                                   np.empty(self.noise.shape, np.uint8))
         return self.threshold
 
     def detect(self, frame: np.ndarray, frame_index: int) -> Detections:
@@ -1393,8 +1386,8 @@ class ShuttleDetector:
         threshold = self.threshold
         if threshold is None:  # the first frame: no noise level yet
             threshold = np.full(gray.shape, 255, np.uint8)
-        self._track_noise(_difference(gray, self.bg, self.gain, threshold, diff, raw,
-                                      self.update_mask, self.grid_start, self.grid_step))
+        _difference(gray, self.bg, self.gain, threshold, diff, raw)
+        self._track_noise(diff)
         if self._threshold_map() is not threshold:  # refreshed with this frame's noise
             cv2.compare(diff, self.threshold, cv2.CMP_GT, dst=raw)
         t0 = add_time(self.timings, "difference", t0)
@@ -1528,8 +1521,7 @@ class ShuttleDetector:
         _blend_background(gray, diff, self.update_mask, self.bg, self.noise, 1.0 / self.gain,
                           self._alpha(c.bg_time_constant_s, self.BG_UPDATE_EVERY) if fast else 0.0,
                           self._alpha(c.fg_time_constant_s, self.slow_every) if slow else 0.0,
-                          self._alpha(c.noise_time_constant_s, self.slow_every) if slow else 0.0,
-                          float(c.threshold_sigma), self.noise_level)
+                          self._alpha(c.noise_time_constant_s, self.slow_every) if slow else 0.0)
 
     def _track_level(self) -> None:
         """Keep the background near the scene's mean lighting: when the gain's running

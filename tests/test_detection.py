@@ -393,14 +393,8 @@ def test_background_blend_equals_opencvs_masked_running_averages():
     noise0 = rng.uniform(0, 50, (H, W)).astype(np.float32)
     for gain, a_bg, a_obj, a_noise in ((1.07, 0.033, 0.0006, 0.017), (1.0, 0.033, 0.0, 0.0)):
         bg, noise = bg0.copy(), noise0.copy()
-        noise_level = np.full((H, W), 77, np.uint8)
-        _blend_background(gray, diff, mask, bg, noise, 1.0 / gain, a_bg, a_obj, a_noise, 4.0,
-                          noise_level)
-        # the noise's threshold level is kept with it (and left alone when it is not blended)
-        expected = _threshold_from_noise(noise, 4.0, 0, np.empty((H, W), np.uint8)) \
-            if a_noise else np.full((H, W), 77, np.uint8)
-        np.testing.assert_array_equal(noise_level, expected)
-        level = cv2.multiply(gray, 1.0 / gain, dtype=cv2.CV_32F)  # the frame / gain
+        _blend_background(gray, diff, mask, bg, noise, 1.0 / gain, a_bg, a_obj, a_noise)
+        level = cv2.multiply(gray, 1.0 / gain, dtype=cv2.CV_32F)
         bg_cv, noise_cv = bg0.copy(), noise0.copy()
         cv2.accumulateWeighted(level, bg_cv, a_bg, mask=mask)
         if a_obj:
@@ -418,9 +412,6 @@ def test_threshold_from_noise_equals_opencvs():
                             rng.uniform(0, 5000, (H - H // 2, W))]).astype(np.float32)
     out = _threshold_from_noise(noise, 4.0, 7, np.empty((H, W), np.uint8))
     expected = cv2.max(cv2.convertScaleAbs(cv2.sqrt(noise), alpha=4.0), 7)
-    # the detector floors the part before the floor, which its noise blend keeps
-    before_floor = _threshold_from_noise(noise, 4.0, 0, np.empty((H, W), np.uint8))
-    assert np.array_equal(np.maximum(before_floor, np.uint8(7)), expected)
     assert np.array_equal(out, expected)  # saturated at 255 in the noisy half too
 
 
