@@ -550,6 +550,17 @@ def _label_runs(mask, labels, span_lo, span_hi):
                 t += 1
         above, above_end = i, j
         i = j
+    return _number_runs(parent, starts[:n], ends[:n], rows[:n], labels)
+
+
+@numba.njit(cache=True)
+def _number_runs(parent, starts, ends, rows, labels):
+    """Number the components of runs (row ``rows[r]``, columns ``starts[r]`` .. ``ends[r]``,
+    in raster order; ``parent`` their union-find forest, each root its component's first
+    run) 1, 2, .. in the order of their first run, write the numbers into ``labels``, and
+    return the (n + 1, 5) int32 stats (x, y, width, height, area), row 0 the background's
+    (zeros)."""
+    n = starts.shape[0]
     comp = np.full(n, -1, np.int64)
     box = np.zeros((n + 1, 5), np.int64)  # x0, y0, x1, y1, area per component
     k = 0
@@ -598,27 +609,8 @@ def _label_points(pts, labels):
                 a, b = _find(parent, i), _find(parent, labels[yy, xx] - 1)
                 if a != b:
                     parent[max(a, b)] = min(a, b)  # the root is a component's first pixel
-    comp = np.full(n, -1, np.int64)
-    box = np.zeros((n + 1, 5), np.int64)  # x0, y0, x1, y1, area per component
-    k = 0
-    for i in range(n):
-        r = _find(parent, i)
-        if comp[r] < 0:
-            k += 1
-            comp[r] = k
-            box[k, 0], box[k, 1], box[k, 2], box[k, 3] = pts[i, 0], pts[i, 1], pts[i, 0], pts[i, 1]
-        c = comp[r]
-        x, y = pts[i, 0], pts[i, 1]
-        labels[y, x] = c
-        box[c, 0], box[c, 2] = min(box[c, 0], x), max(box[c, 2], x)
-        box[c, 3] = max(box[c, 3], y)
-        box[c, 4] += 1
-    stats = np.zeros((k + 1, 5), np.int32)
-    for c in range(1, k + 1):
-        stats[c, 0], stats[c, 1] = box[c, 0], box[c, 1]
-        stats[c, 2], stats[c, 3] = box[c, 2] - box[c, 0] + 1, box[c, 3] - box[c, 1] + 1
-        stats[c, 4] = box[c, 4]
-    return stats
+    xs = pts[:, 0].astype(np.int64)  # each pixel a run of one
+    return _number_runs(parent, xs, xs, pts[:, 1].astype(np.int64), labels)
 
 
 def opening(mask: np.ndarray, kernel: np.ndarray) -> np.ndarray:
