@@ -387,14 +387,6 @@ def _blobs(rows: np.ndarray, boxes: np.ndarray) -> list[_Blob]:
             for row, box in zip(rows.tolist(), boxes.tolist(), strict=True)]
 
 
-def _centre_pixels(rows: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Row and column indices of the pixel each row's (u, v) falls in (clipped to shape)."""
-    # (np.clip costs more than the two ufuncs on a few values)
-    vi = np.minimum(np.maximum((rows[:, _V] + 0.5).astype(np.int64), 0), shape[0] - 1)
-    ui = np.minimum(np.maximum((rows[:, _U] + 0.5).astype(np.int64), 0), shape[1] - 1)
-    return vi, ui
-
-
 @numba.njit(cache=True)
 def _rim_label(fg, labels, y, x, h, w):
     """Label a pixel takes as rim (the highest of its 8 neighbours' labels, neighbours
@@ -1288,25 +1280,10 @@ class ShuttleDetector:
         self.threshold = None
         self.watch = CameraWatch((w, h), full_size, self.fps, c)
 
-    def _sizes_at(self, uv_work: np.ndarray) -> tuple[np.ndarray, ...]:
-        """``self.sizes.lookup`` at (N, 2) working-resolution pixels. Box centres fall on
-        half pixels: there the grid nodes come from tables made once (``_half_pixel_nodes``,
-        the same nodes as lookup's, a fraction of its cost); elsewhere from lookup."""
-        twice = 2.0 * uv_work
-        k = twice.astype(np.int64)
-        iu_table, iv_table = self.half_pixel_nodes
-        if not (np.array_equal(k, twice) and k.min(initial=0) >= 0
-                and k[:, 0].max(initial=0) < len(iu_table)
-                and k[:, 1].max(initial=0) < len(iv_table)):
-            return self.sizes.lookup(_to_full(uv_work, self.d))
-        iu, iv = iu_table[k[:, 0]], iv_table[k[:, 1]]
-        z = self.sizes
-        return (z.min_px[iv, iu], z.max_px[iv, iu], z.blur_px[iv, iu], z.valid[iv, iu],
-                z.typical_px[iv, iu])
-
     def _half_pixel_nodes(self, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
         """The size map's grid node (column, row) of each half working pixel 0, 0.5, ..,
-        w (or h): tables for :meth:`_sizes_at`."""
+        w (or h), the nodes ``self.sizes.lookup`` takes there, indexed by twice the pixel:
+        tables for the compiled candidate tests, whose box centres fall on half pixels."""
         u = _to_full(np.arange(2 * w + 1) / 2.0, self.d)
         v = _to_full(np.arange(2 * h + 1) / 2.0, self.d)
         return _grid_index(u, self.sizes.u_px), _grid_index(v, self.sizes.v_px)

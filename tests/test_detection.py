@@ -274,6 +274,18 @@ def test_expected_size_map_from_a_camera():
     det.detect(np.zeros((h, w, 3), np.uint8), 0)
     kernels = set(det.opening.sizes.tolist())
     assert min(kernels) <= 2  # a far shuttle survives the opening
+    # the tables of half working pixels give lookup's grid nodes (the candidate kernels
+    # read the sizes at box centres through them)
+    rng = np.random.default_rng(5)
+    twice = np.column_stack([rng.integers(0, 2 * (w // det.d) + 1, 500),
+                             rng.integers(0, 2 * (h // det.d) + 1, 500)])
+    iu_table, iv_table = det.half_pixel_nodes
+    full = (twice / 2.0 + 0.5) * det.d - 0.5
+    expected = sizes.lookup(full)
+    got = [a[iv_table[twice[:, 1]], iu_table[twice[:, 0]]]
+           for a in (sizes.min_px, sizes.max_px, sizes.blur_px, sizes.valid, sizes.typical_px)]
+    for g, e in zip(got, expected, strict=True):
+        np.testing.assert_array_equal(g, e)
 
 
 def test_connected_components_match_opencv():
