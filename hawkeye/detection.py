@@ -316,6 +316,13 @@ def _component_rows(fg, labels, diff, stats, ids, floor, rows, boxes):
         rows[j, 6], rows[j, 7] = 4.0 * np.sqrt(l2), 4.0 * np.sqrt(l1)
 
 
+@numba.njit(cache=True)
+def _centre_pixel(row, h, w):
+    """Row and column of the pixel a measured row's (u, v) falls in, clipped to (h, w)."""
+    return (min(max(np.int64(row[_V] + 0.5), 0), h - 1),
+            min(max(np.int64(row[_U] + 0.5), 0), w - 1))
+
+
 @numba.njit(cache=True, error_model="numpy")
 def _candidates_kernel(stats, fg, labels, diff, threshold, iu_table, iv_table, max_grid,
                        blur_grid, valid_grid, typical_grid, d, grow, max_area_factor,
@@ -362,8 +369,7 @@ def _candidates_kernel(stats, fg, labels, diff, threshold, iu_table, iv_table, m
         too_big[i] = (rows[i, _AREA] > max_area
                       or rows[i, _WIDTH] > max_width_factor * smax_w[j] + 2.0
                       or rows[i, _LENGTH] > smax_w[j] + blur_w[j] + 4.0)
-        vi = min(max(np.int64(rows[i, _V] + 0.5), 0), hgt - 1)
-        ui = min(max(np.int64(rows[i, _U] + 0.5), 0), wid - 1)
+        vi, ui = _centre_pixel(rows[i], hgt, wid)
         local_sigma = threshold[vi, ui] / threshold_sigma
         faint = rows[i, _BRIGHTNESS] < min_contrast_sigma * local_sigma
         ok[i] = not too_big[i] and not (faint or rows[i, _AREA] < min_area)
@@ -667,9 +673,9 @@ class SparseOpening:
         self.row_spans = None
         if group_px <= 1:
             grouped = out
-        elif grouped is None:
-            grouped = np.zeros_like(mask)
-        if group_px > 1:
+        else:
+            if grouped is None:
+                grouped = np.zeros_like(mask)
             if self.spans is None or self.spans[0].shape[0] != mask.shape[0]:
                 self.spans = _empty_spans(mask.shape)
             self.row_spans = self.spans
@@ -745,8 +751,7 @@ def clear_labels(labels: np.ndarray, stats: np.ndarray, *more: np.ndarray) -> No
         for a in (labels, *more):
             a.fill(0)
         return
-    _zero_boxes(labels, stats)
-    for a in more:
+    for a in (labels, *more):
         _zero_boxes(a, stats)
 
 
@@ -873,8 +878,7 @@ def _spots_kernel(maybe, hat, threshold, diff, threshold_sigma, spot_contrast_si
             diff_sum[labels[y, x]] += diff[y, x]
     keep = np.zeros(m, np.bool_)
     for j in range(m):
-        vi = min(max(np.int64(rows[j, _V] + 0.5), 0), h - 1)
-        ui = min(max(np.int64(rows[j, _U] + 0.5), 0), w - 1)
+        vi, ui = _centre_pixel(rows[j], h, w)
         inside = labels[vi, ui]
         mean = diff_sum[inside] / max(stats[inside, 4], 1)
         rows[j, _BRIGHTNESS] = mean if inside > 0 else 0.0
@@ -908,7 +912,7 @@ def _spot_search_kernel(players, stats, fg, labels, gray, prev0, prev1, threshol
         x1, y1 = min(x + w + 2, wid), min(y + h + 2, hgt)
         iu, iv = iu_table[x0 + x1], iv_table[y0 + y1]  # twice the grown box's centre
         size = min(max_grid[iv, iu] / d, typical_grid[iv, iu] / d)
-        k = min(max(np.int64(np.rint(size)) + 2 | 1, 3), 21)
+        k = min(max(np.int64(np.rint(size)) + 2 | 1, 3), discs.shape[1])  # the widest held
         # only foreground pixels of this blob, brighter than the background model there,
         # that moved in the last two frames (see _bright_spots_in)
         maybe = np.zeros((y1 - y0, x1 - x0), np.bool_)
