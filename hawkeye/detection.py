@@ -121,7 +121,10 @@ class DetectorConfig:
     # (full-resolution px) found twice in a row is taken out of the detections' pixels
     # (when the correlation peak's response reaches min_response). On 12 simulated
     # cameras that did not move (720p and 1080p, 2 and 4 players, flicker, drift) the
-    # checks found at most 0.36 px at 640 px wide (1.04 px at 320).
+    # checks found at most 0.36 px at 640 px wide (1.04 px at 320). The copy is reduced by
+    # an integer factor (so 480 px wide at 1080p, where the working image is 960): on the
+    # four unmoved 1080p cameras of bench speed and bench variety at most 0.52 px (0.36 px
+    # at 640 wide), for a third of the cost.
     watch_check_s: float = 0.5
     watch_reference_s: float = 1.0
     watch_width_px: int = 640
@@ -1143,10 +1146,11 @@ class CameraWatch:
     Every ``watch_check_s`` the detector's background model (the scene without its moving
     players) is compared with the first settled one, ``watch_reference_s`` into the video,
     by phase correlation (Kuglin & Hines 1975; ``cv2.phaseCorrelate``, Hanning window,
-    sub-pixel peak) on a copy ``watch_width_px`` wide. A small pan or tilt moves the whole
-    image by nearly one shift, so the calibration holds again once the detections' pixels
-    are shifted back: ``shift_px`` (2,), full-resolution px, the latest shift of at least
-    ``watch_compensate_px`` found twice in a row (:meth:`_decide`), or zero.
+    sub-pixel peak) on a copy at most ``watch_width_px`` wide, reduced by an integer
+    factor. A small pan or tilt moves the whole image by nearly one shift, so the
+    calibration holds again once the detections' pixels are shifted back: ``shift_px``
+    (2,), full-resolution px, the latest shift of at least ``watch_compensate_px`` found
+    twice in a row (:meth:`_decide`), or zero.
     ``seen`` lists every check: (frame, dx_px, dy_px, response, and the shift applied from
     then on, x and y). The shift lags a move by up to two checks and the background's
     settling (``bg_time_constant_s``)."""
@@ -1154,8 +1158,10 @@ class CameraWatch:
     def __init__(self, work_size: tuple[int, int], full_size: tuple[int, int], fps: float,
                  config: DetectorConfig) -> None:
         ww, wh = work_size
-        w = int(min(config.watch_width_px, ww))
-        self.size = (w, max(int(round(w * wh / ww)), 8))
+        # an integer reduction: INTER_AREA's fast path (960 -> 640 px, a factor of 1.5,
+        # cost 0.74 ms against 0.08 for 960 -> 480), and a third of the pixels to correlate
+        f = max(-(-int(ww) // max(int(config.watch_width_px), 1)), 1)
+        self.size = (max(int(ww) // f, 8), max(int(wh) // f, 8))
         self.scale = np.array([full_size[0] / self.size[0], full_size[1] / self.size[1]])
         self.every = max(int(round(config.watch_check_s * fps)), 1)
         self.reference_at = max(int(round(config.watch_reference_s * fps)), 1)

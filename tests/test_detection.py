@@ -666,3 +666,15 @@ def test_compiled_median_is_numpys_to_the_bit():
     signed = np.array([-1.5, 2.0, -0.25, 4.0], np.float32)
     assert np.float32(_median(signed)) == np.median(signed)
     assert np.isnan(_median(np.array([1.0, np.nan, 2.0], np.float32)))
+
+
+def test_camera_watch_reduces_by_an_integer_factor_to_at_most_its_width():
+    """INTER_AREA's fast path (an integer factor) and no wider than watch_width_px."""
+    from hawkeye.detection import CameraWatch, DetectorConfig
+
+    config = DetectorConfig(watch_width_px=640)
+    for work, expected in (((960, 540), (480, 270)), ((1280, 720), (640, 360)),
+                           ((480, 270), (480, 270)), ((1920, 1080), (640, 360))):
+        watch = CameraWatch(work, (2 * work[0], 2 * work[1]), 120.0, config)
+        assert watch.size == expected
+        assert np.allclose(watch.scale, [2 * work[0] / expected[0], 2 * work[1] / expected[1]])
