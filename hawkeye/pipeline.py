@@ -304,7 +304,21 @@ def process_match(
     config: PipelineConfig = PipelineConfig(),
     progress: Callable[[int, int], None] | None = None,
 ) -> MatchResult:
-    """Process one match folder and write its report folder; see the module docstring."""
+    """Process one match folder and write its report folder; see the module docstring.
+
+    BLAS runs single-threaded meanwhile (``threadpoolctl``): the camera workers have the
+    cores, and OpenBLAS's threads on this pipeline's small problems only cost. On the speed
+    bench's match one ``numpy.linalg.lstsq`` of the calls' calibration term ((435, 7) with
+    68 right-hand sides) took 50 ms with two threads while the other core was busy, 0.3 ms
+    with one; the calls took 1.84 s, against 0.72 s, with the same results to the bit."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _process_match(path, out, config, progress)
+
+
+def _process_match(path: str | Path, out: str | Path | None, config: PipelineConfig,
+                   progress: Callable[[int, int], None] | None) -> MatchResult:
     from hawkeye import line_calls, stereo, tracking
     from hawkeye.calibration import read_uncertainty
 

@@ -311,3 +311,30 @@ def test_a_camera_knocked_mid_match_is_found_and_its_detections_shifted_back(
                                    detection=DetectorConfig(downscale=0, watch_compensate_px=1e9))
     hawkeye.process_match(ws / "matches" / "sim", out=tmp_path / "blind", config=blind)
     assert np.linalg.norm(landing(tmp_path / "blind") - steady) > 0.03
+
+
+def test_blas_is_single_threaded_while_a_match_is_processed(workspace, tmp_path, monkeypatch):
+    """The workers have the cores: OpenBLAS's threads cost on the calls' small problems
+    (50 ms for a 0.3 ms least-squares solve with the other core busy), and the limit is
+    lifted again afterwards."""
+    from threadpoolctl import threadpool_info
+
+    import hawkeye
+    from hawkeye import line_calls
+
+    def blas_threads() -> list[int]:
+        return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+    seen = []
+    judge = line_calls.judge_match
+
+    def judging(*args, **kwargs):
+        seen.append(blas_threads())
+        return judge(*args, **kwargs)
+
+    before = blas_threads()
+    monkeypatch.setattr(line_calls, "judge_match", judging)
+    config = hawkeye.PipelineConfig(replay_video=False, write_report=False, max_frames=60)
+    hawkeye.process_match(workspace / "matches" / "sim", out=tmp_path / "r", config=config)
+    assert seen and all(n == 1 for n in seen[0])
+    assert blas_threads() == before
