@@ -250,7 +250,10 @@ class CameraWorkers:
                 leave = not wait and self.mode == "processes" and job.name in self.ends
                 if leave:
                     break
-                w.join(timeout=POLL_S)
+                if wait or self.mode != "processes":
+                    w.join(timeout=POLL_S)
+                else:  # its end is on the way: take it as it comes, not when the process exits
+                    self._drain(job, q, wait_s=POLL_S)
             self._drain(job, q)
             if self.mode == "processes":
                 if not leave:
@@ -259,11 +262,13 @@ class CameraWorkers:
                     w.join(timeout=1.0)
                 q.close()
 
-    def _drain(self, job: CameraJob, q) -> None:
+    def _drain(self, job: CameraJob, q, wait_s: float = 0.0) -> None:
+        """Take the messages waiting in q (the first within ``wait_s``), keeping an end."""
         while True:
             try:
-                msg = q.get_nowait()
+                msg = q.get(timeout=wait_s) if wait_s > 0 else q.get_nowait()
             except (queue.Empty, OSError, ValueError):
                 return
+            wait_s = 0.0
             if msg[0] == "end":
                 self.ends.setdefault(job.name, msg[1])
