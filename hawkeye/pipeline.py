@@ -241,6 +241,9 @@ def detect_and_triangulate(
     n = 0
     jobs = _camera_jobs(match, cams, det_cfg, fps, first_left, offset, config)
     with CameraWorkers(jobs, config.workers) as workers:
+        if on_points is not None:  # the frames before the first read have no candidate;
+            # the consumer's set-up (imports, its state) runs while the workers start
+            on_points(Points3D.empty(), first_left - 1, fps, None)
         left, right = workers.streams()
         t0 = time.perf_counter()
         for det_left, det_right in zip(left, right, strict=False):  # the shorter ends it
@@ -311,18 +314,15 @@ def process_match(
     bench's match one ``numpy.linalg.lstsq`` of the calls' calibration term ((435, 7) with
     68 right-hand sides) took 50 ms with two threads while the other core was busy, 0.3 ms
     with one; the calls took 1.84 s, against 0.72 s, with the same results to the bit."""
+    start = time.perf_counter()
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):
-        return _process_match(path, out, config, progress)
+        return _process_match(path, out, config, progress, start)
 
 
 def _process_match(path: str | Path, out: str | Path | None, config: PipelineConfig,
-                   progress: Callable[[int, int], None] | None) -> MatchResult:
-    from hawkeye import line_calls, stereo, tracking
-    from hawkeye.calibration import read_uncertainty
-
-    start = time.perf_counter()
+                   progress: Callable[[int, int], None] | None, start: float) -> MatchResult:
     match = Match(path, report_dir=out)
     if not match.path.is_dir():
         raise InputError(match.path, "match folder not found")
@@ -331,18 +331,24 @@ def _process_match(path: str | Path, out: str | Path | None, config: PipelineCon
     check_writable(match.report_dir)
     timings: dict = {}
     used: dict = {}
-    feed: list[tracking.TrackerFeed] = []
+    feed: list = []  # the tracking.TrackerFeed, made by the first call
 
     def track_batch(points: Points3D, last_frame: int, fps: float,
                     rays: Rays | None = None) -> None:
-        t0 = time.perf_counter()
-        if not feed:
+        if not feed:  # the first call comes as the workers start: these imports (filterpy,
+            # scipy.stats: 0.8 s) run while they start theirs, not before they are spawned
+            from hawkeye import line_calls, tracking  # noqa: F401
+
             feed.append(tracking.TrackerFeed(fps, config.tracking or tracking.TrackerConfig()))
+        t0 = time.perf_counter()
         feed[0].add(points, last_frame, rays)
         _stage(timings, "filter", t0)
 
     _, n_frames, fps, stopped = detect_and_triangulate(match, cams, config, progress, timings,
                                                        used, track_batch, keep_points=False)
+    from hawkeye import line_calls, stereo
+    from hawkeye.calibration import read_uncertainty
+
     t0 = time.perf_counter()
     if not feed:
         track_batch(Points3D.empty(), -1, fps)
