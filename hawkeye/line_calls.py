@@ -236,11 +236,54 @@ def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps
     calibration : the rig's re-calibrations, for the calibration's share of ``sigma_m``
     (None: ``config.extra_sigma_m``).
     """
-    court.check_discipline(discipline)
-    frame0 = _frame0(track, fps)
-    landing_rows, shot_rows, fits, renumber, call_s = [], [], {}, {}, {}
-    ended_s = -np.inf  # when the last rally kept came down (a landing, or a net fault)
-    for tracked in _rallies(track, shots):
+    judge = MatchJudge(discipline, fps, config, calibration)
+    judge.add(track, shots)
+    return judge.result(track)
+
+
+class MatchJudge:
+    """:func:`judge_match` rally by rally, as the tracker commits them during a match.
+
+    ``add(track, shots)`` judges the tracker's rallies in ``track``/``shots`` that it has
+    not judged yet, in rally order (the tracker's rallies are numbered in time order; a
+    rally's call depends only on the rallies before it). ``result(track)``: the MatchCalls
+    of everything added, ``track`` the whole match's track (renumbered to the played
+    rallies). Adding the match in parts gives what :func:`judge_match` gives on the whole.
+    """
+
+    def __init__(self, discipline: str, fps: float, config: CallConfig = CallConfig(),
+                 calibration: CalibrationSpread | None = None) -> None:
+        court.check_discipline(discipline)
+        self.discipline, self.fps, self.config = discipline, fps, config
+        self.calibration = calibration
+        self.frame0: float | None = None  # the track's clock: from the first rows added
+        self.landing_rows: list[dict] = []
+        self.shot_rows: list[dict] = []
+        self.fits: dict = {}
+        self.renumber: dict = {}
+        self.call_s: dict = {}
+        self.ended_s = -np.inf  # when the last rally kept came down (a landing, a net fault)
+        self.judged: set[int] = set()
+
+    def add(self, track: records.Track, shots: records.Shots) -> None:
+        if self.frame0 is None and len(track):
+            self.frame0 = _frame0(track, self.fps)
+        for tracked in _rallies(track, shots):
+            if tracked not in self.judged:
+                self.judged.add(tracked)
+                self._judge_rally(track, shots, tracked)
+
+    def result(self, track: records.Track) -> MatchCalls:
+        landings = pd.DataFrame(self.landing_rows, columns=LANDING_COLUMNS)
+        shot_df = pd.DataFrame(self.shot_rows, columns=SHOT_COLUMNS)
+        return MatchCalls(landings=landings, shots=shot_df, fits=dict(self.fits),
+                          track=_renumbered(track, self.renumber),
+                          call_seconds=dict(self.call_s))
+
+    def _judge_rally(self, track: records.Track, shots: records.Shots, tracked: int) -> None:
+        discipline, fps, config, calibration = (self.discipline, self.fps, self.config,
+                                                self.calibration)
+        frame0 = 0.0 if self.frame0 is None else self.frame0
         shot_fits = _fit_rally(track, shots, tracked, fps, frame0, config)
         rallies, groups = [], _split_at_landings(track, shot_fits, fps, frame0, config)
         for group in groups:
@@ -249,31 +292,28 @@ def judge_match(track: records.Track, shots: records.Shots, discipline: str, fps
                                                  calibration)
             landing_s = time.perf_counter() - t0 + group[-1].fit_s
             played = _in_play(group, landing["status"] == "landed", config)
-            if played and not _just_after_a_landing(played, ended_s, config):
+            if played and not _just_after_a_landing(played, self.ended_s, config):
                 rallies.append((played, landing, land_contact, landing_s))
-                ended_s = max(ended_s, _came_down_s(played, landing, land_contact))
+                self.ended_s = max(self.ended_s, _came_down_s(played, landing, land_contact))
         whole = [sf for g in groups for sf in g]
-        if (not rallies and not _just_after_a_landing(whole, ended_s, config)
+        if (not rallies and not _just_after_a_landing(whole, self.ended_s, config)
                 and sum(_flight_points(sf) for sf in whole) >= config.unplayed_min_points):
             # nothing in play: one row that says what was tracked
             landing, land_contact = _landing_row(0, whole, discipline, fps, frame0, config,
                                                  calibration)
             rallies = [(whole, landing, land_contact, float("nan"))]
-            ended_s = max(ended_s, _came_down_s(whole, landing, land_contact))
+            self.ended_s = max(self.ended_s, _came_down_s(whole, landing, land_contact))
         for played, landing, land_contact, landing_s in rallies:
-            rally = len(landing_rows) + 1  # numbered once kept
+            rally = len(self.landing_rows) + 1  # numbered once kept
             landing["rally"] = rally
-            call_s[rally] = landing_s
-            renumber.update({(sf.rally, sf.shot): (rally, k) for k, sf in enumerate(played, 1)})
+            self.call_s[rally] = landing_s
+            self.renumber.update({(sf.rally, sf.shot): (rally, k)
+                                  for k, sf in enumerate(played, 1)})
             played = [replace(sf, rally=rally, shot=k) for k, sf in enumerate(played, start=1)]
-            fits.update({(sf.rally, sf.shot): sf.fit for sf in played})
-            landing_rows.append(landing)
-            shot_rows += _shot_rows(played, landing, land_contact, discipline, fps, frame0,
-                                    config, calibration)
-    landings = pd.DataFrame(landing_rows, columns=LANDING_COLUMNS)
-    shot_df = pd.DataFrame(shot_rows, columns=SHOT_COLUMNS)
-    return MatchCalls(landings=landings, shots=shot_df, fits=fits,
-                      track=_renumbered(track, renumber), call_seconds=call_s)
+            self.fits.update({(sf.rally, sf.shot): sf.fit for sf in played})
+            self.landing_rows.append(landing)
+            self.shot_rows += _shot_rows(played, landing, land_contact, discipline, fps, frame0,
+                                         config, calibration)
 
 
 def _flight_points(sf: _ShotFit) -> int:

@@ -2,7 +2,10 @@
 
 ``process_match(path)`` does what ``hawkeye process`` does. It streams the two videos
 frame by frame (memory stays flat in the length of the match); only the small per-frame
-candidate lists are kept. Every file is read and written through
+candidate lists are kept. The tracker runs batch by batch as the workers send detections,
+and each rally is called as soon as the tracker has committed it (its shuttle at rest,
+nothing later can change it), during the match; the last one at the end. Every file is
+read and written through
 :class:`hawkeye.workspace.Match`, and the report folder is written under a temporary name
 and renamed when complete.
 """
@@ -331,34 +334,32 @@ def _process_match(path: str | Path, out: str | Path | None, config: PipelineCon
     check_writable(match.report_dir)
     timings: dict = {}
     used: dict = {}
-    feed: list = []  # the tracking.TrackerFeed, made by the first call
+    live: dict = {}  # the tracking.TrackerFeed and the line_calls.MatchJudge
 
     def track_batch(points: Points3D, last_frame: int, fps: float,
                     rays: Rays | None = None) -> None:
-        if not feed:  # the first call comes as the workers start: these imports (filterpy,
+        if not live:  # the first call comes as the workers start: these imports (filterpy,
             # scipy.stats: 0.8 s) run while they start theirs, not before they are spawned
-            from hawkeye import line_calls, tracking  # noqa: F401
-
-            feed.append(tracking.TrackerFeed(fps, config.tracking or tracking.TrackerConfig()))
+            live.update(_live_stages(info, cams, fps, config))
         t0 = time.perf_counter()
-        feed[0].add(points, last_frame, rays)
-        _stage(timings, "filter", t0)
+        live["feed"].add(points, last_frame, rays)
+        t0 = _stage(timings, "filter", t0)
+        for part in live["feed"].take_committed():  # the rallies over for good: called now
+            live["judge"].add(part.track, part.shots)
+        _stage(timings, "fit", t0)
 
     _, n_frames, fps, stopped = detect_and_triangulate(match, cams, config, progress, timings,
                                                        used, track_batch, keep_points=False)
-    from hawkeye import line_calls, stereo
-    from hawkeye.calibration import read_uncertainty
+    from hawkeye import stereo
 
-    t0 = time.perf_counter()
-    if not feed:
+    if not live:
         track_batch(Points3D.empty(), -1, fps)
+    t0 = time.perf_counter()
     # the tracker steps through frames 0 .. start + n - 1 (none before start has a point)
-    result = feed[0].finish(max(int(config.start_frame), 0) + n_frames)
+    result = live["feed"].finish(max(int(config.start_frame), 0) + n_frames)
     t0 = _stage(timings, "filter", t0)
-    # the rig's bootstrap re-calibrations give each call the calibration's uncertainty
-    spread = read_uncertainty(info.rig_cameras_path, cams)
-    calls = line_calls.judge_match(result.track, result.shots, info.discipline, fps,
-                                   config.calls or line_calls.CallConfig(), spread)
+    live["judge"].add(result.track, result.shots)  # the rallies after the last commit
+    calls = live["judge"].result(result.track)
     t0 = _stage(timings, "fit", t0)
     track = calls.track
     cork = stereo.cork_from_blob(cams, track.xyz_m, track.vel_mps)
@@ -413,6 +414,19 @@ def _process_match(path: str | Path, out: str | Path | None, config: PipelineCon
         camera_movement=moved,
         **_stream_figures(used.get("stream"), start),
     )
+
+
+def _live_stages(info, cams: dict[str, CameraModel], fps: float,
+                 config: PipelineConfig) -> dict:
+    """The tracker fed batch by batch and the judge of the rallies it commits; the calls
+    carry the calibration's uncertainty from the rig's bootstrap re-calibrations."""
+    from hawkeye import line_calls, tracking
+    from hawkeye.calibration import read_uncertainty
+
+    spread = read_uncertainty(info.rig_cameras_path, cams)
+    return {"feed": tracking.TrackerFeed(fps, config.tracking or tracking.TrackerConfig()),
+            "judge": line_calls.MatchJudge(info.discipline, fps,
+                                           config.calls or line_calls.CallConfig(), spread)}
 
 
 def _stream_figures(stream: tuple | None, start: float) -> dict:

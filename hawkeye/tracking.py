@@ -930,6 +930,11 @@ class ShuttleTracker:
                     self._R.pop(i, None)
                     self._rows.pop(i, None)
 
+    def committed_results(self, start: int = 0) -> list[TrackingResult]:
+        """The parts committed so far, from the ``start``-th on: one TrackingResult per
+        commit, in time order (final: nothing later changes them)."""
+        return self._committed[start:]
+
     @property
     def committed_rallies(self) -> int:
         """Rallies already segmented and released (see _commit_closed_rallies)."""
@@ -1458,6 +1463,7 @@ class TrackerFeed:
     def __init__(self, fps: float, config: TrackerConfig = TrackerConfig()) -> None:
         self.tracker = ShuttleTracker(fps, config)
         self.next_frame = 0
+        self._handed_out = 0  # committed parts already given by take_committed
 
     def add(self, points: Points3D, last_frame: int, rays: Rays | None = None) -> None:
         pts = points.select(np.argsort(points.frame, kind="stable"))
@@ -1471,6 +1477,13 @@ class TrackerFeed:
                           else rays.select(slice(ray_starts[k], ray_starts[k + 1])))
             self.tracker.update(f, pts.select(slice(starts[k], starts[k + 1])), frame_rays)
         self.next_frame = max(self.next_frame, int(last_frame) + 1)
+
+    def take_committed(self) -> list[TrackingResult]:
+        """The rallies committed since the last call (segmented for good while the match
+        goes on), for a consumer that calls them live; ``finish`` still returns them all."""
+        parts = self.tracker.committed_results(self._handed_out)
+        self._handed_out += len(parts)
+        return parts
 
     def finish(self, n_frames: int) -> TrackingResult:
         """Step through the remaining frames up to n_frames - 1 and close the tracks."""

@@ -849,3 +849,34 @@ def test_a_glimpse_just_after_a_net_fault_is_no_rally(rig):
     track, shots = _glimpse_after(rig, part, shots, 2, 1.0)
     calls = judge_match(track, shots, "singles", FPS)
     assert list(calls.landings.status) == ["net"]
+
+
+def test_calls_made_as_the_tracker_commits_rallies_equal_the_calls_at_the_end():
+    """The pipeline calls each rally once the tracker has committed it, during the match;
+    the landings, shots and renumbered track are those of judge_match on the whole."""
+    from hawkeye import stereo, tracking
+    from hawkeye.benchmarks.tracking import synthetic_detections, synthetic_match
+    from hawkeye.line_calls import MatchJudge
+
+    rng = np.random.default_rng(7)
+    cams = make_rig("wide", (1280, 720), rng)
+    truth = synthetic_match(rng, FPS, rallies=4)
+    dets, _ = synthetic_detections(cams, truth, rng, clutter_per_frame=2.0)
+    points = stereo.match_frames(cams, dets["left"], dets["right"])
+    feed, judge, parts = tracking.TrackerFeed(FPS), MatchJudge("doubles", FPS), 0
+    for last in range(23, truth.n_frames, 24):
+        feed.add(points.select(np.flatnonzero((points.frame > last - 24)
+                                              & (points.frame <= last))), last)
+        for part in feed.take_committed():
+            judge.add(part.track, part.shots)
+            parts += 1
+    called_live = len(judge.landing_rows)
+    result = feed.finish(truth.n_frames)
+    judge.add(result.track, result.shots)
+    live = judge.result(result.track)
+    at_end = judge_match(result.track, result.shots, "doubles", FPS)
+    assert parts >= 2 and called_live >= 3 and len(at_end.landings) >= 4
+    pd.testing.assert_frame_equal(live.landings, at_end.landings)
+    pd.testing.assert_frame_equal(live.shots, at_end.shots)
+    np.testing.assert_array_equal(live.track.rally, at_end.track.rally)
+    np.testing.assert_array_equal(live.track.shot, at_end.track.shot)

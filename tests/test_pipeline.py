@@ -326,14 +326,14 @@ def test_blas_is_single_threaded_while_a_match_is_processed(workspace, tmp_path,
         return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
 
     seen = []
-    judge = line_calls.judge_match
+    judge = line_calls.MatchJudge.add
 
     def judging(*args, **kwargs):
         seen.append(blas_threads())
         return judge(*args, **kwargs)
 
     before = blas_threads()
-    monkeypatch.setattr(line_calls, "judge_match", judging)
+    monkeypatch.setattr(line_calls.MatchJudge, "add", judging)
     config = hawkeye.PipelineConfig(replay_video=False, write_report=False, max_frames=60)
     hawkeye.process_match(workspace / "matches" / "sim", out=tmp_path / "r", config=config)
     assert seen and all(n == 1 for n in seen[0])
