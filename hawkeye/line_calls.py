@@ -46,6 +46,7 @@ the net), ``lost`` (the track ends high up or the flight never reaches the floor
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, field, replace
 
@@ -264,6 +265,8 @@ class MatchJudge:
         self.call_s: dict = {}
         self.ended_s = -np.inf  # when the last rally kept came down (a landing, a net fault)
         self.judged: set[int] = set()
+        self.fits_seen: dict = {}  # the shot fits of previews, until the next add
+        self.shot_rows_wanted = True
 
     def add(self, track: records.Track, shots: records.Shots) -> None:
         if self.frame0 is None and len(track):
@@ -272,6 +275,22 @@ class MatchJudge:
             if tracked not in self.judged:
                 self.judged.add(tracked)
                 self._judge_rally(track, shots, tracked)
+        if self.shot_rows_wanted:  # a final add: the previews' fits are used or stale
+            self.fits_seen.clear()
+
+    def preview(self, track: records.Track, shots: records.Shots) -> list[dict]:
+        """The landing rows ``add`` would give for these rallies now (a provisional call
+        before the tracker commits the rally), without their shot rows; the judge is left
+        as it was but for the shot fits it keeps for the final call (``fits_seen``). Each
+        row's ``compute_s``: the seconds its call needs, as ``MatchCalls.call_seconds``."""
+        trial = copy.copy(self)  # shares fits_seen: the final call reuses these fits
+        trial.landing_rows, trial.shot_rows = list(self.landing_rows), []
+        trial.fits, trial.renumber, trial.call_s = {}, {}, {}
+        trial.judged, trial.shot_rows_wanted = set(), False
+        trial.add(track, shots)
+        rows = trial.landing_rows[len(self.landing_rows):]
+        return [dict(row, compute_s=trial.call_s.get(row["rally"], float("nan")))
+                for row in rows]
 
     def result(self, track: records.Track) -> MatchCalls:
         landings = pd.DataFrame(self.landing_rows, columns=LANDING_COLUMNS)
@@ -284,7 +303,7 @@ class MatchJudge:
         discipline, fps, config, calibration = (self.discipline, self.fps, self.config,
                                                 self.calibration)
         frame0 = 0.0 if self.frame0 is None else self.frame0
-        shot_fits = _fit_rally(track, shots, tracked, fps, frame0, config)
+        shot_fits = _fit_rally(track, shots, tracked, fps, frame0, config, self.fits_seen)
         rallies, groups = [], _split_at_landings(track, shot_fits, fps, frame0, config)
         for group in groups:
             t0 = time.perf_counter()
@@ -312,8 +331,9 @@ class MatchJudge:
             played = [replace(sf, rally=rally, shot=k) for k, sf in enumerate(played, start=1)]
             self.fits.update({(sf.rally, sf.shot): sf.fit for sf in played})
             self.landing_rows.append(landing)
-            self.shot_rows += _shot_rows(played, landing, land_contact, discipline, fps, frame0,
-                                         config, calibration)
+            if self.shot_rows_wanted:
+                self.shot_rows += _shot_rows(played, landing, land_contact, discipline, fps,
+                                             frame0, config, calibration)
 
 
 def _flight_points(sf: _ShotFit) -> int:
@@ -480,7 +500,10 @@ def _rallies(track: records.Track, shots: records.Shots) -> list[int]:
 
 
 def _fit_rally(track: records.Track, shots: records.Shots, rally: int, fps: float,
-               frame0: float, config: CallConfig) -> list[_ShotFit]:
+               frame0: float, config: CallConfig, seen: dict | None = None) -> list[_ShotFit]:
+    """Each shot's fit. ``seen`` (optional): (fit, seconds) by the fit's input data, kept
+    and reused (the provisional call's fits serve the final one when the data is the same:
+    the fit is deterministic)."""
     rows = np.flatnonzero(np.asarray(shots.rally) == rally)
     rows = rows[np.argsort(np.asarray(shots.shot)[rows])]
     out = []
@@ -489,16 +512,22 @@ def _fit_rally(track: records.Track, shots: records.Shots, rally: int, fps: floa
         sel = ((track.rally == rally) & (track.shot == s)
                & np.all(np.isfinite(track.xyz_meas_m), axis=1))  # triangulated or sighted
         t = track.time_s[sel]
-        t0 = time.perf_counter()
-        fit = fit_flight(t, track.xyz_meas_m[sel], track.cov_meas_m2[sel], config.fit)
-        fit_s = time.perf_counter() - t0
+        data = (t, track.xyz_meas_m[sel], track.cov_meas_m2[sel])
+        key = None if seen is None else tuple(np.ascontiguousarray(a).tobytes() for a in data)
+        if key is not None and key in seen:
+            fit, fit_s = seen[key]
+        else:
+            t0 = time.perf_counter()
+            fit = fit_flight(*data, config.fit)
+            fit_s = time.perf_counter() - t0
+            if key is not None:
+                seen[key] = (fit, fit_s)
         hit_frame = float(shots.hit_frame[i])
         hit_t = (hit_frame - frame0) / fps if np.isfinite(hit_frame) else (
             float(t.min()) if len(t) else float("nan"))
         t_end = float(t.max()) if len(t) else float("nan")
         out.append(_ShotFit(rally, s, fit, hit_t, t_end, int(sel.sum()), str(shots.end[i]),
-                            np.asarray(shots.hit_xyz_m[i], dtype=float),
-                            (t, track.xyz_meas_m[sel], track.cov_meas_m2[sel]), fit_s))
+                            np.asarray(shots.hit_xyz_m[i], dtype=float), data, fit_s))
     return out
 
 

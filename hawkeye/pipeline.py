@@ -86,6 +86,18 @@ class MatchResult:
     stream_pairs: int = 0
     stream_seconds: float = float("nan")
     stream_start_s: float = float("nan")
+    # every call as the stream made it (LIVE_CALL_COLUMNS): the provisional one when the
+    # tracker first saw the shuttle at rest, and the final one when it committed the rally
+    live_calls: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(
+        columns=LIVE_CALL_COLUMNS))
+
+
+# a call made during the stream: the landing row's rally (final calls; provisional ones
+# count on from the last final one), status, floor contact frame, call, x_m, y_m,
+# margin_m; the last frame of the batch it was made in (called_at_frame), the seconds it
+# took (compute_s), and whether it is the final call (made once the rally is committed)
+LIVE_CALL_COLUMNS = ["rally", "status", "frame", "call", "x_m", "y_m", "margin_m",
+                     "called_at_frame", "compute_s", "final"]
 
 
 def camera_movement(ends: dict, fps: float) -> dict:
@@ -335,6 +347,7 @@ def _process_match(path: str | Path, out: str | Path | None, config: PipelineCon
     timings: dict = {}
     used: dict = {}
     live: dict = {}  # the tracking.TrackerFeed and the line_calls.MatchJudge
+    live_calls: list[dict] = []
 
     def track_batch(points: Points3D, last_frame: int, fps: float,
                     rays: Rays | None = None) -> None:
@@ -344,8 +357,7 @@ def _process_match(path: str | Path, out: str | Path | None, config: PipelineCon
         t0 = time.perf_counter()
         live["feed"].add(points, last_frame, rays)
         t0 = _stage(timings, "filter", t0)
-        for part in live["feed"].take_committed():  # the rallies over for good: called now
-            live["judge"].add(part.track, part.shots)
+        live_calls.extend(_calls_now(live["feed"], live["judge"], last_frame))
         _stage(timings, "fit", t0)
 
     _, n_frames, fps, stopped = detect_and_triangulate(match, cams, config, progress, timings,
@@ -358,7 +370,11 @@ def _process_match(path: str | Path, out: str | Path | None, config: PipelineCon
     # the tracker steps through frames 0 .. start + n - 1 (none before start has a point)
     result = live["feed"].finish(max(int(config.start_frame), 0) + n_frames)
     t0 = _stage(timings, "filter", t0)
+    judged = len(live["judge"].landing_rows)
     live["judge"].add(result.track, result.shots)  # the rallies after the last commit
+    last = max(int(config.start_frame), 0) + n_frames - 1
+    live_calls.extend(_live_row(row, last, True, live["judge"].call_s.get(row["rally"]))
+                      for row in live["judge"].landing_rows[judged:])
     calls = live["judge"].result(result.track)
     t0 = _stage(timings, "fit", t0)
     track = calls.track
@@ -413,6 +429,7 @@ def _process_match(path: str | Path, out: str | Path | None, config: PipelineCon
         unpaired_tail=used.get("unpaired_tail"),
         camera_movement=moved,
         **_stream_figures(used.get("stream"), start),
+        live_calls=pd.DataFrame(live_calls, columns=LIVE_CALL_COLUMNS),
     )
 
 
@@ -427,6 +444,31 @@ def _live_stages(info, cams: dict[str, CameraModel], fps: float,
     return {"feed": tracking.TrackerFeed(fps, config.tracking or tracking.TrackerConfig()),
             "judge": line_calls.MatchJudge(info.discipline, fps,
                                            config.calls or line_calls.CallConfig(), spread)}
+
+
+def _calls_now(feed, judge, last_frame: int) -> list[dict]:
+    """Call what the tracker has to call after the batch up to ``last_frame``: the rallies
+    that came to rest (provisional: the judge is left as it was) and the rallies committed
+    (final: judged for good); the live-call rows of both."""
+    rows = []
+    for part in feed.take_provisional():
+        rows += [_live_row(row, last_frame, False) for row in judge.preview(part.track,
+                                                                            part.shots)]
+    for part in feed.take_committed():
+        judged = len(judge.landing_rows)
+        judge.add(part.track, part.shots)
+        rows += [_live_row(row, last_frame, True, judge.call_s.get(row["rally"]))
+                 for row in judge.landing_rows[judged:]]
+    return rows
+
+
+def _live_row(landing: dict, called_at_frame: int, final: bool,
+              compute_s: float | None = None) -> dict:
+    """A LIVE_CALL_COLUMNS row of a landing row (``compute_s``: else the row's own)."""
+    row = {k: landing.get(k) for k in LIVE_CALL_COLUMNS[:7]}
+    seconds = landing.get("compute_s") if compute_s is None else compute_s
+    return dict(row, called_at_frame=int(called_at_frame), final=final,
+                compute_s=float("nan") if seconds is None else float(seconds))
 
 
 def _stream_figures(stream: tuple | None, start: float) -> dict:

@@ -858,6 +858,7 @@ class ShuttleTracker:
         self._committed: list[TrackingResult] = []
         self._n_committed_rallies = 0
         self._rests: list[int] = []  # last frames of ended still tracks not yet tried
+        self._unpreviewed_rests: list[int] = []  # the same, for provisional_rallies
         self._rests_tried_until = -1
         self._quiet_frames = int(np.ceil(max(config.max_coast_s, _REST_AFTER_S) * self.fps)) + 1
         # the last frames' single-camera sightings, for a lost track's continuation (it is
@@ -929,6 +930,23 @@ class ShuttleTracker:
                     self._store.pop(i, None)
                     self._R.pop(i, None)
                     self._rows.pop(i, None)
+
+    def provisional_rallies(self) -> list[TrackingResult]:
+        """The rallies whose shuttle came to rest since the last call, segmented from what
+        is known now (each its own TrackingResult): a live call's first word. The rally is
+        committed, and so called for good, once nothing later can change it
+        (:meth:`_commit_closed_rallies`: a second or so later)."""
+        out = []
+        for rest in self._unpreviewed_rests:
+            ready = sorted((replace(s, rows=list(s.rows)) for s in self.segments
+                            if s.rows[-1].frame <= rest), key=lambda s: s.rows[0].frame)
+            rallies = _group_rallies(ready, self._store, self.fps, self.cfg)
+            last = rallies[-1][-1] if rallies else None
+            if last is not None and last.end == "still" and last.rows[-1].frame == rest:
+                out.append(_rallies_result(rallies[-1:], self._store, self.fps, self.cfg,
+                                           self._n_committed_rallies + len(rallies) - 1))
+        self._unpreviewed_rests = []
+        return out
 
     def committed_results(self, start: int = 0) -> list[TrackingResult]:
         """The parts committed so far, from the ``start``-th on: one TrackingResult per
@@ -1155,6 +1173,7 @@ class ShuttleTracker:
             self.segments.append(seg)
             if reason == "still":
                 self._rests.append(seg.rows[-1].frame)
+                self._unpreviewed_rests.append(seg.rows[-1].frame)
         self.tracks.remove(seg)
 
     # -- still shuttles ---------------------------------------------------------------------
@@ -1477,6 +1496,11 @@ class TrackerFeed:
                           else rays.select(slice(ray_starts[k], ray_starts[k + 1])))
             self.tracker.update(f, pts.select(slice(starts[k], starts[k + 1])), frame_rays)
         self.next_frame = max(self.next_frame, int(last_frame) + 1)
+
+    def take_provisional(self) -> list[TrackingResult]:
+        """The rallies that came to rest since the last call, as far as they are known
+        (:meth:`ShuttleTracker.provisional_rallies`), before they are committed."""
+        return self.tracker.provisional_rallies()
 
     def take_committed(self) -> list[TrackingResult]:
         """The rallies committed since the last call (segmented for good while the match

@@ -8,9 +8,10 @@ camera workers and in the main process); peak memory of the processing processes
 child process, so the simulation does not count; plus the two camera workers) for the first half
 and for the whole match (flat means it does not grow with the length), after a short warm-up
 run (which shows the first run's compiler memory: numba compiles on first use); and the latency from
-each rally's floor contact to its call as a live system would see it: the stream time the
-tracker needs after the contact before it ends the shot (the shuttle must be seen at rest)
-plus the compute time of the fit and call.
+each rally's floor contact to the first call the stream made for it (the pipeline calls a
+rally provisionally when the tracker first sees its shuttle at rest, and for good once the
+rally is committed): the stream time to the batch the call came after, plus the batch's
+processing and the call's compute.
 
 The match is simulated once (``hawkeye.simulate``, 1920x1080, 120 fps, >= 60 s) and kept in
 a cache folder so later runs measure the same files; ``--quick`` uses a 1-rally match.
@@ -84,6 +85,7 @@ def _process_child(match: str, max_frames: int | None, queue, downscale: int | N
         "peak_mb": peak_mb,
         "landings": result.landings,
         "call_seconds": result.call_seconds,
+        "live_calls": result.live_calls,
         "trajectory": result.trajectory,
         "shots": result.shots,
     })
@@ -135,28 +137,38 @@ def _run_child(match: Path, max_frames: int | None, downscale: int | None = None
 
 
 def _latency(run: dict, fps: float) -> pd.DataFrame:
-    """Per landing: stream seconds from the contact until the tracker's last frame of the
-    rally's track (when it could decide), plus the wait for that frame's batch
-    (``workers.BATCH_FRAMES``: a live worker sends its detections when the batch is full,
-    so at most BATCH_FRAMES - 1 frames later; counted at that most), plus the compute its
-    call needs after that (the last shot's fit and the landing row with its calibration
-    uncertainty, timed in this run: ``MatchResult.call_seconds``; the earlier shots are
-    fitted while play goes on)."""
+    """Per landing, the calls the stream made for its floor contact
+    (``MatchResult.live_calls``): the first (provisional: when the tracker first saw the
+    shuttle at rest) and the final one (the rally committed). Each is made after the
+    stereo batch whose last frame is ``called_at_frame``; a live worker sends a batch when
+    it is full, so the wait for the batch is inside the stream time from the contact to
+    that frame. To that come the batch's own processing in the main process (stereo and
+    filter, the run's mean per batch) and the call's compute (``compute_s``)."""
     from hawkeye.workers import BATCH_FRAMES
 
-    batch_s = (BATCH_FRAMES - 1) / fps
-    landings, traj = run["landings"], run["trajectory"]
+    calls, stages = run["live_calls"], run["stages"]
+    n_batches = max(run["frames"] / BATCH_FRAMES, 1.0)
+    batch_s = (stages.get("stereo", 0.0) + stages.get("filter", 0.0)) / n_batches
     rows = []
-    for row in landings.itertuples():
+    for row in run["landings"].itertuples():
         if not np.isfinite(getattr(row, "frame", np.nan)):
             continue
-        rally = traj[traj["rally"] == row.rally]
-        if rally.empty:
+        same = calls[np.abs(calls["frame"].astype(float) - float(row.frame)) < 1.0]
+        if same.empty:
             continue
-        wait_s = max(float(rally["frame"].max()) - float(row.frame), 0.0) / fps
-        compute_s = float(run["call_seconds"].get(row.rally, float("nan")))
-        rows.append({"rally": row.rally, "wait_after_contact_s": wait_s, "batch_s": batch_s,
-                     "compute_s": compute_s, "latency_s": wait_s + batch_s + compute_s})
+        first = same.sort_values("called_at_frame").iloc[0]
+        final = same[same["final"].astype(bool)]
+        final_s = (float(final["called_at_frame"].iloc[0]) - float(row.frame)) / fps + batch_s \
+            + float(final["compute_s"].iloc[0]) if len(final) else float("nan")
+        wait_s = (float(first["called_at_frame"]) - float(row.frame)) / fps
+        rows.append({"rally": row.rally, "stream_to_call_s": wait_s, "batch_s": batch_s,
+                     "compute_s": float(first["compute_s"]),
+                     "latency_s": wait_s + batch_s + float(first["compute_s"]),
+                     "first_call_final": bool(first["final"]),
+                     "first_call_same": bool(first["call"] == row.call
+                                             and abs(first["x_m"] - row.x_m) < 1e-3
+                                             and abs(first["y_m"] - row.y_m) < 1e-3),
+                     "final_call_s": final_s})
     return pd.DataFrame(rows)
 
 
@@ -208,9 +220,14 @@ def run(quick: bool = False) -> None:
     if lat.empty:
         print("latency: no landing was called")
     else:
-        print("latency from floor contact to call (stream wait + the batch's wait + compute), s:")
+        print("latency from floor contact to the first call the stream made (the stream to the"
+              " batch it was made after, that batch's processing, the call's compute), s;"
+              " first_call_same: it is the final call (within a mm); final_call_s: when the"
+              " rally was committed:")
         print(lat.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
-        print(f"  median {lat['latency_s'].median():.2f} s, max {lat['latency_s'].max():.2f} s")
+        print(f"  median {lat['latency_s'].median():.2f} s, max {lat['latency_s'].max():.2f} s;"
+              f" first calls the same as the final: {int(lat['first_call_same'].sum())}"
+              f"/{len(lat)}; final calls median {lat['final_call_s'].median():.2f} s")
     _print_tracker_memory(1.0 if quick else 10.0)
     other = next(d for d in DECODERS if d != default)
     _compare_decoder(match_path, full, other, rates[other])
