@@ -90,6 +90,7 @@ class MatchResult:
     # tracker first saw the shuttle at rest, and the final one when it committed the rally
     live_calls: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(
         columns=LIVE_CALL_COLUMNS))
+    fps: float = float("nan")  # the left stream's frame rate
 
 
 # a call made during the stream: the landing row's rally (final calls; provisional ones
@@ -430,6 +431,7 @@ def _process_match(path: str | Path, out: str | Path | None, config: PipelineCon
         camera_movement=moved,
         **_stream_figures(used.get("stream"), start),
         live_calls=pd.DataFrame(live_calls, columns=LIVE_CALL_COLUMNS),
+        fps=float(fps),
     )
 
 
@@ -501,6 +503,35 @@ def process_match_with_progress(
         return process_match(path, out, config, progress=advance)
 
 
+def live_call_delays(result: MatchResult) -> pd.DataFrame:
+    """Per landed rally: the stream seconds from its floor contact to its first and to its
+    final call (``first_s``, ``final_s``; the batch each came after), the seconds each call
+    took (``first_compute_s``, ``final_compute_s``), and whether the first is the final
+    call (``first_same``: the same call and contact point within a mm)."""
+    calls, rows = result.live_calls, []
+    for row in result.landings[result.landings["status"] == "landed"].itertuples():
+        same = calls[np.abs(calls["frame"].astype(float) - float(row.frame)) < 1.0]
+        final = same[same["final"].astype(bool)]
+        if same.empty or final.empty or not np.isfinite(result.fps):
+            continue
+        first = same.sort_values("called_at_frame").iloc[0]
+        last = final.iloc[0]
+        rows.append({"rally": row.rally,
+                     "first_s": (float(first["called_at_frame"]) - row.frame) / result.fps,
+                     "final_s": (float(last["called_at_frame"]) - row.frame) / result.fps,
+                     "first_compute_s": float(first["compute_s"]),
+                     "final_compute_s": float(last["compute_s"]),
+                     "first_final": bool(first["final"]),
+                     "first_same": bool(first["call"] == row.call
+                                        and abs(first["x_m"] - row.x_m) < 1e-3
+                                        and abs(first["y_m"] - row.y_m) < 1e-3)})
+    return pd.DataFrame(rows, columns=LIVE_DELAY_COLUMNS)
+
+
+LIVE_DELAY_COLUMNS = ["rally", "first_s", "final_s", "first_compute_s", "final_compute_s",
+                      "first_final", "first_same"]
+
+
 def print_summary(result: MatchResult) -> None:
     """One block of text: where the report is, frames, calls."""
     lines = [f"report: {result.report_dir}"]
@@ -518,6 +549,14 @@ def print_summary(result: MatchResult) -> None:
                      " they have no partner and were not processed")
     for moved in result.camera_movement.values():
         lines.append(f"warning: {moved['text']}")
+    live = live_call_delays(result)
+    if len(live):
+        same = int(live["first_same"].sum())
+        lines.append(
+            f"called live: each landing first {live['first_s'].min():.2f}-"
+            f"{live['first_s'].max():.2f} s of stream after its floor contact, {same}/{len(live)}"
+            f" as finally called ({live['final_s'].min():.2f}-{live['final_s'].max():.2f} s"
+            " after, once the rally was over for good)")
     for row in result.landings.itertuples():
         if isinstance(row.call, str) and row.call in ("IN", "OUT"):
             lines.append(

@@ -56,6 +56,8 @@ CHI2_2DOF_999 = 13.82  # ... with 2 (a single camera's sighting: across its ray 
 # which its Mahalanobis distance is beyond the gate with room to spare for rounding.
 _GATE_BOUND_MARGIN = 1.0 + 1e-6
 _SETTLE_ITERATIONS = 20  # fit steps when a track's first, rough, state starts the fit
+_LOST_PREVIEW_S = 0.5  # a track lost at the floor is called provisionally this much later
+_LOST_FALL_MPS = 1.0  # ... when it was falling at least this fast (a landing, not a roll)
 _REST_AFTER_S = 1.0  # a flight's rest (the still track where it came to rest) starts within this
 _DIVERGED_SIGMA_M = 10.0  # a track whose position is less sure than this has lost the shuttle
 
@@ -858,7 +860,13 @@ class ShuttleTracker:
         self._committed: list[TrackingResult] = []
         self._n_committed_rallies = 0
         self._rests: list[int] = []  # last frames of ended still tracks not yet tried
-        self._unpreviewed_rests: list[int] = []  # the same, for provisional_rallies
+        # (frame, due frame) of the rests and the tracks lost at the floor not yet previewed
+        # (provisional_rallies): a rest at once, a track lost at the floor only if no rest
+        # has been seen for its shot _LOST_PREVIEW_S later (a rest's data is the final call's,
+        # so its fits serve that call too)
+        self._unpreviewed_rests: list[tuple[int, int]] = []
+        self._lost_preview_frames = int(round(_LOST_PREVIEW_S * self.fps))
+        self._previewed: set[tuple[int, int]] = set()  # (rally's, last shot's first frame)
         self._rests_tried_until = -1
         self._quiet_frames = int(np.ceil(max(config.max_coast_s, _REST_AFTER_S) * self.fps)) + 1
         # the last frames' single-camera sightings, for a lost track's continuation (it is
@@ -931,21 +939,38 @@ class ShuttleTracker:
                     self._R.pop(i, None)
                     self._rows.pop(i, None)
 
-    def provisional_rallies(self) -> list[TrackingResult]:
-        """The rallies whose shuttle came to rest since the last call, segmented from what
-        is known now (each its own TrackingResult): a live call's first word. The rally is
-        committed, and so called for good, once nothing later can change it
-        (:meth:`_commit_closed_rallies`: a second or so later)."""
-        out = []
-        for rest in self._unpreviewed_rests:
+    def _ends_low(self, seg: _Segment) -> bool:
+        """A track of at least init_frames points whose last point is below still_height_m,
+        falling faster than _LOST_FALL_MPS there: lost as it met the floor (the shuttle
+        lying there may not be seen)."""
+        rows = [r for r in seg.rows if r.point >= 0]
+        return (len(rows) >= self.cfg.init_frames and rows[-1].point in self._store
+                and float(self._store[rows[-1].point][1][2]) < self.cfg.still_height_m
+                and float(rows[-1].x[5]) < -_LOST_FALL_MPS)
+
+    def provisional_rallies(self, now: int | None = None) -> list[TrackingResult]:
+        """The rallies whose shuttle came to rest (or whose track was lost at the floor)
+        since the last call, segmented from what is known now (each its own
+        TrackingResult): a live call's first word. The rally is committed, and so called
+        for good, once nothing later can change it (:meth:`_commit_closed_rallies`: a
+        second or so later, or at the end where no rest is seen). ``now``: the last frame
+        stepped through (None: every pending one is due)."""
+        out, due = [], [r for r, at in self._unpreviewed_rests if now is None or at <= now]
+        self._unpreviewed_rests = [(r, at) for r, at in self._unpreviewed_rests
+                                   if not (now is None or at <= now)]
+        for rest in due:
             ready = sorted((replace(s, rows=list(s.rows)) for s in self.segments
                             if s.rows[-1].frame <= rest), key=lambda s: s.rows[0].frame)
             rallies = _group_rallies(ready, self._store, self.fps, self.cfg)
             last = rallies[-1][-1] if rallies else None
-            if last is not None and last.end == "still" and last.rows[-1].frame == rest:
-                out.append(_rallies_result(rallies[-1:], self._store, self.fps, self.cfg,
-                                           self._n_committed_rallies + len(rallies) - 1))
-        self._unpreviewed_rests = []
+            if last is None or last.rows[-1].frame != rest:
+                continue
+            shot = (rallies[-1][0].rows[0].frame, last.rows[0].frame)
+            if shot in self._previewed:  # the same last shot, seen longer: no new word
+                continue
+            self._previewed.add(shot)
+            out.append(_rallies_result(rallies[-1:], self._store, self.fps, self.cfg,
+                                       self._n_committed_rallies + len(rallies) - 1))
         return out
 
     def committed_results(self, start: int = 0) -> list[TrackingResult]:
@@ -1173,7 +1198,13 @@ class ShuttleTracker:
             self.segments.append(seg)
             if reason == "still":
                 self._rests.append(seg.rows[-1].frame)
-                self._unpreviewed_rests.append(seg.rows[-1].frame)
+            if reason == "still":  # this rest stands for the tracks lost at the floor before
+                last = seg.rows[-1].frame
+                self._unpreviewed_rests = [(r, at) for r, at in self._unpreviewed_rests
+                                           if r == at] + [(last, last)]
+            elif reason == "lost" and self._ends_low(seg):
+                last = seg.rows[-1].frame
+                self._unpreviewed_rests.append((last, last + self._lost_preview_frames))
         self.tracks.remove(seg)
 
     # -- still shuttles ---------------------------------------------------------------------
@@ -1446,6 +1477,7 @@ class ShuttleTracker:
                                                self._n_committed_rallies))
         self._n_committed_rallies += len(rallies)
         self.segments = [s for s in self.segments if s.rows[0].frame > cut]
+        self._previewed = {p for p in self._previewed if p[0] > cut}
         for i in [i for i, p in self._store.items() if p[0] <= cut]:
             del self._store[i]
             self._R.pop(i, None)
@@ -1500,7 +1532,7 @@ class TrackerFeed:
     def take_provisional(self) -> list[TrackingResult]:
         """The rallies that came to rest since the last call, as far as they are known
         (:meth:`ShuttleTracker.provisional_rallies`), before they are committed."""
-        return self.tracker.provisional_rallies()
+        return self.tracker.provisional_rallies(self.next_frame - 1)
 
     def take_committed(self) -> list[TrackingResult]:
         """The rallies committed since the last call (segmented for good while the match

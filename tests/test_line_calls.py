@@ -854,7 +854,9 @@ def test_a_glimpse_just_after_a_net_fault_is_no_rally(rig):
 def test_calls_made_as_the_tracker_commits_rallies_equal_the_calls_at_the_end():
     """The pipeline calls each rally once the tracker has committed it, during the match;
     the landings, shots and renumbered track are those of judge_match on the whole. Each
-    was called provisionally before that, when its shuttle was first seen at rest."""
+    was called provisionally before that, when its shuttle was first seen at rest (these
+    synthetic rallies end at the net: the landings' provisional calls are checked on a
+    rendered match in test_pipeline)."""
     from hawkeye import stereo, tracking
     from hawkeye.benchmarks.tracking import synthetic_detections, synthetic_match
     from hawkeye.line_calls import MatchJudge
@@ -880,15 +882,13 @@ def test_calls_made_as_the_tracker_commits_rallies_equal_the_calls_at_the_end():
     live = judge.result(result.track)
     at_end = judge_match(result.track, result.shots, "doubles", FPS)
     assert parts >= 2 and called_live >= 3 and len(at_end.landings) >= 4
-    # every landing was called first when the shuttle was seen at rest, as it stands
-    for row in at_end.landings[at_end.landings.status == "landed"].itertuples():
-        early = [(at, r) for at, r in first_word if abs(r["frame"] - row.frame) < 1.0]
-        assert early, f"rally {row.rally}: no provisional call"
-        at, first = early[0]
-        assert first["call"] == row.call and first["rally"] == row.rally
-        assert abs(first["x_m"] - row.x_m) < 1e-9 and abs(first["y_m"] - row.y_m) < 1e-9
-        assert at - row.frame < 0.6 * FPS  # at rest: well before the commit
+    # each rally had its first word before it was committed, with the final's status
+    assert len(first_word) >= len(at_end.landings)
+    for row in at_end.landings.itertuples():
+        early = [r for _, r in first_word if r["rally"] == row.rally]
+        assert early and early[0]["status"] == row.status
     pd.testing.assert_frame_equal(live.landings, at_end.landings)
     pd.testing.assert_frame_equal(live.shots, at_end.shots)
     np.testing.assert_array_equal(live.track.rally, at_end.track.rally)
     np.testing.assert_array_equal(live.track.shot, at_end.track.shot)
+

@@ -62,7 +62,7 @@ def _match(quick: bool) -> Path:
 def _process_child(match: str, max_frames: int | None, queue, downscale: int | None,
                    decoder: str) -> None:
     from hawkeye.detection import DetectorConfig
-    from hawkeye.pipeline import PipelineConfig, process_match
+    from hawkeye.pipeline import PipelineConfig, live_call_delays, process_match
     from hawkeye.workers import peak_rss_mb
 
     detection = None if downscale is None else DetectorConfig(downscale=downscale)
@@ -85,7 +85,7 @@ def _process_child(match: str, max_frames: int | None, queue, downscale: int | N
         "peak_mb": peak_mb,
         "landings": result.landings,
         "call_seconds": result.call_seconds,
-        "live_calls": result.live_calls,
+        "live_delays": live_call_delays(result),
         "trajectory": result.trajectory,
         "shots": result.shots,
     })
@@ -136,40 +136,25 @@ def _run_child(match: Path, max_frames: int | None, downscale: int | None = None
     return out
 
 
-def _latency(run: dict, fps: float) -> pd.DataFrame:
+def _latency(run: dict) -> pd.DataFrame:
     """Per landing, the calls the stream made for its floor contact
-    (``MatchResult.live_calls``): the first (provisional: when the tracker first saw the
+    (``pipeline.live_call_delays``): the first (provisional: when the tracker first saw the
     shuttle at rest) and the final one (the rally committed). Each is made after the
-    stereo batch whose last frame is ``called_at_frame``; a live worker sends a batch when
-    it is full, so the wait for the batch is inside the stream time from the contact to
-    that frame. To that come the batch's own processing in the main process (stereo and
-    filter, the run's mean per batch) and the call's compute (``compute_s``)."""
+    stereo batch whose last frame it came after; a live worker sends a batch when it is
+    full, so the wait for the batch is inside the stream time from the contact. To that
+    come the batch's own processing in the main process (stereo and filter, the run's mean
+    per batch) and the call's compute."""
     from hawkeye.workers import BATCH_FRAMES
 
-    calls, stages = run["live_calls"], run["stages"]
+    delays, stages = run["live_delays"], run["stages"]
     n_batches = max(run["frames"] / BATCH_FRAMES, 1.0)
     batch_s = (stages.get("stereo", 0.0) + stages.get("filter", 0.0)) / n_batches
-    rows = []
-    for row in run["landings"].itertuples():
-        if not np.isfinite(getattr(row, "frame", np.nan)):
-            continue
-        same = calls[np.abs(calls["frame"].astype(float) - float(row.frame)) < 1.0]
-        if same.empty:
-            continue
-        first = same.sort_values("called_at_frame").iloc[0]
-        final = same[same["final"].astype(bool)]
-        final_s = (float(final["called_at_frame"].iloc[0]) - float(row.frame)) / fps + batch_s \
-            + float(final["compute_s"].iloc[0]) if len(final) else float("nan")
-        wait_s = (float(first["called_at_frame"]) - float(row.frame)) / fps
-        rows.append({"rally": row.rally, "stream_to_call_s": wait_s, "batch_s": batch_s,
-                     "compute_s": float(first["compute_s"]),
-                     "latency_s": wait_s + batch_s + float(first["compute_s"]),
-                     "first_call_final": bool(first["final"]),
-                     "first_call_same": bool(first["call"] == row.call
-                                             and abs(first["x_m"] - row.x_m) < 1e-3
-                                             and abs(first["y_m"] - row.y_m) < 1e-3),
-                     "final_call_s": final_s})
-    return pd.DataFrame(rows)
+    return pd.DataFrame({
+        "rally": delays["rally"], "stream_to_call_s": delays["first_s"], "batch_s": batch_s,
+        "compute_s": delays["first_compute_s"],
+        "latency_s": delays["first_s"] + batch_s + delays["first_compute_s"],
+        "first_call_final": delays["first_final"], "first_call_same": delays["first_same"],
+        "final_call_s": delays["final_s"] + batch_s + delays["final_compute_s"]})
 
 
 def run(quick: bool = False) -> None:
@@ -216,7 +201,7 @@ def run(quick: bool = False) -> None:
     _print_stages(full)
     print(f"peak memory (main process + the two camera workers): {_peak(half):.0f} MB for"
           f" {half['frames']} pairs, {_peak(full):.0f} MB for {full['frames']} pairs")
-    lat = _latency(full, FPS)
+    lat = _latency(full)
     if lat.empty:
         print("latency: no landing was called")
     else:
