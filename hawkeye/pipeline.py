@@ -3,9 +3,10 @@
 ``process_match(path)`` does what ``hawkeye process`` does. It streams the two videos
 frame by frame (memory stays flat in the length of the match); only the small per-frame
 candidate lists are kept. The tracker runs batch by batch as the workers send detections,
-and each rally is called as soon as the tracker has committed it (its shuttle at rest,
-nothing later can change it), during the match; the last one at the end. Every file is
-read and written through
+and the calls are made during the match: provisionally when the tracker first sees a
+rally's shuttle at rest (or lost as it met the floor), for good once it has committed the
+rally (nothing later can change it); the last ones at the end. Every file is read and
+written through
 :class:`hawkeye.workspace.Match`, and the report folder is written under a temporary name
 and renamed when complete.
 """
@@ -87,7 +88,8 @@ class MatchResult:
     stream_seconds: float = float("nan")
     stream_start_s: float = float("nan")
     # every call as the stream made it (LIVE_CALL_COLUMNS): the provisional one when the
-    # tracker first saw the shuttle at rest, and the final one when it committed the rally
+    # tracker first saw the shuttle at rest (or lost at the floor), and the final one when
+    # it committed the rally
     live_calls: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(
         columns=LIVE_CALL_COLUMNS))
     fps: float = float("nan")  # the left stream's frame rate
@@ -371,11 +373,8 @@ def _process_match(path: str | Path, out: str | Path | None, config: PipelineCon
     # the tracker steps through frames 0 .. start + n - 1 (none before start has a point)
     result = live["feed"].finish(max(int(config.start_frame), 0) + n_frames)
     t0 = _stage(timings, "filter", t0)
-    judged = len(live["judge"].landing_rows)
-    live["judge"].add(result.track, result.shots)  # the rallies after the last commit
-    last = max(int(config.start_frame), 0) + n_frames - 1
-    live_calls.extend(_live_row(row, last, True, live["judge"].call_s.get(row["rally"]))
-                      for row in live["judge"].landing_rows[judged:])
+    last = max(int(config.start_frame), 0) + n_frames - 1  # the rallies after the last commit
+    live_calls.extend(_final_calls(live["judge"], result, last))
     calls = live["judge"].result(result.track)
     t0 = _stage(timings, "fit", t0)
     track = calls.track
@@ -457,11 +456,17 @@ def _calls_now(feed, judge, last_frame: int) -> list[dict]:
         rows += [_live_row(row, last_frame, False) for row in judge.preview(part.track,
                                                                             part.shots)]
     for part in feed.take_committed():
-        judged = len(judge.landing_rows)
-        judge.add(part.track, part.shots)
-        rows += [_live_row(row, last_frame, True, judge.call_s.get(row["rally"]))
-                 for row in judge.landing_rows[judged:]]
+        rows += _final_calls(judge, part, last_frame)
     return rows
+
+
+def _final_calls(judge, part, last_frame: int) -> list[dict]:
+    """Judge the rallies of ``part`` (a tracking.TrackingResult) for good; their live-call
+    rows."""
+    judged = len(judge.landing_rows)
+    judge.add(part.track, part.shots)
+    return [_live_row(row, last_frame, True, judge.call_s.get(row["rally"]))
+            for row in judge.landing_rows[judged:]]
 
 
 def _live_row(landing: dict, called_at_frame: int, final: bool,

@@ -84,7 +84,6 @@ def _process_child(match: str, max_frames: int | None, queue, downscale: int | N
         "stages": dict(result.stage_seconds),
         "peak_mb": peak_mb,
         "landings": result.landings,
-        "call_seconds": result.call_seconds,
         "live_delays": live_call_delays(result),
         "trajectory": result.trajectory,
         "shots": result.shots,
