@@ -861,9 +861,9 @@ class ShuttleTracker:
         self._n_committed_rallies = 0
         self._rests: list[int] = []  # last frames of ended still tracks not yet tried
         # (frame, due frame) of the rests and the tracks lost at the floor not yet previewed
-        # (provisional_rallies): a rest at once, a track lost at the floor only if no rest
-        # has been seen for its shot _LOST_PREVIEW_S later (a rest's data is the final call's,
-        # so its fits serve that call too)
+        # (provisional_rallies): a rest at once, a track lost at the floor _LOST_PREVIEW_S
+        # later if no rest has ended since (a rest's data is the final call's, so its fits
+        # serve that call too)
         self._unpreviewed_rests: list[tuple[int, int]] = []
         self._lost_preview_frames = int(round(_LOST_PREVIEW_S * self.fps))
         self._previewed: set[tuple[int, int]] = set()  # (rally's, last shot's first frame)
@@ -1197,9 +1197,9 @@ class ShuttleTracker:
         if seg.rows:
             self.segments.append(seg)
             if reason == "still":
-                self._rests.append(seg.rows[-1].frame)
-            if reason == "still":  # this rest stands for the tracks lost at the floor before
                 last = seg.rows[-1].frame
+                self._rests.append(last)
+                # this rest stands for the tracks lost at the floor before it
                 self._unpreviewed_rests = [(r, at) for r, at in self._unpreviewed_rests
                                            if r == at] + [(last, last)]
             elif reason == "lost" and self._ends_low(seg):
@@ -1478,6 +1478,7 @@ class ShuttleTracker:
         self._n_committed_rallies += len(rallies)
         self.segments = [s for s in self.segments if s.rows[0].frame > cut]
         self._previewed = {p for p in self._previewed if p[0] > cut}
+        self._unpreviewed_rests = [(r, at) for r, at in self._unpreviewed_rests if r > cut]
         for i in [i for i, p in self._store.items() if p[0] <= cut]:
             del self._store[i]
             self._R.pop(i, None)
@@ -1530,8 +1531,9 @@ class TrackerFeed:
         self.next_frame = max(self.next_frame, int(last_frame) + 1)
 
     def take_provisional(self) -> list[TrackingResult]:
-        """The rallies that came to rest since the last call, as far as they are known
-        (:meth:`ShuttleTracker.provisional_rallies`), before they are committed."""
+        """The rallies that came to rest (or were lost at the floor) since the last call, as
+        far as they are known (:meth:`ShuttleTracker.provisional_rallies`), before they are
+        committed."""
         return self.tracker.provisional_rallies(self.next_frame - 1)
 
     def take_committed(self) -> list[TrackingResult]:
