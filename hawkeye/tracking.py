@@ -959,9 +959,7 @@ class ShuttleTracker:
         self._unpreviewed_rests = [(r, at) for r, at in self._unpreviewed_rests
                                    if not (now is None or at <= now)]
         for rest in due:
-            ready = sorted((replace(s, rows=list(s.rows)) for s in self.segments
-                            if s.rows[-1].frame <= rest), key=lambda s: s.rows[0].frame)
-            rallies = _group_rallies(ready, self._store, self.fps, self.cfg)
+            rallies = self._rallies_up_to(rest)
             last = rallies[-1][-1] if rallies else None
             if last is None or last.rows[-1].frame != rest:
                 continue
@@ -972,6 +970,13 @@ class ShuttleTracker:
             out.append(_rallies_result(rallies[-1:], self._store, self.fps, self.cfg,
                                        self._n_committed_rallies + len(rallies) - 1))
         return out
+
+    def _rallies_up_to(self, last_frame: int) -> list[list[_Flight]]:
+        """The ended segments whose last row is at or before last_frame, grouped into
+        rallies as the whole match would be (copies: grouping splits their rows)."""
+        ready = sorted((replace(s, rows=list(s.rows)) for s in self.segments
+                        if s.rows[-1].frame <= last_frame), key=lambda s: s.rows[0].frame)
+        return _group_rallies(ready, self._store, self.fps, self.cfg)
 
     def committed_results(self, start: int = 0) -> list[TrackingResult]:
         """The parts committed so far, from the ``start``-th on: one TrackingResult per
@@ -1436,9 +1441,7 @@ class ShuttleTracker:
             return
         self._rests_tried_until = max(rests)
         self._rests = [r for r in self._rests if r > self._rests_tried_until]
-        ready = sorted((replace(s, rows=list(s.rows)) for s in self.segments
-                        if s.rows[-1].frame < horizon), key=lambda s: s.rows[0].frame)
-        rallies = _group_rallies(ready, self._store, self.fps, self.cfg)
+        rallies = self._rallies_up_to(horizon - 1)
         for k in range(len(rallies) - 1, -1, -1):
             cut = rallies[k][-1].rows[-1].frame
             if rallies[k][-1].end == "still" and cut < horizon - q and self._clean_cut(cut):
