@@ -860,6 +860,10 @@ class ShuttleTracker:
         self._committed: list[TrackingResult] = []
         self._n_committed_rallies = 0
         self._rests: list[int] = []  # last frames of ended still tracks not yet tried
+        # last frames of tracks lost at the floor: their rally is tried once rally_gap_s has
+        # passed (see _commit_closed_rallies), where no rest is seen
+        self._lost_ends: list[int] = []
+        self._rally_gap_frames = int(np.ceil(config.rally_gap_s * self.fps))
         # (frame, due frame) of the rests and the tracks lost at the floor not yet previewed
         # (provisional_rallies): a rest at once, a track lost at the floor _LOST_PREVIEW_S
         # later if no rest has ended since (a rest's data is the final call's, so its fits
@@ -1210,6 +1214,7 @@ class ShuttleTracker:
             elif reason == "lost" and self._ends_low(seg):
                 last = seg.rows[-1].frame
                 self._unpreviewed_rests.append((last, last + self._lost_preview_frames))
+                self._lost_ends.append(last)
         self.tracks.remove(seg)
 
     # -- still shuttles ---------------------------------------------------------------------
@@ -1425,28 +1430,46 @@ class ShuttleTracker:
     def _commit_closed_rallies(self, frame: int) -> None:
         """Segment and release the rallies that nothing later can change (memory stays flat).
 
-        A rally is closed when its shuttle came to rest (the next flight starts a new rally)
-        at a clean cut B, the rest's last frame (see :meth:`_clean_cut`). The rallies up to B
-        then segment as the whole match would; only a glimpse just after B (too short to
-        stand alone) is judged without the flights before B. Tracks that start before B and
-        were not kept are dropped. Each new rest is tried once, when every track that could
-        start near it has started (``_horizon``).
+        A rally is closed at a clean cut B, its last frame (see :meth:`_clean_cut`), when
+        its shuttle came to rest (the next flight starts a new rally), or when its track was
+        lost and a later rally has begun or rally_gap_s has passed with no flight (the rest
+        was not seen: the next flight starts a new rally too). The rallies up to B then
+        segment as the whole match would; only a glimpse just after B (too short to stand
+        alone) is judged without the flights before B. Tracks that start before B and were
+        not kept are dropped. Each new rest is tried once, when every track that could
+        start near it has started (``_horizon``); each track lost at the floor once,
+        rally_gap_s after that.
         """
-        if not self._rests:  # most frames: nothing new came to rest
+        if not (self._rests or self._lost_ends):  # most frames: nothing came to rest
             return
         horizon = self._horizon(frame)
-        q = self._quiet_frames
+        q, gap = self._quiet_frames, self._rally_gap_frames
         rests = [r for r in self._rests if self._rests_tried_until < r < horizon - q]
-        if not rests:
+        lost = [r for r in self._lost_ends if r < horizon - q - gap]
+        if not (rests or lost):
             return
-        self._rests_tried_until = max(rests)
-        self._rests = [r for r in self._rests if r > self._rests_tried_until]
+        if rests:
+            self._rests_tried_until = max(rests)
+            self._rests = [r for r in self._rests if r > self._rests_tried_until]
+        self._lost_ends = [r for r in self._lost_ends if r >= horizon - q - gap]
         rallies = self._rallies_up_to(horizon - 1)
         for k in range(len(rallies) - 1, -1, -1):
             cut = rallies[k][-1].rows[-1].frame
-            if rallies[k][-1].end == "still" and cut < horizon - q and self._clean_cut(cut):
+            if (cut < horizon - q and self._rally_over(rallies, k, horizon)
+                    and self._clean_cut(cut)):
                 self._commit(rallies[: k + 1], cut)
                 return
+
+    def _rally_over(self, rallies: list[list[_Flight]], k: int, horizon: int) -> bool:
+        """Nothing later can carry on rally k (of the rallies up to ``horizon``): its
+        shuttle came to rest; or it was lost and the grouping started a new rally after it
+        (the next flight was not its hit), or no flight followed within rally_gap_s (any
+        later one is a new rally)."""
+        end = rallies[k][-1]
+        if end.end == "still":
+            return True
+        after_gap = end.rows[-1].frame < horizon - self._quiet_frames - self._rally_gap_frames
+        return end.end == "lost" and (k + 1 < len(rallies) or after_gap)
 
     def _horizon(self, frame: int) -> int:
         """No track that starts from now on has a row before this frame (a chain's points
@@ -1482,6 +1505,7 @@ class ShuttleTracker:
         self.segments = [s for s in self.segments if s.rows[0].frame > cut]
         self._previewed = {p for p in self._previewed if p[0] > cut}
         self._unpreviewed_rests = [(r, at) for r, at in self._unpreviewed_rests if r > cut]
+        self._lost_ends = [r for r in self._lost_ends if r > cut]
         for i in [i for i, p in self._store.items() if p[0] <= cut]:
             del self._store[i]
             self._R.pop(i, None)

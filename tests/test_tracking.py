@@ -275,6 +275,49 @@ def test_closed_rallies_are_committed_as_the_match_goes_and_segment_as_a_whole()
     assert online.shots.end.tolist() == at_end.shots.end.tolist()
 
 
+def test_rallies_whose_rest_is_never_seen_are_committed_after_the_rally_gap():
+    """A shuttle lost as it meets the floor and not seen lying there (out of view, or lying
+    still too briefly): its rally is committed once a later rally has begun or rally_gap_s
+    has passed (the next flight is a new rally either way), not only at the end; the result
+    is the same as segmenting every track at the end."""
+    rng = np.random.default_rng(11)
+    cams = make_rig("wide", (1280, 720), rng)
+    truth = synthetic_match(rng, FPS, rallies=3)
+    dets, _ = synthetic_detections(cams, truth, rng, clutter_per_frame=2.0)
+    points = stereo.match_frames(cams, dets["left"], dets["right"])
+    points = points.select(np.flatnonzero(~np.isin(points.frame, truth.frame[truth.still])))
+    cfg = tracking.TrackerConfig()
+    n_frames = truth.n_frames + int((cfg.rally_gap_s + 2.0) * FPS)  # quiet after the last
+    committed_at = {}
+    tracker = tracking.ShuttleTracker(FPS, cfg)
+    for f in range(n_frames):
+        tracker.update(f, points.select(np.flatnonzero(points.frame == f)))
+        committed_at.setdefault(tracker.committed_rallies, f)
+    online = tracker.finish()
+    assert tracker.committed_rallies == 3
+    for k in range(1, 4):
+        landing = truth.frame[(truth.rally == k) & ~truth.still].max()
+        # tried (rally_gap_s + 1 s) after the loss, the open tracks then (the next rally's
+        # flight) holding the horizon back a little more: 5.1-5.7 s after
+        assert committed_at[k] - landing <= (cfg.rally_gap_s + 2.0) * FPS, k
+
+    class Uncommitted(tracking.ShuttleTracker):
+        def _commit_closed_rallies(self, frame: int) -> None:
+            pass
+
+    whole = Uncommitted(FPS, cfg)
+    for f in range(n_frames):
+        whole.update(f, points.select(np.flatnonzero(points.frame == f)))
+    at_end = whole.finish()
+    np.testing.assert_array_equal(online.track.frame, at_end.track.frame)
+    np.testing.assert_array_equal(online.track.rally, at_end.track.rally)
+    np.testing.assert_array_equal(online.track.shot, at_end.track.shot)
+    np.testing.assert_allclose(online.track.xyz_m, at_end.track.xyz_m, atol=1e-9)
+    assert online.shots.end.tolist() == at_end.shots.end.tolist()
+    last_shots = [np.flatnonzero(online.shots.rally == k)[-1] for k in (1, 2, 3)]
+    assert online.shots.end[last_shots].tolist() == ["lost"] * 3  # no rest was seen
+
+
 def test_a_track_skimming_the_floor_is_not_a_flight():
     """After the landing a foot (or the shuttle pushed along) moves over the floor: no flight
     stays within 15 cm of it that long, so it starts no rally (with depth noise like a short
