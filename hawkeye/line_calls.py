@@ -267,6 +267,9 @@ class MatchJudge:
         self.judged: set[int] = set()
         self.fits_seen: dict = {}  # the shot fits of previews, until the next add
         self.shot_rows_wanted = True
+        # first track frame of each rally previewed but not added yet -> its landing rows
+        # (the rallies previewed after it are numbered after them)
+        self.previewed_rows: dict[int, int] = {}
 
     def add(self, track: records.Track, shots: records.Shots) -> None:
         if self.frame0 is None and len(track):
@@ -277,18 +280,28 @@ class MatchJudge:
                 self._judge_rally(track, shots, tracked)
         if self.shot_rows_wanted:  # a final add: the previews' fits are used or stale
             self.fits_seen.clear()
+            last = int(track.frame[-1]) if len(track) else -1
+            self.previewed_rows = {f: n for f, n in self.previewed_rows.items() if f > last}
 
     def preview(self, track: records.Track, shots: records.Shots) -> list[dict]:
         """The landing rows ``add`` would give for these rallies now (a provisional call
         before the tracker commits the rally), without their shot rows; the judge is left
         as it was but for the shot fits it keeps for the final call (``fits_seen``). Each
-        row's ``compute_s``: the seconds its call needs, as ``MatchCalls.call_seconds``."""
+        row's ``compute_s``: the seconds its call needs, as ``MatchCalls.call_seconds``.
+        The rallies are numbered after those added and those previewed before them (a
+        rally previewed but not yet committed still counts)."""
+        first = int(track.frame[0]) if len(track) else -1
+        self.previewed_rows.pop(first, None)  # previewed again, seen longer
+        pending = sum(n for f, n in self.previewed_rows.items() if f < first)
         trial = copy.copy(self)  # shares fits_seen: the final call reuses these fits
-        trial.landing_rows, trial.shot_rows = list(self.landing_rows), []
-        trial.fits, trial.renumber, trial.call_s = {}, {}, {}
+        # only the number of landing rows before numbers the new ones
+        trial.landing_rows = list(self.landing_rows) + [{}] * pending
+        trial.shot_rows, trial.fits, trial.renumber, trial.call_s = [], {}, {}, {}
         trial.judged, trial.shot_rows_wanted = set(), False
         trial.add(track, shots)
-        rows = trial.landing_rows[len(self.landing_rows):]
+        rows = trial.landing_rows[len(self.landing_rows) + pending:]
+        if len(track):
+            self.previewed_rows[first] = len(rows)
         return [dict(row, compute_s=trial.call_s.get(row["rally"], float("nan")))
                 for row in rows]
 

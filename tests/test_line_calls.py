@@ -892,3 +892,33 @@ def test_calls_made_as_the_tracker_commits_rallies_equal_the_calls_at_the_end():
     np.testing.assert_array_equal(live.track.rally, at_end.track.rally)
     np.testing.assert_array_equal(live.track.shot, at_end.track.shot)
 
+
+def test_provisional_calls_are_numbered_after_the_rallies_not_yet_committed():
+    """A rally called provisionally while the one before it still waits for its commit is
+    numbered after that one (its provisional call said rally 2 for the third rally)."""
+    from hawkeye import stereo, tracking
+    from hawkeye.benchmarks.tracking import synthetic_detections, synthetic_match
+    from hawkeye.line_calls import MatchJudge
+
+    rng = np.random.default_rng(7)
+    cams = make_rig("wide", (1280, 720), rng)
+    truth = synthetic_match(rng, FPS, rallies=3)
+    dets, _ = synthetic_detections(cams, truth, rng, clutter_per_frame=2.0)
+    points = stereo.match_frames(cams, dets["left"], dets["right"])
+    whole = tracking.track_points(points, FPS, truth.n_frames)
+    at_end = judge_match(whole.track, whole.shots, "doubles", FPS).landings
+    assert len(at_end) == 3
+
+    def part(k):
+        return whole.track.select(whole.track.rally == k), whole.shots.select(
+            whole.shots.rally == k)
+
+    judge = MatchJudge("doubles", FPS)
+    assert [r["rally"] for r in judge.preview(*part(1))] == [1]
+    assert [r["rally"] for r in judge.preview(*part(2))] == [2]  # rally 1 not added yet
+    assert [r["rally"] for r in judge.preview(*part(2))] == [2]  # previewed again
+    judge.add(*part(1))
+    assert [r["rally"] for r in judge.preview(*part(3))] == [3]
+    judge.add(*part(2))
+    judge.add(*part(3))
+    assert [r["rally"] for r in judge.landing_rows] == [1, 2, 3]
