@@ -95,8 +95,9 @@ class MatchResult:
     fps: float = float("nan")  # the left stream's frame rate
 
 
-# a call made during the stream: the landing row's rally (final calls; provisional ones
-# count on from the last final one), status, floor contact frame, call, x_m, y_m,
+# a call made during the stream (a row of the report's live_calls.csv): the landing row's
+# rally (provisional ones count on from the rallies called before), status, floor contact
+# frame, call, x_m, y_m,
 # margin_m; the last frame of the batch it was made in (called_at_frame), the seconds it
 # took (compute_s), and whether it is the final call (made once the rally is committed)
 LIVE_CALL_COLUMNS = ["rally", "status", "frame", "call", "x_m", "y_m", "margin_m",
@@ -382,11 +383,13 @@ def _process_match(path: str | Path, out: str | Path | None, config: PipelineCon
     trajectory = trajectory_table(track, cork)
     frames_with_point = int(np.count_nonzero(track.measured))
     moved = camera_movement(used.get("workers", {}), fps)
+    live_table = pd.DataFrame(live_calls, columns=LIVE_CALL_COLUMNS)
 
     with atomic_dir(match.report_dir) as tmp:
         write_csv(tmp / "trajectory.csv", trajectory)
         write_csv(tmp / "landings.csv", calls.landings)
         write_csv(tmp / "shots.csv", calls.shots)
+        write_csv(tmp / "live_calls.csv", live_table)
         if config.write_report:
             from hawkeye import report
 
@@ -429,7 +432,7 @@ def _process_match(path: str | Path, out: str | Path | None, config: PipelineCon
         unpaired_tail=used.get("unpaired_tail"),
         camera_movement=moved,
         **_stream_figures(used.get("stream"), start),
-        live_calls=pd.DataFrame(live_calls, columns=LIVE_CALL_COLUMNS),
+        live_calls=live_table,
         fps=float(fps),
     )
 

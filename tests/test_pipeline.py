@@ -10,6 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from hawkeye.cli import app
+from hawkeye.pipeline import LIVE_CALL_COLUMNS
 from hawkeye.simulate import SimConfig, simulate_workspace
 
 runner = CliRunner()
@@ -46,6 +47,13 @@ def test_reports_follow_the_contract(processed):
     assert len(landings) >= 1
     assert (report / "shots.csv").exists() and (report / "report.html").exists()
     assert "report:" in output
+    # every call the stream made, provisional and final; the final ones are landings.csv's
+    live = pd.read_csv(report / "live_calls.csv")
+    assert list(live.columns) == LIVE_CALL_COLUMNS
+    final = live[live.final].sort_values("rally").reset_index(drop=True)
+    assert final.rally.tolist() == landings.rally.tolist()
+    assert final.call.fillna("").tolist() == landings.call.fillna("").tolist()
+    assert (live.called_at_frame >= live.frame.fillna(-1)).all()
 
 
 def test_tracked_points_are_near_the_truth(processed, workspace):
