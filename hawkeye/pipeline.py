@@ -24,6 +24,7 @@ import pandas as pd
 import hawkeye
 from hawkeye.camera import CameraModel
 from hawkeye.errors import InputError
+from hawkeye.live import LIVE_CALL_COLUMNS, call_delays
 from hawkeye.records import Points3D, Rays, Track
 from hawkeye.timing import add_time as _stage
 from hawkeye.workers import BATCH_FRAMES
@@ -95,13 +96,6 @@ class MatchResult:
     fps: float = float("nan")  # the left stream's frame rate
 
 
-# a call made during the stream (a row of the report's live_calls.csv): the landing row's
-# rally (provisional ones count on from the rallies called before), status, floor contact
-# frame, call, x_m, y_m,
-# margin_m; the last frame of the batch it was made in (called_at_frame), the seconds it
-# took (compute_s), and whether it is the final call (made once the rally is committed)
-LIVE_CALL_COLUMNS = ["rally", "status", "frame", "call", "x_m", "y_m", "margin_m",
-                     "called_at_frame", "compute_s", "final"]
 
 
 def camera_movement(ends: dict, fps: float) -> dict:
@@ -414,6 +408,7 @@ def _process_match(path: str | Path, out: str | Path | None, config: PipelineCon
                 },
                 video_paths={k: match.video_path(k) for k in cams},
                 config=report.ReportConfig(replay_video=config.replay_video),
+                live_calls=live_table,
             )
         _stage(timings, "report", t0)
     return MatchResult(
@@ -512,32 +507,9 @@ def process_match_with_progress(
 
 
 def live_call_delays(result: MatchResult) -> pd.DataFrame:
-    """Per landed rally: the stream seconds from its floor contact to its first and to its
-    final call (``first_s``, ``final_s``; the batch each came after), the seconds each call
-    took (``first_compute_s``, ``final_compute_s``), and whether the first is the final
-    call (``first_same``: the same call and contact point within a mm)."""
-    calls, rows = result.live_calls, []
-    for row in result.landings[result.landings["status"] == "landed"].itertuples():
-        same = calls[np.abs(calls["frame"].astype(float) - float(row.frame)) < 1.0]
-        final = same[same["final"].astype(bool)]
-        if same.empty or final.empty or not np.isfinite(result.fps):
-            continue
-        first = same.sort_values("called_at_frame").iloc[0]
-        last = final.iloc[0]
-        rows.append({"rally": row.rally,
-                     "first_s": (float(first["called_at_frame"]) - row.frame) / result.fps,
-                     "final_s": (float(last["called_at_frame"]) - row.frame) / result.fps,
-                     "first_compute_s": float(first["compute_s"]),
-                     "final_compute_s": float(last["compute_s"]),
-                     "first_final": bool(first["final"]),
-                     "first_same": bool(first["call"] == row.call
-                                        and abs(first["x_m"] - row.x_m) < 1e-3
-                                        and abs(first["y_m"] - row.y_m) < 1e-3)})
-    return pd.DataFrame(rows, columns=LIVE_DELAY_COLUMNS)
-
-
-LIVE_DELAY_COLUMNS = ["rally", "first_s", "final_s", "first_compute_s", "final_compute_s",
-                      "first_final", "first_same"]
+    """Per landed rally: how long after its floor contact its first and its final call
+    came (``live.call_delays`` of the result's live calls and landings)."""
+    return call_delays(result.live_calls, result.landings, result.fps)
 
 
 def print_summary(result: MatchResult) -> None:

@@ -50,6 +50,7 @@ from hawkeye import court
 from hawkeye.camera import CameraModel
 from hawkeye.errors import InputError
 from hawkeye.flight import SHUTTLE
+from hawkeye.live import LIVE_CALL_COLUMNS, call_delays
 from hawkeye.video import VideoWriter
 from hawkeye.workspace import Match, atomic_file, read_json
 
@@ -1092,9 +1093,14 @@ def _row_close(row) -> bool:
     return is_close(_num(row.get("margin_m")), _num(row.get("sigma_m")))
 
 
-def rallies_table(landings: pd.DataFrame) -> pd.DataFrame:
-    """The rally table of the page: call, margin in mm, sigma, confidence, close, status."""
+def rallies_table(landings: pd.DataFrame, delays: pd.DataFrame | None = None) -> pd.DataFrame:
+    """The rally table of the page: call, margin in mm, sigma, confidence, close, status;
+    with ``delays`` (live.call_delays), when the stream first and finally called each
+    landing (seconds after the floor contact)."""
     rows = []
+    called = {} if delays is None else {
+        d.rally: f"{d.first_s:.2f} / {d.final_s:.2f}" + ("" if d.first_same else " (changed)")
+        for d in delays.itertuples()}
     for _, r in landings.iterrows():
         y = _num(r.get("y_m"))
         rows.append({
@@ -1111,6 +1117,8 @@ def rallies_table(landings: pd.DataFrame) -> pd.DataFrame:
             "status": _text(r.get("status")) + (f" ({_text(r.get('reason'))})"
                                                  if _text(r.get("reason")) else ""),
         })
+        if called:
+            rows[-1]["called live, first / final (s)"] = called.get(r.get("rally"), "—")
     return pd.DataFrame(rows).replace("nan", "—")
 
 
@@ -1236,10 +1244,12 @@ def build_page(match_name: str, landings: pd.DataFrame, trajectory: pd.DataFrame
                shots: pd.DataFrame, cameras: dict[str, CameraModel], info: dict,
                video_paths: dict[str, Path] | None = None, *, rallies: list | None = None,
                replay_link: str | None = None, config: ReportConfig = ReportConfig(),
-               progress=None) -> str:
+               progress=None, live_calls: pd.DataFrame | None = None) -> str:
     """The HTML page: summary, map and tables, and a section per rally (all, or ``rallies``).
 
     With ``rallies`` given the page is a review page: no match-wide map, only those rallies.
+    ``live_calls`` (live.LIVE_CALL_COLUMNS, optional): the calls the stream made; the rally
+    table then says when each landing was first and finally called.
     """
     steps = _Steps(progress)
     landings, trajectory, shots = _clean(landings), _clean(trajectory), _clean(shots)
@@ -1250,7 +1260,9 @@ def build_page(match_name: str, landings: pd.DataFrame, trajectory: pd.DataFrame
                                          f", review of rally {', '.join(map(str, rallies))}")
     body = [f"<h1>{html.escape(title)}</h1>", "<h2>Match summary</h2>", _table(summary)]
     if rallies is None:
-        body += _map_sections(landings, discipline, config, replay_link)
+        delays = None if live_calls is None else call_delays(
+            live_calls, landings, _num(info.get("fps")))
+        body += _map_sections(landings, discipline, config, replay_link, delays)
     steps("camera crops", 0, 1)
     crops = camera_crops(chosen, trajectory, cameras, video_paths,
                          _num(info.get("right_offset_frames"), 0.0), config)
@@ -1264,7 +1276,7 @@ def build_page(match_name: str, landings: pd.DataFrame, trajectory: pd.DataFrame
 
 
 def _map_sections(landings: pd.DataFrame, discipline: str, config: ReportConfig,
-                  replay_link: str | None) -> list[str]:
+                  replay_link: str | None, delays: pd.DataFrame | None = None) -> list[str]:
     legend = " ".join(f'<span class="{c}">&#9679; {c}</span>' for c in CALL_COLOURS)
     out = ["<h2>Landing map</h2>",
            f'<p class="muted">{legend}; rings: 1 sigma; yellow ring: close call '
@@ -1273,8 +1285,13 @@ def _map_sections(landings: pd.DataFrame, discipline: str, config: ReportConfig,
            "<h2>Landing heat map</h2>",
            _img(render_heatmaps(landings, discipline, config.dpi).png, "landing heat map"),
            "<h2>Rallies</h2>"]
-    out.append(_table(rallies_table(landings)) if len(landings)
+    out.append(_table(rallies_table(landings, delays)) if len(landings)
                else '<p class="muted">No rallies.</p>')
+    if delays is not None and len(delays):
+        out.append('<p class="muted">Called live: seconds of stream from the floor contact to'
+                   " the first call (provisional, when the shuttle was seen at rest or its"
+                   " track lost at the floor) and to the final call (the rally over for"
+                   " good); (changed): the first call differed from the final one.</p>")
     if "rally" in landings.columns and len(landings):
         links = " ".join(f'<a href="#rally-{html.escape(str(r))}">{html.escape(str(r))}</a>'
                          for r in landings["rally"])
@@ -1301,6 +1318,7 @@ def write_report(
     video_paths: dict[str, Path] | None = None,
     progress=None,
     config: ReportConfig = ReportConfig(),
+    live_calls: pd.DataFrame | None = None,
 ) -> Path:
     """Write ``report_dir/report.html`` (and ``replay_left.mp4`` when videos are given and
     ``config.replay_video``). Returns the page's path.
@@ -1309,6 +1327,7 @@ def write_report(
     ``frames_processed``, ``frames_with_point``, ``right_offset_frames`` (else read from the
     match.json beside the left video); any other entry is listed in the summary.
     progress : a Rich ``Progress`` or a callback ``(description, done, total)``.
+    live_calls : the calls the stream made (see :func:`build_page`), or None.
     """
     report_dir = Path(report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)
@@ -1322,7 +1341,7 @@ def write_report(
                                     _clean(trajectory), _clean(landings), config, steps)
     page = build_page(match_name, landings, trajectory, shots, cameras, info, video_paths,
                       replay_link=REPLAY_FILE if replay else None, config=config,
-                      progress=steps)
+                      progress=steps, live_calls=live_calls)
     return _write_text(report_dir / REPORT_FILE, page)
 
 
@@ -1402,9 +1421,12 @@ def write_report_from_folder(match: Match, *, rally: int | None = None,
     info = _folder_info(match, trajectory, cameras)
     videos = {k: match.video_path(k) for k in cameras if match.video_path(k).is_file()}
     if rally is None:
+        live = _read_table(match.report_path("live_calls.csv"), tuple(LIVE_CALL_COLUMNS),
+                           False)
         return write_report(match.report_dir, match_name=match.name, landings=landings,
                             trajectory=trajectory, shots=shots, cameras=cameras, info=info,
-                            video_paths=videos, progress=progress, config=config)
+                            video_paths=videos, progress=progress, config=config,
+                            live_calls=live if len(live) else None)
     known = pd.to_numeric(landings["rally"], errors="coerce").dropna().astype(int).tolist()
     if rally not in known:
         span = f"rallies {min(known)}..{max(known)}" if known else "no rallies"

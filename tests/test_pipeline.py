@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from hawkeye.cli import app
-from hawkeye.pipeline import LIVE_CALL_COLUMNS
+from hawkeye.live import LIVE_CALL_COLUMNS
 from hawkeye.simulate import SimConfig, simulate_workspace
 
 runner = CliRunner()
@@ -54,6 +54,7 @@ def test_reports_follow_the_contract(processed):
     assert final.rally.tolist() == landings.rally.tolist()
     assert final.call.fillna("").tolist() == landings.call.fillna("").tolist()
     assert (live.called_at_frame >= live.frame.fillna(-1)).all()
+    assert "called live, first / final (s)" in (report / "report.html").read_text()
 
 
 def test_tracked_points_are_near_the_truth(processed, workspace):
@@ -346,29 +347,6 @@ def test_blas_is_single_threaded_while_a_match_is_processed(workspace, tmp_path,
     hawkeye.process_match(workspace / "matches" / "sim", out=tmp_path / "r", config=config)
     assert seen and all(n == 1 for n in seen[0])
     assert blas_threads() == before
-
-
-def test_live_call_delays_are_from_the_contact_to_each_call():
-    """The first call of a landing is the earliest the stream made for its contact (within
-    a frame); the final one is the committed rally's; a later rally's calls do not count."""
-    import pandas as pd
-
-    from hawkeye.pipeline import LIVE_CALL_COLUMNS, MatchResult, live_call_delays
-
-    landing = {"rally": 1, "status": "landed", "frame": 100.0, "call": "IN", "x_m": 1.0,
-               "y_m": 2.0, "margin_m": 0.1}
-    calls = [dict(landing, called_at_frame=143, compute_s=0.04, final=False),
-             dict(landing, called_at_frame=287, compute_s=0.03, final=True),
-             dict(landing, frame=900.0, called_at_frame=950, compute_s=0.01, final=True)]
-    result = MatchResult(report_dir=None, trajectory=pd.DataFrame(),
-                         landings=pd.DataFrame([landing]), shots=pd.DataFrame(),
-                         frames_processed=1000, frames_with_point=0, stopped_early_at=None,
-                         seconds=1.0, live_calls=pd.DataFrame(calls, columns=LIVE_CALL_COLUMNS),
-                         fps=120.0)
-    row = live_call_delays(result).iloc[0]
-    assert row["first_s"] == 43 / 120.0 and row["final_s"] == 187 / 120.0
-    assert row["first_compute_s"] == 0.04 and row["final_compute_s"] == 0.03
-    assert row["first_same"] and not row["first_final"]
 
 
 def test_each_landing_is_called_live_within_a_second_and_as_finally_called(workspace,

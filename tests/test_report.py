@@ -356,6 +356,30 @@ def test_report_from_folder_prints_the_csv_margins(workspace):
     assert "OUT" in text and "CLOSE" in text  # rally 2 lands just out
 
 
+def test_report_from_folder_says_when_the_stream_called_each_landing(workspace):
+    """With live_calls.csv beside the landings (what `hawkeye process` writes), the rally
+    table says when each landing was first and finally called; without it, nothing."""
+    from hawkeye.live import LIVE_CALL_COLUMNS
+
+    match = workspace["match"]
+    landings = pd.read_csv(match.report_path("landings.csv"))
+    landed = landings[landings.status == "landed"]
+    final = landed.assign(called_at_frame=landed.frame.astype(int) + 60, compute_s=0.05,
+                          final=True)
+    live_path = match.report_path("live_calls.csv")
+    final[LIVE_CALL_COLUMNS].to_csv(live_path, index=False)
+    try:
+        text = report.write_report_from_folder(match, config=report.ReportConfig(
+            replay_video=False)).read_text()
+    finally:
+        live_path.unlink()
+    assert "called live, first / final (s)" in text and "Called live:" in text
+    assert text.count("<td>—</td>") >= 1  # the rally with no contact
+    again = report.write_report_from_folder(match, config=report.ReportConfig(
+        replay_video=False)).read_text()
+    assert "called live" not in again
+
+
 def test_review_cli(workspace):
     match = workspace["match"]
     runner = CliRunner()
