@@ -3,7 +3,9 @@
 Prints, in one run: stereo frame pairs per second and the factor of real time; the
 decode-only rate of the same two files (reading frames and nothing else: the floor no
 pipeline can beat), both as OpenCV reads them (BGR) and as the pipeline's workers do (grey
-at the working resolution, a process per file), and the ratios; busy time per stage (in the
+at the working resolution, a process per file; with the pipeline's decoder right before and
+right after the pipeline's run, as the machine's speed drifts), and the ratios (against the
+mean of those two); busy time per stage (in the
 camera workers and in the main process); peak memory of the processing processes (run in a
 child process, so the simulation does not count; plus the two camera workers) for the first half
 and for the whole match (flat means it does not grow with the length), after a short warm-up
@@ -172,16 +174,9 @@ def run(quick: bool = False) -> None:
                                max_frames=10**9)
     print(f"decode only, OpenCV BGR frames (a thread per file): {bgr_fps:.1f} stereo pairs/s"
           f" ({time.perf_counter() - t0:.0f} s)")
-    rates = {}
-    for decoder in DECODERS:
-        t0 = time.perf_counter()
-        rates[decoder] = grey_decode_rate(match.video_path("left"), match.video_path("right"),
-                                          _downscale(match), 10**9, decoder)
-        print(f"decode only, the pipeline's reader with --decoder {decoder} (grey at the working"
-              f" resolution, a process per file): {rates[decoder]:.1f} stereo pairs/s"
-              f" ({time.perf_counter() - t0:.0f} s)")
     default = _default_decoder()
-    decode_fps = rates[default]
+    other = next(d for d in DECODERS if d != default)
+    other_fps = _print_grey_decode(match, other)
 
     # numba compiles its kernels on the first run after an install (and writes them to its
     # cache): that run's peak memory is one-off compiler memory, not the match's
@@ -190,13 +185,20 @@ def run(quick: bool = False) -> None:
     print(f"warm-up ({WARM_UP_FRAMES} pairs; the first run after an install compiles the"
           f" kernels): {time.perf_counter() - t0:.0f} s, peak {_peak(warm):.0f} MB")
     half = _run_child(match_path, n_total // 2)
+    # the machine's speed drifts by a quarter over minutes: the pipeline's own reading is
+    # timed right before and right after the run, and the ratios are against their mean
+    before = _print_grey_decode(match, default, "right before the pipeline run")
     full = _run_child(match_path, None)
+    after = _print_grey_decode(match, default, "right after it")
+    decode_fps = 0.5 * (before + after)
     pairs_s = full["frames"] / full["wall_s"]
     print(f"pipeline: {full['frames']} pairs in {full['wall_s']:.1f} s = {pairs_s:.1f} pairs/s,"
           f" {pairs_s / FPS:.2f}x real time at {FPS:.0f} fps;"
           f" {pairs_s / decode_fps:.2f} of the pipeline reader's decode-only rate"
-          f" (--decoder {default}), {pairs_s / bgr_fps:.2f} of OpenCV's BGR reading")
-    _print_streaming(full, decode_fps)
+          f" (--decoder {default}, the mean {decode_fps:.1f} of the two runs; against each"
+          f" alone {pairs_s / before:.2f} / {pairs_s / after:.2f}),"
+          f" {pairs_s / bgr_fps:.2f} of OpenCV's BGR reading")
+    _print_streaming(full, decode_fps, (before, after))
     _print_stages(full)
     print(f"peak memory (main process + the two camera workers): {_peak(half):.0f} MB for"
           f" {half['frames']} pairs, {_peak(full):.0f} MB for {full['frames']} pairs")
@@ -213,8 +215,7 @@ def run(quick: bool = False) -> None:
               f" first calls the same as the final: {int(lat['first_call_same'].sum())}"
               f"/{len(lat)}; final calls median {lat['final_call_s'].median():.2f} s")
     _print_tracker_memory(1.0 if quick else 10.0)
-    other = next(d for d in DECODERS if d != default)
-    _compare_decoder(match_path, full, other, rates[other])
+    _compare_decoder(match_path, full, other, other_fps)
     _compare_full_resolution(match_path, full, decode_fps)
 
 
@@ -283,19 +284,31 @@ def _compare_decoder(match_path: Path, full: dict, decoder: str, decode_fps: flo
     _print_calls(full, other, f"with --decoder {decoder}")
 
 
-def _print_streaming(run: dict, decode_fps: float) -> None:
+def _print_grey_decode(match, decoder: str, when: str = "") -> float:
+    """The pipeline's own reading alone (:func:`grey_decode_rate`), printed; pairs/s."""
+    t0 = time.perf_counter()
+    rate = grey_decode_rate(match.video_path("left"), match.video_path("right"),
+                            _downscale(match), 10**9, decoder)
+    print(f"decode only, the pipeline's reader with --decoder {decoder} (grey at the working"
+          f" resolution, a process per file){', ' + when if when else ''}: {rate:.1f} stereo"
+          f" pairs/s ({time.perf_counter() - t0:.0f} s)")
+    return rate
+
+
+def _print_streaming(run: dict, decode_fps: float, each: tuple[float, float]) -> None:
     """The steady rate: the pairs after the workers' first batch over the time to the last,
     timed as the decode-only rate is (after its processes have started): without the
     workers' start-up (spawn, imports, loading the compiled kernels) and the work after the
-    stream (the rest of the calls)."""
+    stream (the rest of the calls). ``each``: the decode-only runs before and after."""
     if not run["stream_pairs"]:
         return
     rate = run["stream_pairs"] / run["stream_s"]
     print(f"  of which streaming (from the workers' first batch to their last, timed as"
           f" decode-only is): {run['stream_pairs']} pairs in {run['stream_s']:.1f} s ="
           f" {rate:.1f} pairs/s, {rate / FPS:.2f}x real time, {rate / decode_fps:.2f} of the"
-          f" decode-only rate; before it {run['first_batch_s']:.1f} s (start-up), after it"
-          f" {run['after_stream_s']:.1f} s (the calls)")
+          f" decode-only rate ({rate / each[0]:.2f} / {rate / each[1]:.2f}); before it"
+          f" {run['first_batch_s']:.1f} s (start-up), after it {run['after_stream_s']:.1f} s"
+          f" (the calls)")
 
 
 WORKER_STAGES = ("decode", "detect")  # and "detect: <part>": timed in the camera workers
