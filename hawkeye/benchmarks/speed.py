@@ -199,6 +199,7 @@ def run(quick: bool = False) -> None:
           f" alone {pairs_s / before:.2f} / {pairs_s / after:.2f}),"
           f" {pairs_s / bgr_fps:.2f} of OpenCV's BGR reading")
     _print_streaming(full, decode_fps, (before, after))
+    _print_alternated(match, default)
     _print_stages(full)
     print(f"peak memory (main process + the two camera workers): {_peak(half):.0f} MB for"
           f" {half['frames']} pairs, {_peak(full):.0f} MB for {full['frames']} pairs")
@@ -282,6 +283,32 @@ def _compare_decoder(match_path: Path, full: dict, decoder: str, decode_fps: flo
           f" {int(other['trajectory']['measured'].sum())} vs"
           f" {int(full['trajectory']['measured'].sum())} by default")
     _print_calls(full, other, f"with --decoder {decoder}")
+
+
+ALTERNATED_ROUNDS, ALTERNATED_PAIRS = 4, 3000  # 25 s of the match: rallies 1 and 2
+
+
+def _print_alternated(match, decoder: str) -> None:
+    """The streaming ratio measured close in time: ALTERNATED_ROUNDS rounds of the first
+    ALTERNATED_PAIRS pairs, each the pipeline's own reading alone and the pipeline (its
+    streaming rate), the two in turn (reading first in every other round, so a steady
+    drift of the machine's speed cancels); the ratio of each round and their median."""
+    ratios = []
+    for k in range(ALTERNATED_ROUNDS):
+        steps = ("decode", "pipeline") if k % 2 == 0 else ("pipeline", "decode")
+        rate = {}
+        for step in steps:
+            if step == "decode":
+                rate[step] = grey_decode_rate(match.video_path("left"),
+                                              match.video_path("right"), _downscale(match),
+                                              ALTERNATED_PAIRS, decoder)
+            else:
+                run = _run_child(match.path, ALTERNATED_PAIRS)
+                rate[step] = run["stream_pairs"] / run["stream_s"]
+        ratios.append(rate["pipeline"] / rate["decode"])
+    print(f"  alternated ({ALTERNATED_ROUNDS} rounds of {ALTERNATED_PAIRS} pairs, the reading"
+          f" alone and the pipeline streaming in turn): ratios"
+          f" {', '.join(f'{r:.2f}' for r in ratios)}; median {np.median(ratios):.2f}")
 
 
 def _print_grey_decode(match, decoder: str, when: str = "") -> float:
