@@ -258,13 +258,20 @@ def test_closed_rallies_are_committed_as_the_match_goes_and_segment_as_a_whole()
     for k in range(1, tracker.committed_rallies + 1):
         landing = truth.frame[(truth.rally == k) & ~truth.still].max()
         assert oldest_after_rally[k] is None or oldest_after_rally[k] > landing
+    _assert_segmented_as_at_the_end(online, points, truth.n_frames)
+
+
+def _assert_segmented_as_at_the_end(online, points, n_frames: int,
+                                    cfg: tracking.TrackerConfig | None = None):
+    """``online`` (a tracker's result with its rallies committed as it went) equals tracking
+    the same ``points`` frame by frame and segmenting every track at the end."""
 
     class Uncommitted(tracking.ShuttleTracker):
         def _commit_closed_rallies(self, frame: int) -> None:
             pass
 
-    whole = Uncommitted(FPS)
-    for f in range(truth.n_frames):
+    whole = Uncommitted(FPS, cfg or tracking.TrackerConfig())
+    for f in range(n_frames):
         whole.update(f, points.select(np.flatnonzero(points.frame == f)))
     at_end = whole.finish()
     np.testing.assert_array_equal(online.track.frame, at_end.track.frame)
@@ -300,20 +307,7 @@ def test_rallies_whose_rest_is_never_seen_are_committed_after_the_rally_gap():
         # tried (rally_gap_s + 1 s) after the loss, the open tracks then (the next rally's
         # flight) holding the horizon back a little more: 5.1-5.7 s after
         assert committed_at[k] - landing <= (cfg.rally_gap_s + 2.0) * FPS, k
-
-    class Uncommitted(tracking.ShuttleTracker):
-        def _commit_closed_rallies(self, frame: int) -> None:
-            pass
-
-    whole = Uncommitted(FPS, cfg)
-    for f in range(n_frames):
-        whole.update(f, points.select(np.flatnonzero(points.frame == f)))
-    at_end = whole.finish()
-    np.testing.assert_array_equal(online.track.frame, at_end.track.frame)
-    np.testing.assert_array_equal(online.track.rally, at_end.track.rally)
-    np.testing.assert_array_equal(online.track.shot, at_end.track.shot)
-    np.testing.assert_allclose(online.track.xyz_m, at_end.track.xyz_m, atol=1e-9)
-    assert online.shots.end.tolist() == at_end.shots.end.tolist()
+    _assert_segmented_as_at_the_end(online, points, n_frames, cfg)
     last_shots = [np.flatnonzero(online.shots.rally == k)[-1] for k in (1, 2, 3)]
     assert online.shots.end[last_shots].tolist() == ["lost"] * 3  # no rest was seen
 
