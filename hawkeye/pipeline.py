@@ -96,8 +96,6 @@ class MatchResult:
     fps: float = float("nan")  # the left stream's frame rate
 
 
-
-
 def camera_movement(ends: dict, fps: float) -> dict:
     """Per camera that moved (its ``detection.CameraWatch`` shifted its detections back):
     the largest shift applied (px), the frame and time it was first applied, and the text

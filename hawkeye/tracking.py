@@ -1443,33 +1443,22 @@ class ShuttleTracker:
         if not (self._rests or self._lost_ends):  # most frames: nothing came to rest
             return
         horizon = self._horizon(frame)
-        q, gap = self._quiet_frames, self._rally_gap_frames
+        q = self._quiet_frames
+        gap_passed = horizon - q - self._rally_gap_frames  # ended before: rally_gap_s ago
         rests = [r for r in self._rests if self._rests_tried_until < r < horizon - q]
-        lost = [r for r in self._lost_ends if r < horizon - q - gap]
-        if not (rests or lost):
+        if not (rests or any(r < gap_passed for r in self._lost_ends)):
             return
         if rests:
             self._rests_tried_until = max(rests)
             self._rests = [r for r in self._rests if r > self._rests_tried_until]
-        self._lost_ends = [r for r in self._lost_ends if r >= horizon - q - gap]
+        self._lost_ends = [r for r in self._lost_ends if r >= gap_passed]
         rallies = self._rallies_up_to(horizon - 1)
         for k in range(len(rallies) - 1, -1, -1):
             cut = rallies[k][-1].rows[-1].frame
-            if (cut < horizon - q and self._rally_over(rallies, k, horizon)
+            if (cut < horizon - q and _rally_over(rallies, k, gap_passed)
                     and self._clean_cut(cut)):
                 self._commit(rallies[: k + 1], cut)
                 return
-
-    def _rally_over(self, rallies: list[list[_Flight]], k: int, horizon: int) -> bool:
-        """Nothing later can carry on rally k (of the rallies up to ``horizon``): its
-        shuttle came to rest; or it was lost and the grouping started a new rally after it
-        (the next flight was not its hit), or no flight followed within rally_gap_s (any
-        later one is a new rally)."""
-        end = rallies[k][-1]
-        if end.end == "still":
-            return True
-        after_gap = end.rows[-1].frame < horizon - self._quiet_frames - self._rally_gap_frames
-        return end.end == "lost" and (k + 1 < len(rallies) or after_gap)
 
     def _horizon(self, frame: int) -> int:
         """No track that starts from now on has a row before this frame (a chain's points
@@ -1989,6 +1978,17 @@ def _last_triangulated(seg: _Segment) -> _Row:
     """The segment's last row with a triangulated point (its last row if it has none)."""
     return next((r for r in reversed(seg.rows) if r.point >= 0 and not r.sighting),
                 seg.rows[-1])
+
+
+def _rally_over(rallies: list[list[_Flight]], k: int, gap_passed: int) -> bool:
+    """Nothing later can carry on rally k of ``rallies`` (the rallies up to a horizon): its
+    shuttle came to rest; or it was lost and the grouping started a new rally after it
+    (the next flight was not its hit), or it ended before ``gap_passed`` with no flight
+    since (rally_gap_s: any later one is a new rally)."""
+    end = rallies[k][-1]
+    if end.end == "still":
+        return True
+    return end.end == "lost" and (k + 1 < len(rallies) or end.rows[-1].frame < gap_passed)
 
 
 def _rest_after(seg: _Segment, stills: list[_Segment], flights: list[_Segment], store: dict,
