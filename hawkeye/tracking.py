@@ -957,7 +957,8 @@ class ShuttleTracker:
         since the last call, segmented from what is known now (each its own
         TrackingResult): a live call's first word. The rally is committed, and so called
         for good, once nothing later can change it (:meth:`_commit_closed_rallies`: a
-        second or so later, or at the end where no rest is seen). ``now``: the last frame
+        second or so after a rest; where no rest is seen, once a later rally has begun or
+        rally_gap_s has passed, or at the end). ``now``: the last frame
         stepped through (None: every pending one is due)."""
         out, due = [], [r for r, at in self._unpreviewed_rests if now is None or at <= now]
         self._unpreviewed_rests = [(r, at) for r, at in self._unpreviewed_rests
