@@ -299,9 +299,7 @@ def _print_alternated(match, decoder: str) -> None:
         rate = {}
         for step in steps:
             if step == "decode":
-                rate[step] = grey_decode_rate(match.video_path("left"),
-                                              match.video_path("right"), _downscale(match),
-                                              ALTERNATED_PAIRS, decoder)
+                rate[step] = _grey_rate(match, decoder, ALTERNATED_PAIRS)
             else:
                 run = _run_child(match.path, ALTERNATED_PAIRS)
                 rate[step] = run["stream_pairs"] / run["stream_s"]
@@ -311,11 +309,16 @@ def _print_alternated(match, decoder: str) -> None:
           f" {', '.join(f'{r:.2f}' for r in ratios)}; median {np.median(ratios):.2f}")
 
 
+def _grey_rate(match, decoder: str, frames: int) -> float:
+    """:func:`grey_decode_rate` of the match's two videos at the working resolution."""
+    return grey_decode_rate(match.video_path("left"), match.video_path("right"),
+                            _downscale(match), frames, decoder)
+
+
 def _print_grey_decode(match, decoder: str, when: str = "") -> float:
     """The pipeline's own reading alone (:func:`grey_decode_rate`), printed; pairs/s."""
     t0 = time.perf_counter()
-    rate = grey_decode_rate(match.video_path("left"), match.video_path("right"),
-                            _downscale(match), 10**9, decoder)
+    rate = _grey_rate(match, decoder, 10**9)
     print(f"decode only, the pipeline's reader with --decoder {decoder} (grey at the working"
           f" resolution, a process per file){', ' + when if when else ''}: {rate:.1f} stereo"
           f" pairs/s ({time.perf_counter() - t0:.0f} s)")
