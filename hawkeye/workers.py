@@ -1,8 +1,9 @@
 """Each camera's decoding and detection in its own worker, the two running in parallel.
 
 A worker opens one video, decodes it to grey at the detector's working resolution
-(``VideoStream.grey_frames``) and runs that camera's ``ShuttleDetector`` on every frame; it
-sends the detections back in batches of ``BATCH_FRAMES`` frames through a bounded queue (so
+(``VideoStream.grey_frames``) and runs that camera's ``ShuttleDetector`` on every frame, a
+batch of ``BATCH_FRAMES`` frames at a time; it sends each batch's detections back through a
+bounded queue (so
 memory stays flat and a worker never runs far ahead), then an end message with where the
 video stopped, its stage times and its peak memory.
 
@@ -14,6 +15,7 @@ detections are the same: each camera's detector sees its frames in order.
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing as mp
 import queue
 import resource
@@ -143,25 +145,26 @@ def run_camera(job: CameraJob, out, stop, single_threaded_cv: bool = False) -> N
 
 
 def _detect_all(job: CameraJob, stream, detector, out, stop) -> WorkerEnd:
+    """Decode and search the video a batch at a time: the batch's frames are all decoded
+    first, then all searched. (Decoding one frame and searching it in turn, the two evict
+    each other's data and code from the core's caches: on the speed bench's 1080p match a
+    frame cost about a tenth more of the core that way.) A live stream's batch is then sent
+    a batch's detection later after its last frame: about 40 ms at 1080p."""
     end = WorkerEnd()
-    batch: list[Detections] = []
-    t0 = time.perf_counter()
     frames = stream.grey_frames(job.start, detector.d, job.decode_threads, job.decoder)
-    for index, grey in frames:
+    while job.max_frames is None or end.frames < job.max_frames:
+        want = BATCH_FRAMES if job.max_frames is None else min(BATCH_FRAMES,
+                                                               job.max_frames - end.frames)
+        t0 = time.perf_counter()
+        decoded = list(itertools.islice(frames, want))  # new arrays: frames are not reused
         t0 = add_time(end.timings, "decode", t0)
-        batch.append(detector.detect(grey, index - job.label_shift))
-        t0 = add_time(end.timings, "detect", t0)
-        end.frames += 1
-        done = job.max_frames is not None and end.frames >= job.max_frames
-        if len(batch) >= BATCH_FRAMES or done:
-            if not _put(out, ("batch", batch), stop):
-                return end
-            batch = []
-            t0 = time.perf_counter()  # waiting for the consumer is not work
-        if done:
-            return end
-    if batch:
-        _put(out, ("batch", batch), stop)
+        if not decoded:
+            break
+        batch = [detector.detect(grey, index - job.label_shift) for index, grey in decoded]
+        add_time(end.timings, "detect", t0)
+        end.frames += len(batch)
+        if not _put(out, ("batch", batch), stop) or len(decoded) < want:
+            break
     return end
 
 

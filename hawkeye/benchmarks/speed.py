@@ -143,19 +143,22 @@ def _latency(run: dict) -> pd.DataFrame:
     shuttle at rest) and the final one (the rally committed). Each is made after the
     stereo batch whose last frame it came after; a live worker sends a batch when it is
     full, so the wait for the batch is inside the stream time from the contact. To that
-    come the batch's own processing in the main process (stereo and filter, the run's mean
-    per batch) and the call's compute."""
+    come the batch's detection (a worker searches a batch's frames once they are all
+    decoded: the run's mean per batch and camera), the batch's own processing in the main
+    process (stereo and filter, the run's mean per batch) and the call's compute."""
     from hawkeye.workers import BATCH_FRAMES
 
     delays, stages = run["live_delays"], run["stages"]
     n_batches = max(run["frames"] / BATCH_FRAMES, 1.0)
+    detect_s = stages.get("detect", 0.0) / 2.0 / n_batches  # summed over the two cameras
     batch_s = (stages.get("stereo", 0.0) + stages.get("filter", 0.0)) / n_batches
+    waits = detect_s + batch_s
     return pd.DataFrame({
-        "rally": delays["rally"], "stream_to_call_s": delays["first_s"], "batch_s": batch_s,
-        "compute_s": delays["first_compute_s"],
-        "latency_s": delays["first_s"] + batch_s + delays["first_compute_s"],
+        "rally": delays["rally"], "stream_to_call_s": delays["first_s"], "detect_s": detect_s,
+        "batch_s": batch_s, "compute_s": delays["first_compute_s"],
+        "latency_s": delays["first_s"] + waits + delays["first_compute_s"],
         "first_call_final": delays["first_final"], "first_call_same": delays["first_same"],
-        "final_call_s": delays["final_s"] + batch_s + delays["final_compute_s"]})
+        "final_call_s": delays["final_s"] + waits + delays["final_compute_s"]})
 
 
 def run(quick: bool = False) -> None:
@@ -208,9 +211,9 @@ def run(quick: bool = False) -> None:
         print("latency: no landing was called")
     else:
         print("latency from floor contact to the first call the stream made (the stream to the"
-              " batch it was made after, that batch's processing, the call's compute), s;"
-              " first_call_same: it is the final call (within a mm); final_call_s: when the"
-              " rally was committed:")
+              " batch it was made after, that batch's detection and processing, the call's"
+              " compute), s; first_call_same: it is the final call (within a mm);"
+              " final_call_s: when the rally was committed:")
         print(lat.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
         print(f"  median {lat['latency_s'].median():.2f} s, max {lat['latency_s'].max():.2f} s;"
               f" first calls the same as the final: {int(lat['first_call_same'].sum())}"
