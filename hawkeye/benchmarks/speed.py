@@ -288,7 +288,8 @@ def _compare_decoder(match_path: Path, full: dict, decoder: str, decode_fps: flo
     _print_calls(full, other, f"with --decoder {decoder}")
 
 
-ALTERNATED_ROUNDS, ALTERNATED_PAIRS = 4, 3000  # 25 s of the match: rallies 1 and 2
+ALTERNATED_ROUNDS, ALTERNATED_PAIRS = 8, 1200  # 10 s of the match: its first rally
+# (short rounds, many: the machine's speed drifts by up to 40 % within a minute)
 
 
 def _print_alternated(match, decoder: str) -> None:
