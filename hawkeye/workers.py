@@ -2,10 +2,9 @@
 
 A worker opens one video, decodes it to grey at the detector's working resolution
 (``VideoStream.grey_frames``) and runs that camera's ``ShuttleDetector`` on every frame, a
-batch of ``BATCH_FRAMES`` frames at a time; it sends each batch's detections back through a
-bounded queue (so
-memory stays flat and a worker never runs far ahead), then an end message with where the
-video stopped, its stage times and its peak memory.
+block of frames at a time; it sends the detections back in batches of ``BATCH_FRAMES``
+frames through a bounded queue (so memory stays flat and a worker never runs far ahead),
+then an end message with where the video stopped, its stage times and its peak memory.
 
 Workers are processes by default (``mode="processes"``, started with ``spawn``): decoding
 and detection then use both cores without sharing Python's lock. ``mode="threads"`` runs the
@@ -15,7 +14,6 @@ detections are the same: each camera's detector sees its frames in order.
 
 from __future__ import annotations
 
-import itertools
 import multiprocessing as mp
 import queue
 import resource
@@ -36,6 +34,9 @@ from hawkeye.timing import add_time
 # in longer stretches, its caches warm); 48 saves only 0.05 ms more, for 0.2 s more delay
 BATCH_FRAMES = 24
 QUEUE_BATCHES = 4  # batches a worker may have waiting
+# decoded frames a worker holds before it searches them: a batch at 1080p's working
+# resolution (24 x 0.5 MB), 8 frames at full resolution
+BLOCK_MB = 16.0
 POLL_S = 0.2  # how often a blocked put or get looks whether it should give up
 MODES = ("processes", "threads")
 
@@ -145,26 +146,41 @@ def run_camera(job: CameraJob, out, stop, single_threaded_cv: bool = False) -> N
 
 
 def _detect_all(job: CameraJob, stream, detector, out, stop) -> WorkerEnd:
-    """Decode and search the video a batch at a time: the batch's frames are all decoded
-    first, then all searched. (Decoding one frame and searching it in turn, the two evict
-    each other's data and code from the core's caches: on the speed bench's 1080p match a
-    frame cost about a tenth more of the core that way.) A live stream's batch is then sent
-    a batch's detection later after its last frame: about 40 ms at 1080p."""
+    """Decode and search the video a block of frames at a time: the block's frames are all
+    decoded first, then all searched. (Decoding one frame and searching it in turn, the two
+    evict each other's data and code from the core's caches: on the speed bench's 1080p
+    match a frame cost about a tenth more of the core that way.) A block is a batch, or
+    fewer frames where a batch would hold more than ``BLOCK_MB`` of them (full resolution).
+    A live stream's batch is then sent a block's detection after its last frame: about
+    40 ms at 1080p."""
     end = WorkerEnd()
+    batch: list[Detections] = []
+    decoded: list = []
     frames = stream.grey_frames(job.start, detector.d, job.decode_threads, job.decoder)
-    while job.max_frames is None or end.frames < job.max_frames:
-        want = BATCH_FRAMES if job.max_frames is None else min(BATCH_FRAMES,
-                                                               job.max_frames - end.frames)
-        t0 = time.perf_counter()
-        decoded = list(itertools.islice(frames, want))  # new arrays: frames are not reused
+    t0 = time.perf_counter()
+    for index, grey in frames:  # new arrays: a frame is not overwritten by the next
+        decoded.append((index - job.label_shift, grey))
+        end.frames += 1
+        done = job.max_frames is not None and end.frames >= job.max_frames
+        full = len(batch) + len(decoded) >= BATCH_FRAMES
+        if not (done or full or len(decoded) * grey.nbytes >= BLOCK_MB * 1e6):
+            continue
         t0 = add_time(end.timings, "decode", t0)
-        if not decoded:
-            break
-        batch = [detector.detect(grey, index - job.label_shift) for index, grey in decoded]
-        add_time(end.timings, "detect", t0)
-        end.frames += len(batch)
-        if not _put(out, ("batch", batch), stop) or len(decoded) < want:
-            break
+        batch += [detector.detect(g, label) for label, g in decoded]
+        decoded = []
+        t0 = add_time(end.timings, "detect", t0)
+        if done or full:
+            if not _put(out, ("batch", batch), stop):
+                return end
+            batch = []
+            t0 = time.perf_counter()  # waiting for the consumer is not work
+        if done:
+            return end
+    t0 = add_time(end.timings, "decode", t0)
+    batch += [detector.detect(g, label) for label, g in decoded]
+    add_time(end.timings, "detect", t0)
+    if batch:
+        _put(out, ("batch", batch), stop)
     return end
 
 

@@ -117,3 +117,44 @@ def test_the_end_arrives_however_long_the_consumer_is_busy(tmp_path, mode):
             if len(frames) == 3 * BATCH_FRAMES:  # the rest fills the queue, but for the end
                 time.sleep(2.5)  # longer than any timeout of the worker's
     assert len(frames) == 75 and workers.ends["left"].frames == 75
+
+
+def _moving_dot_video(path, n: int, size=(160, 96), fps: float = 30.0):
+    """A bright 4x4 dot crossing a grey background, a few pixels a frame."""
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, size)
+    for i in range(n):
+        frame = np.full((size[1], size[0], 3), 60, np.uint8)
+        x, y = 10 + 3 * i, 20 + i
+        frame[y:y + 4, x:x + 4] = 250
+        writer.write(frame)
+    writer.release()
+    return path
+
+
+@pytest.mark.parametrize("block_mb", [1e-6, 16.0])  # a frame a block; a batch a block
+def test_a_block_of_frames_searched_after_its_decoding_gives_the_same_detections(
+        tmp_path, monkeypatch, block_mb):
+    """The worker decodes a block of frames before it searches them: the detector still
+    sees every frame in order, so the detections are those of a detector run frame by frame,
+    and they go out in batches of BATCH_FRAMES frames (the last one shorter)."""
+    import queue
+    import threading
+
+    from hawkeye import detection, video, workers
+
+    path = _moving_dot_video(tmp_path / "dot.avi", 40)
+    reference = detection.ShuttleDetector(None, 30.0, DetectorConfig(downscale=1))
+    expected = [reference.detect(f, i) for i, f in video.open_video(path).frames()]
+    assert sum(len(d) for d in expected) > 20  # the dot is found
+    monkeypatch.setattr(workers, "BLOCK_MB", block_mb)
+    job = CameraJob("left", path, None, 30.0, DetectorConfig(downscale=1))
+    out = queue.Queue()
+    detector = detection.ShuttleDetector(None, 30.0, job.detection)
+    end = workers._detect_all(job, video.open_video(path), detector, out, threading.Event())
+    batches = [out.get_nowait()[1] for _ in range(out.qsize())]
+    assert [len(b) for b in batches] == [BATCH_FRAMES, 40 - BATCH_FRAMES]
+    got = [d for b in batches for d in b]
+    assert end.frames == 40 and len(got) == 40
+    for a, b in zip(got, expected, strict=True):
+        np.testing.assert_array_equal(a.frame, b.frame)
+        np.testing.assert_array_equal(a.uv_px, b.uv_px)
