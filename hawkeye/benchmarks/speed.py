@@ -288,8 +288,11 @@ def _compare_decoder(match_path: Path, full: dict, decoder: str, decode_fps: flo
     _print_calls(full, other, f"with --decoder {decoder}")
 
 
-ALTERNATED_ROUNDS, ALTERNATED_PAIRS = 8, 1200  # 10 s of the match: its first rally
-# (short rounds, many: the machine's speed drifts by up to 40 % within a minute)
+# 25 s of the match (rallies 1 and 2), 6 times: the machine's speed drifts by up to 40 %
+# within a minute, so many rounds; not shorter ones: a round of 1200 pairs carries a 2.5
+# times larger share of the main process's first use of its compiled code (its medians were
+# 0.58 and 0.64 where rounds of 3000 gave 0.61 and 0.75)
+ALTERNATED_ROUNDS, ALTERNATED_PAIRS = 6, 3000
 
 
 def _print_alternated(match, decoder: str) -> None:
