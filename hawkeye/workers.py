@@ -151,8 +151,8 @@ def _detect_all(job: CameraJob, stream, detector, out, stop) -> WorkerEnd:
     evict each other's data and code from the core's caches: on the speed bench's 1080p
     match a frame cost about a tenth more of the core that way.) A block is a batch, or
     fewer frames where a batch would hold more than ``BLOCK_MB`` of them (full resolution).
-    A live stream's batch is then sent a block's detection after its last frame: 30 ms at
-    1080p on the speed bench (its latency's ``detect_s``)."""
+    A live stream's batch is then sent a block's detection after its last frame: 30-40 ms
+    at 1080p on the speed bench (its latency's ``detect_s``)."""
     end = WorkerEnd()
     batch: list[Detections] = []
     decoded: list = []
