@@ -9,11 +9,16 @@ from hawkeye.errors import InputError
 from hawkeye.workers import BATCH_FRAMES, CameraJob, CameraWorkers
 
 
-def write_video(path, n: int, size=(160, 96), fps: float = 30.0):
-    """An MJPG video of n frames whose grey level steps with the frame index."""
+def _grey_step(i: int, size) -> np.ndarray:
+    return np.full((size[1], size[0], 3), 20 + 3 * i, np.uint8)
+
+
+def write_video(path, n: int, size=(160, 96), fps: float = 30.0, frame_of=_grey_step):
+    """An MJPG video of n frames ``frame_of(i, size)``; by default, frames whose grey level
+    steps with the frame index."""
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, size)
     for i in range(n):
-        writer.write(np.full((size[1], size[0], 3), 20 + 3 * i, np.uint8))
+        writer.write(frame_of(i, size))
     writer.release()
     return path
 
@@ -119,16 +124,12 @@ def test_the_end_arrives_however_long_the_consumer_is_busy(tmp_path, mode):
     assert len(frames) == 75 and workers.ends["left"].frames == 75
 
 
-def _moving_dot_video(path, n: int, size=(160, 96), fps: float = 30.0):
+def _moving_dot(i: int, size) -> np.ndarray:
     """A bright 4x4 dot crossing a grey background, a few pixels a frame."""
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, size)
-    for i in range(n):
-        frame = np.full((size[1], size[0], 3), 60, np.uint8)
-        x, y = 10 + 3 * i, 20 + i
-        frame[y:y + 4, x:x + 4] = 250
-        writer.write(frame)
-    writer.release()
-    return path
+    frame = np.full((size[1], size[0], 3), 60, np.uint8)
+    x, y = 10 + 3 * i, 20 + i
+    frame[y:y + 4, x:x + 4] = 250
+    return frame
 
 
 @pytest.mark.parametrize("block_mb", [1e-6, 16.0])  # a frame a block; a batch a block
@@ -142,7 +143,7 @@ def test_a_block_of_frames_searched_after_its_decoding_gives_the_same_detections
 
     from hawkeye import detection, video, workers
 
-    path = _moving_dot_video(tmp_path / "dot.avi", 40)
+    path = write_video(tmp_path / "dot.avi", 40, frame_of=_moving_dot)
     reference = detection.ShuttleDetector(None, 30.0, DetectorConfig(downscale=1))
     expected = [reference.detect(f, i) for i, f in video.open_video(path).frames()]
     assert sum(len(d) for d in expected) > 20  # the dot is found
